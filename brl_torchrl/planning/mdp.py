@@ -1,0 +1,412 @@
+"""Tabular MDP containers, batched over leading dimensions.
+
+Two storage forms share one interface (``expected_rewards``, ``expected_next``, ``to_dense``):
+
+* :class:`TabularMDP` -- dense transitions ``P[..., s, a, s']``;
+* :class:`SparseTabularMDP` -- successor lists ``succ[..., s, a, k]`` with probabilities
+  ``prob[..., s, a, k]`` (``K`` successors per state-action, zero-probability padding allowed), the
+  form used for large MDPs such as Garnets, Taxi or Dearden's maze.
+
+Rewards are either ``r[..., s, a]`` or ``r[..., s, a, s']`` (``r[..., s, a, k]`` in the sparse form).
+``terminal[..., s]`` marks absorbing states whose value is 0: entering one ends the episode (a
+reward earned on the way in is part of ``r(s, a, s')``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+__all__ = ["TabularMDP", "SparseTabularMDP", "MDPLike"]
+
+_ATOL = 1e-6
+
+
+def _check_finite_nonneg(name: str, t: torch.Tensor) -> None:
+    if torch.isnan(t).any():
+        idx = torch.nonzero(torch.isnan(t))[0].tolist()
+        raise ValueError(f"{name} contains NaN at index {tuple(idx)}")
+    if name != "rewards" and (t < 0).any():
+        idx = torch.nonzero(t < 0)[0].tolist()
+        raise ValueError(f"{name} has a negative entry {t[tuple(idx)].item():.4g} at index {tuple(idx)}")
+    if torch.isinf(t).any():
+        idx = torch.nonzero(torch.isinf(t))[0].tolist()
+        raise ValueError(f"{name} contains inf at index {tuple(idx)}")
+
+
+def _check_rows(name: str, probs: torch.Tensor, batch_ndim: int) -> None:
+    sums = probs.sum(-1)
+    bad = (sums - 1).abs() > _ATOL * max(1, probs.shape[-1])
+    if bad.any():
+        idx = torch.nonzero(bad)[0].tolist()
+        b, (s, a) = idx[:batch_ndim], idx[batch_ndim:]
+        where = f"batch index {tuple(b)}, " if b else ""
+        raise ValueError(
+            f"{name}: the next-state distribution of {where}(s={s}, a={a}) sums to "
+            f"{sums[tuple(idx)].item():.6g}, expected 1"
+        )
+
+
+def _check_discount(discount) -> None:
+    d = torch.as_tensor(discount)
+    if torch.isnan(d).any() or (d < 0).any() or (d > 1).any():
+        raise ValueError(f"discount must lie in [0, 1], got {discount}")
+
+
+class _MDPBase:
+    transitions: torch.Tensor | None
+    rewards: torch.Tensor
+    initial: torch.Tensor
+    terminal: torch.Tensor
+    discount: float | torch.Tensor
+
+    @property
+    def num_states(self) -> int:
+        return self.rewards.shape[self._batch_ndim]
+
+    @property
+    def num_actions(self) -> int:
+        return self.rewards.shape[self._batch_ndim + 1]
+
+    @property
+    def batch_shape(self) -> torch.Size:
+        return self.rewards.shape[: self._batch_ndim]
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.rewards.dtype
+
+    @property
+    def device(self) -> torch.device:
+        return self.rewards.device
+
+    def discount_tensor(self) -> torch.Tensor:
+        """The discount as a tensor broadcastable to ``[..., S]`` values."""
+        d = torch.as_tensor(self.discount, dtype=self.dtype, device=self.device)
+        return d.reshape(d.shape + (1,)) if d.ndim else d
+
+    def mask_terminal(self, values: torch.Tensor) -> torch.Tensor:
+        """Zero the value of terminal (absorbing) states: ``values[..., s]`` or ``[..., s, a]``."""
+        term = self.terminal
+        if values.ndim == term.ndim + 1:
+            term = term.unsqueeze(-1)
+        return values.masked_fill(term, 0.0)
+
+    def bellman_q(self, values: torch.Tensor) -> torch.Tensor:
+        """``Q(s,a) = r(s,a) + γ Σ_s' P(s'|s,a) V(s')`` with terminal states fixed at 0."""
+        gamma = self.discount_tensor().unsqueeze(-1)
+        q = self.expected_rewards() + gamma * self.expected_next(self.mask_terminal(values))
+        return self.mask_terminal(q)
+
+
+def _broadcast_terminal(terminal, shape, device) -> torch.Tensor:
+    if terminal is None:
+        return torch.zeros(shape, dtype=torch.bool, device=device)
+    terminal = torch.as_tensor(terminal, device=device)
+    if terminal.dtype != torch.bool:
+        raise ValueError(f"terminal must be a bool mask over states, got dtype {terminal.dtype}")
+    if terminal.shape[-1:] != shape[-1:]:
+        raise ValueError(f"terminal has shape {tuple(terminal.shape)}, expected [..., {shape[-1]}]")
+    return terminal.expand(shape)
+
+
+def _initial(initial, shape, dtype, device) -> torch.Tensor:
+    num_states = shape[-1]
+    if initial is None:
+        init = torch.zeros(num_states, dtype=dtype, device=device)
+        init[0] = 1
+        return init.expand(shape)
+    if isinstance(initial, int):
+        if not 0 <= initial < num_states:
+            raise ValueError(f"initial state {initial} out of range [0, {num_states})")
+        init = torch.zeros(num_states, dtype=dtype, device=device)
+        init[initial] = 1
+        return init.expand(shape)
+    init = torch.as_tensor(initial, dtype=dtype, device=device)
+    if init.shape[-1:] != shape[-1:]:
+        raise ValueError(f"initial has shape {tuple(init.shape)}, expected [..., {num_states}]")
+    _check_finite_nonneg("initial", init)
+    if ((init.sum(-1) - 1).abs() > _ATOL * num_states).any():
+        raise ValueError("initial: the initial-state distribution must sum to 1")
+    return init.expand(shape)
+
+
+@dataclass(init=False, repr=False)
+class TabularMDP(_MDPBase):
+    """A batch of finite MDPs with dense transition tensors.
+
+    ``P[..., s, a, s']`` transitions, ``r[..., s, a]`` or ``r[..., s, a, s']`` rewards,
+    ``initial[..., s]`` start distribution (or an int start state; default state 0),
+    ``terminal[..., s]`` absorbing zero-value states, ``discount`` γ in [0, 1] (float or ``[...]``).
+
+    Validation happens here: rows that do not sum to 1, negative/NaN entries and mismatched shapes
+    raise :class:`ValueError` naming the tensor and the offending ``(s, a)``.
+
+    Example:
+        >>> import torch
+        >>> from brl_torchrl.planning import TabularMDP, value_iteration
+        >>> P = torch.tensor([[[1.0, 0.0], [0.0, 1.0]], [[1.0, 0.0], [0.0, 1.0]]])
+        >>> r = torch.tensor([[0.0, 0.0], [1.0, 1.0]])
+        >>> mdp = TabularMDP(P, r, discount=0.9)
+        >>> round(value_iteration(mdp, stop="sup", epsilon=1e-10).values[0].item(), 4)
+        9.0
+    """
+
+    def __init__(
+        self,
+        transitions,
+        rewards,
+        *,
+        initial=None,
+        terminal=None,
+        discount: float | torch.Tensor = 1.0,
+        dtype: torch.dtype | None = torch.float64,
+        validate: bool = True,
+    ):
+        transitions = torch.as_tensor(transitions)
+        dtype = dtype or (transitions.dtype if transitions.is_floating_point() else torch.float64)
+        transitions = transitions.to(dtype)
+        rewards = torch.as_tensor(rewards, device=transitions.device).to(dtype)
+        if transitions.ndim < 3 or transitions.shape[-1] != transitions.shape[-3]:
+            raise ValueError(
+                f"transitions must have shape [..., S, A, S], got {tuple(transitions.shape)}"
+            )
+        *batch, num_states, num_actions, _ = transitions.shape
+        self._batch_ndim = len(batch)
+        sa = (num_states, num_actions)
+        if rewards.shape[-3:] == transitions.shape[-3:] and rewards.ndim >= 3 and (
+            rewards.ndim == transitions.ndim or rewards.shape[-2:] != sa
+        ):
+            rewards = rewards.expand(transitions.shape)
+        elif rewards.shape[-2:] == sa:
+            rewards = rewards.expand(*batch, *sa)
+        else:
+            raise ValueError(
+                f"rewards must have shape [..., {num_states}, {num_actions}] or "
+                f"[..., {num_states}, {num_actions}, {num_states}], got {tuple(rewards.shape)}"
+            )
+        self.transitions = transitions
+        self.rewards = rewards
+        state_shape = (*batch, num_states)
+        self.initial = _initial(initial, state_shape, dtype, transitions.device)
+        self.terminal = _broadcast_terminal(terminal, state_shape, transitions.device)
+        self.discount = discount
+        if validate:
+            self.validate()
+
+    @property
+    def rewards_depend_on_next_state(self) -> bool:
+        return self.rewards.ndim == self._batch_ndim + 3
+
+    def validate(self) -> None:
+        _check_finite_nonneg("transitions", self.transitions)
+        _check_finite_nonneg("rewards", self.rewards)
+        _check_rows("transitions", self.transitions, self._batch_ndim)
+        _check_discount(self.discount)
+
+    def expected_rewards(self) -> torch.Tensor:
+        """``r̄(s, a) = Σ_s' P(s'|s,a) r(s,a,s')`` as ``[..., S, A]``."""
+        if self.rewards_depend_on_next_state:
+            return (self.transitions * self.rewards).sum(-1)
+        return self.rewards
+
+    def expected_next(self, values: torch.Tensor) -> torch.Tensor:
+        """``Σ_s' P(s'|s,a) V(s')`` for ``values[..., S]`` → ``[..., S, A]``."""
+        return torch.einsum("...sat,...t->...sa", self.transitions, values)
+
+    def to_dense(self) -> "TabularMDP":
+        return self
+
+    def policy_matrix(self, policy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(P_π[..., s, s'], r_π[..., s])`` for a deterministic ``[..., S]`` or stochastic
+        ``[..., S, A]`` policy."""
+        pi = _policy_probs(policy, self.num_actions, self.dtype)
+        p_pi = torch.einsum("...sa,...sat->...st", pi, self.transitions)
+        r_pi = (pi * self.expected_rewards()).sum(-1)
+        return p_pi, r_pi
+
+    def to(self, *args, **kwargs) -> "TabularMDP":
+        t = self.transitions.to(*args, **kwargs)
+        return TabularMDP(
+            t,
+            self.rewards.to(*args, **kwargs),
+            initial=self.initial.to(*args, **kwargs),
+            terminal=self.terminal.to(t.device),
+            discount=self.discount,
+            dtype=t.dtype,
+            validate=False,
+        )
+
+    def __getitem__(self, index) -> "TabularMDP":
+        """Index the batch dimensions."""
+        t = self.transitions[index]
+        out = TabularMDP.__new__(TabularMDP)
+        out.transitions = t
+        out._batch_ndim = t.ndim - 3
+        out.rewards = self.rewards[index]
+        out.initial = self.initial[index]
+        out.terminal = self.terminal[index]
+        d = torch.as_tensor(self.discount)
+        out.discount = d[index] if d.ndim else self.discount
+        return out
+
+    def __repr__(self) -> str:
+        return (
+            f"TabularMDP(batch={tuple(self.batch_shape)}, S={self.num_states}, "
+            f"A={self.num_actions}, discount={self.discount}, dtype={self.dtype})"
+        )
+
+
+def _policy_probs(policy: torch.Tensor, num_actions: int, dtype) -> torch.Tensor:
+    if policy.dtype in (torch.int64, torch.int32, torch.int16, torch.uint8):
+        return torch.nn.functional.one_hot(policy.long(), num_actions).to(dtype)
+    return policy.to(dtype)
+
+
+@dataclass(init=False, repr=False)
+class SparseTabularMDP(_MDPBase):
+    """A batch of finite MDPs in successor-list form.
+
+    ``successors[..., s, a, k]`` (long) are the ``K`` possible next states of ``(s, a)`` with
+    probabilities ``probs[..., s, a, k]`` (pad with probability 0); rewards ``[..., s, a]`` or
+    per successor ``[..., s, a, k]``. Backups cost ``O(S·A·K)`` instead of ``O(S²·A)``.
+
+    Example:
+        >>> import torch
+        >>> from brl_torchrl.planning import SparseTabularMDP, value_iteration
+        >>> succ = torch.tensor([[[0], [1]], [[1], [1]]])
+        >>> prob = torch.ones(2, 2, 1)
+        >>> mdp = SparseTabularMDP(succ, prob, torch.tensor([[0.0, 0.0], [1.0, 1.0]]), discount=0.9)
+        >>> round(value_iteration(mdp, stop="sup", epsilon=1e-10).values[0].item(), 4)
+        9.0
+    """
+
+    def __init__(
+        self,
+        successors,
+        probs,
+        rewards,
+        *,
+        initial=None,
+        terminal=None,
+        discount: float | torch.Tensor = 1.0,
+        dtype: torch.dtype | None = torch.float64,
+        validate: bool = True,
+    ):
+        probs = torch.as_tensor(probs)
+        dtype = dtype or (probs.dtype if probs.is_floating_point() else torch.float64)
+        probs = probs.to(dtype)
+        successors = torch.as_tensor(successors, device=probs.device)
+        if successors.dtype not in (torch.int64, torch.int32):
+            raise ValueError(f"successors must be an integer tensor, got dtype {successors.dtype}")
+        successors = successors.long()
+        if probs.ndim < 3:
+            raise ValueError(f"probs must have shape [..., S, A, K], got {tuple(probs.shape)}")
+        successors = successors.expand(probs.shape) if successors.shape != probs.shape else successors
+        *batch, num_states, num_actions, num_succ = probs.shape
+        self._batch_ndim = len(batch)
+        rewards = torch.as_tensor(rewards, device=probs.device).to(dtype)
+        sa = (num_states, num_actions)
+        if rewards.ndim >= 3 and rewards.shape[-3:] == (*sa, num_succ) and (
+            rewards.ndim == probs.ndim or rewards.shape[-2:] != sa
+        ):
+            rewards = rewards.expand(probs.shape)
+        elif rewards.shape[-2:] == sa:
+            rewards = rewards.expand(*batch, *sa)
+        else:
+            raise ValueError(
+                f"rewards must have shape [..., {num_states}, {num_actions}] or "
+                f"[..., {num_states}, {num_actions}, {num_succ}], got {tuple(rewards.shape)}"
+            )
+        self.successors = successors
+        self.probs = probs
+        self.rewards = rewards
+        self.transitions = None
+        state_shape = (*batch, num_states)
+        self.initial = _initial(initial, state_shape, dtype, probs.device)
+        self.terminal = _broadcast_terminal(terminal, state_shape, probs.device)
+        self.discount = discount
+        if validate:
+            self.validate()
+
+    @property
+    def num_successors(self) -> int:
+        return self.probs.shape[-1]
+
+    @property
+    def rewards_depend_on_next_state(self) -> bool:
+        return self.rewards.ndim == self._batch_ndim + 3
+
+    def validate(self) -> None:
+        _check_finite_nonneg("probs", self.probs)
+        _check_finite_nonneg("rewards", self.rewards)
+        bad = (self.successors < 0) | (self.successors >= self.num_states)
+        if bad.any():
+            idx = torch.nonzero(bad)[0].tolist()
+            raise ValueError(
+                f"successors: entry {self.successors[tuple(idx)].item()} at index {tuple(idx)} is "
+                f"not a state in [0, {self.num_states})"
+            )
+        _check_rows("probs", self.probs, self._batch_ndim)
+        _check_discount(self.discount)
+
+    def expected_rewards(self) -> torch.Tensor:
+        if self.rewards_depend_on_next_state:
+            return (self.probs * self.rewards).sum(-1)
+        return self.rewards
+
+    def _gather(self, values: torch.Tensor) -> torch.Tensor:
+        # values[..., S] -> values[..., succ[..., s, a, k]] as [..., S, A, K]
+        batch = values.shape[:-1]
+        succ = self.successors
+        flat = values.reshape(-1, values.shape[-1]) if values.ndim > 1 else values.unsqueeze(0)
+        if succ.ndim == 3:
+            out = flat[:, succ.reshape(-1)].reshape(*batch, *succ.shape)
+        else:
+            succ = succ.expand(*batch, *succ.shape[-3:]).reshape(flat.shape[0], -1)
+            out = torch.gather(flat, 1, succ).reshape(*batch, *self.successors.shape[-3:])
+        return out
+
+    def expected_next(self, values: torch.Tensor) -> torch.Tensor:
+        return (self.probs * self._gather(values)).sum(-1)
+
+    def to_dense(self) -> TabularMDP:
+        shape = (*self.probs.shape[:-1], self.num_states)
+        P = torch.zeros(shape, dtype=self.dtype, device=self.device)
+        P.scatter_add_(-1, self.successors.expand(self.probs.shape), self.probs)
+        if self.rewards_depend_on_next_state:
+            R = torch.zeros(shape, dtype=self.dtype, device=self.device)
+            R.scatter_add_(-1, self.successors.expand(self.probs.shape), self.probs * self.rewards)
+            rewards = torch.where(P > 0, R / P.clamp_min(1e-300), torch.zeros_like(R))
+        else:
+            rewards = self.rewards
+        return TabularMDP(
+            P, rewards, initial=self.initial, terminal=self.terminal, discount=self.discount,
+            dtype=self.dtype, validate=False,
+        )
+
+    def policy_matrix(self, policy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.to_dense().policy_matrix(policy)
+
+    def to(self, *args, **kwargs) -> "SparseTabularMDP":
+        p = self.probs.to(*args, **kwargs)
+        return SparseTabularMDP(
+            self.successors.to(p.device),
+            p,
+            self.rewards.to(*args, **kwargs),
+            initial=self.initial.to(*args, **kwargs),
+            terminal=self.terminal.to(p.device),
+            discount=self.discount,
+            dtype=p.dtype,
+            validate=False,
+        )
+
+    def __repr__(self) -> str:
+        return (
+            f"SparseTabularMDP(batch={tuple(self.batch_shape)}, S={self.num_states}, "
+            f"A={self.num_actions}, K={self.num_successors}, discount={self.discount}, "
+            f"dtype={self.dtype})"
+        )
+
+
+MDPLike = TabularMDP | SparseTabularMDP

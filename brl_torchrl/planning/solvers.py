@@ -1,0 +1,337 @@
+"""Exact planners for tabular MDPs, batched over the MDPs' leading dimensions.
+
+All solvers accept a :class:`~brl_torchrl.planning.TabularMDP` or
+:class:`~brl_torchrl.planning.SparseTabularMDP` and compute in the MDP's dtype (float64 by default).
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import torch
+
+from .mdp import MDPLike, _policy_probs
+
+__all__ = [
+    "PlanningResult",
+    "FiniteHorizonResult",
+    "AverageRewardResult",
+    "value_iteration",
+    "policy_iteration",
+    "policy_evaluation",
+    "finite_horizon",
+    "average_reward",
+    "q_values",
+    "greedy_policy",
+    "evaluate_policy_finite_horizon",
+]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class PlanningResult:
+    """Values ``V[..., S]``, action values ``Q[..., S, A]``, a greedy policy ``[..., S]``,
+    the number of sweeps/improvement steps per MDP ``[...]`` and whether each MDP converged."""
+
+    values: torch.Tensor
+    q_values: torch.Tensor
+    policy: torch.Tensor
+    iterations: torch.Tensor
+    converged: torch.Tensor
+
+    def value_from_start(self, mdp: MDPLike) -> torch.Tensor:
+        """``Σ_s μ0(s) V(s)``: the expected value of the start distribution."""
+        return (mdp.initial * self.values).sum(-1)
+
+
+@dataclass
+class FiniteHorizonResult:
+    """``values[..., t, s]`` is the optimal value with ``H - t`` steps to go (``t = 0..H``),
+    ``policy[..., t, s]`` the optimal action at step ``t``."""
+
+    values: torch.Tensor
+    policy: torch.Tensor
+
+    def value_from_start(self, mdp: MDPLike) -> torch.Tensor:
+        return (mdp.initial * self.values[..., 0, :]).sum(-1)
+
+
+@dataclass
+class AverageRewardResult:
+    """Optimal gain ``g[...]`` (reward per step), a bias ``h[..., S]`` with ``h`` at the reference
+    state equal to 0, the greedy gain-optimal policy, sweeps, and convergence flags."""
+
+    gain: torch.Tensor
+    bias: torch.Tensor
+    policy: torch.Tensor
+    iterations: torch.Tensor
+    converged: torch.Tensor
+
+
+def _check_positive_int(name: str, value) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return value
+
+
+def _check_epsilon(epsilon) -> float:
+    if not (isinstance(epsilon, (int, float)) and epsilon > 0):
+        raise ValueError(f"epsilon must be a positive number, got {epsilon!r}")
+    return float(epsilon)
+
+
+def q_values(mdp: MDPLike, values: torch.Tensor) -> torch.Tensor:
+    """One Bellman backup: ``Q(s,a) = r̄(s,a) + γ Σ_s' P(s'|s,a) V(s')`` (terminal states: 0)."""
+    return mdp.bellman_q(values)
+
+
+def greedy_policy(q: torch.Tensor, atol: float = 1e-10) -> torch.Tensor:
+    """``argmax_a Q(s, a)`` with ties broken towards the lowest action index (up to ``atol``)."""
+    best = q.max(-1, keepdim=True).values
+    near = q >= best - atol * (1 + best.abs())
+    return near.to(torch.int8).argmax(-1)
+
+
+def value_iteration(
+    mdp: MDPLike,
+    *,
+    epsilon: float = 1e-6,
+    stop: str = "span",
+    max_iterations: int = 100_000,
+    initial_values: torch.Tensor | None = None,
+) -> PlanningResult:
+    """Value iteration ``V_{n+1} = max_a [r̄ + γ P V_n]`` for a batch of MDPs.
+
+    Stopping rules (Puterman 1994, §6.6):
+
+    * ``"span"`` -- stop when ``sp(V_{n+1} - V_n) < ε(1-γ)/γ``; the greedy policy is then
+      ε-optimal. The values are a lower-accuracy estimate of ``V*`` (as in the MDP toolbox's rule).
+    * ``"sup"`` -- stop when ``‖V_{n+1} - V_n‖∞ < ε(1-γ)/(2γ)``, so ``‖V_{n+1} - V*‖∞ < ε/2``.
+
+    With γ = 1 (episodic tasks with terminal states) both rules use ``ε`` itself as threshold.
+    Each MDP of the batch is frozen once it has converged, so its result is the one a single solve
+    would give.
+
+    Example:
+        >>> from brl_envs.domains import chain
+        >>> res = value_iteration(chain().true_mdp(discount=0.95), stop="sup", epsilon=1e-9)
+        >>> round(res.values[0].item(), 3)
+        61.379
+    """
+    epsilon = _check_epsilon(epsilon)
+    _check_positive_int("max_iterations", max_iterations)
+    if stop not in ("span", "sup"):
+        raise ValueError(f"stop must be 'span' or 'sup', got {stop!r}")
+    gamma = torch.as_tensor(mdp.discount, dtype=mdp.dtype, device=mdp.device)
+    gamma_b = gamma.expand(mdp.batch_shape)
+    safe = torch.where(gamma_b > 0, gamma_b, torch.ones_like(gamma_b))
+    if stop == "span":
+        threshold = torch.where(gamma_b < 1, epsilon * (1 - gamma_b) / safe, epsilon)
+    else:
+        threshold = torch.where(gamma_b < 1, epsilon * (1 - gamma_b) / (2 * safe), epsilon)
+    shape = (*mdp.batch_shape, mdp.num_states)
+    v = (
+        torch.zeros(shape, dtype=mdp.dtype, device=mdp.device)
+        if initial_values is None
+        else initial_values.to(mdp.dtype).expand(shape).clone()
+    )
+    iterations = torch.zeros(mdp.batch_shape, dtype=torch.long, device=mdp.device)
+    done = torch.zeros(mdp.batch_shape, dtype=torch.bool, device=mdp.device)
+    batched = len(mdp.batch_shape) > 0
+    for _ in range(max_iterations):
+        v_new = mdp.bellman_q(v).max(-1).values
+        diff = v_new - v
+        if stop == "span":
+            err = diff.max(-1).values - diff.min(-1).values
+        else:
+            err = diff.abs().max(-1).values
+        if batched:
+            v = torch.where(done.unsqueeze(-1), v, v_new)
+            iterations = iterations + (~done).long()
+            done = done | (err < threshold)
+            if bool(done.all()):
+                break
+        else:
+            v = v_new
+            iterations += 1
+            if bool(err < threshold):
+                done = err < threshold
+                break
+    if not bool(done.all()):
+        logger.warning("value_iteration: %d MDP(s) did not converge in %d sweeps",
+                       int((~done).sum()), max_iterations)
+    q = mdp.bellman_q(v)
+    return PlanningResult(v, q, greedy_policy(q), iterations, done)
+
+
+def policy_evaluation(
+    mdp: MDPLike,
+    policy: torch.Tensor,
+) -> torch.Tensor:
+    """Exact ``V^π = (I - γ P_π)^{-1} r_π`` by a batched linear solve.
+
+    ``policy`` is deterministic ``[..., S]`` (long) or stochastic ``[..., S, A]``. Terminal states
+    have value 0. With γ = 1 the policy must reach a terminal state with probability 1 (a proper
+    policy); otherwise the system is singular and a :class:`ValueError` says so.
+    """
+    p_pi, r_pi = mdp.policy_matrix(policy)
+    term = mdp.terminal
+    p_pi = p_pi.masked_fill(term.unsqueeze(-1), 0.0)
+    r_pi = r_pi.masked_fill(term, 0.0)
+    gamma = mdp.discount_tensor().unsqueeze(-1)
+    eye = torch.eye(mdp.num_states, dtype=mdp.dtype, device=mdp.device)
+    system = eye - gamma * p_pi
+    try:
+        v, info = torch.linalg.solve_ex(system, r_pi.unsqueeze(-1))
+    except RuntimeError as err:  # pragma: no cover - depends on the backend
+        raise ValueError(f"policy_evaluation: singular system ({err})") from err
+    if bool((info != 0).any()) or not bool(torch.isfinite(v).all()):
+        raise ValueError(
+            "policy_evaluation: (I - γ P_π) is singular -- with γ = 1 the policy must reach a "
+            "terminal state with probability 1"
+        )
+    return v.squeeze(-1)
+
+
+def policy_iteration(
+    mdp: MDPLike,
+    *,
+    initial_policy: torch.Tensor | None = None,
+    max_iterations: int = 10_000,
+) -> PlanningResult:
+    """Howard's policy iteration: exact evaluation by linear solve, then greedy improvement,
+    until the policy is stable (for every MDP of the batch).
+
+    Sparse MDPs are densified for the ``[S, S]`` solve. The default initial policy is greedy with
+    respect to the immediate reward. Improvement keeps the current action unless another is strictly
+    better (up to 1e-12 relative), so the loop terminates.
+
+    Example:
+        >>> from brl_envs.domains import chain
+        >>> res = policy_iteration(chain().true_mdp(discount=0.95))
+        >>> res.policy.tolist()
+        [0, 0, 0, 0, 0]
+    """
+    _check_positive_int("max_iterations", max_iterations)
+    dense = mdp.to_dense()
+    if initial_policy is None:
+        policy = greedy_policy(dense.mask_terminal(dense.expected_rewards()))
+    else:
+        policy = initial_policy.long().expand(*mdp.batch_shape, mdp.num_states).clone()
+    iterations = torch.zeros(mdp.batch_shape, dtype=torch.long, device=mdp.device)
+    stable = torch.zeros(mdp.batch_shape, dtype=torch.bool, device=mdp.device)
+    for _ in range(max_iterations):
+        v = policy_evaluation(dense, policy)
+        q = dense.bellman_q(v)
+        current = q.gather(-1, policy.unsqueeze(-1)).squeeze(-1)
+        best, best_a = q.max(-1)
+        better = best > current + 1e-12 * (1 + current.abs())
+        new_policy = torch.where(better, best_a, policy)
+        iterations = iterations + (~stable).long()
+        stable = stable | ~better.any(-1)
+        policy = torch.where(stable.unsqueeze(-1), policy, new_policy)
+        if bool(stable.all()):
+            break
+    v = policy_evaluation(dense, policy)
+    q = dense.bellman_q(v)
+    return PlanningResult(v, q, policy, iterations, stable)
+
+
+def finite_horizon(mdp: MDPLike, horizon: int, *, discount: float | None = None) -> FiniteHorizonResult:
+    """Backward induction ``V_t = max_a [r̄ + γ P V_{t+1}]``, ``V_H = 0``, for ``t = H-1..0``.
+
+    Undiscounted by default (``discount=None`` uses γ = 1, the "total reward over H steps"
+    criterion of the Bayesian-RL literature); pass ``discount`` to override. Terminal states keep
+    value 0. Memory is ``O(H·S)``.
+
+    Example:
+        >>> from brl_envs.domains import chain
+        >>> res = finite_horizon(chain().true_mdp(), 1000)
+        >>> round(res.value_from_start(chain().true_mdp()).item(), 2)
+        3665.83
+    """
+    _check_positive_int("horizon", horizon)
+    gamma = 1.0 if discount is None else discount
+    if not 0 <= gamma <= 1:
+        raise ValueError(f"discount must lie in [0, 1], got {discount}")
+    r = mdp.mask_terminal(mdp.expected_rewards())
+    shape = (*mdp.batch_shape, mdp.num_states)
+    values = torch.zeros(*mdp.batch_shape, horizon + 1, mdp.num_states, dtype=mdp.dtype,
+                         device=mdp.device)
+    policy = torch.zeros(*mdp.batch_shape, horizon, mdp.num_states, dtype=torch.long,
+                         device=mdp.device)
+    v = torch.zeros(shape, dtype=mdp.dtype, device=mdp.device)
+    for t in range(horizon - 1, -1, -1):
+        q = mdp.mask_terminal(r + gamma * mdp.expected_next(mdp.mask_terminal(v)))
+        v = q.max(-1).values
+        values[..., t, :] = v
+        policy[..., t, :] = greedy_policy(q)
+    return FiniteHorizonResult(values, policy)
+
+
+def average_reward(
+    mdp: MDPLike,
+    *,
+    epsilon: float = 1e-10,
+    max_iterations: int = 1_000_000,
+    aperiodicity: float = 0.5,
+    reference_state: int = 0,
+) -> AverageRewardResult:
+    """Relative value iteration for the optimal gain ``g* = max_π lim (1/T) E Σ r`` (unichain or
+    communicating MDPs).
+
+    To converge on periodic MDPs (e.g. deterministic loops) it iterates the aperiodicity
+    transform ``P_τ = τ P + (1 - τ) I`` (Puterman 1994, §8.5.4), which has the same gain and
+    gain-optimal policies. Stops when ``sp(V_{n+1} - V_n) < ε``; the gain is the midpoint of the
+    bracket ``[min, max] (V_{n+1} - V_n)`` (divided by τ, as the iteration runs on ``τ r``).
+    Discount factors are ignored.
+
+    Example:
+        >>> from brl_envs.domains import chain
+        >>> round(average_reward(chain().true_mdp()).gain.item(), 4)
+        3.6768
+    """
+    _check_epsilon(epsilon)
+    _check_positive_int("max_iterations", max_iterations)
+    if not 0 < aperiodicity <= 1:
+        raise ValueError(f"aperiodicity τ must lie in (0, 1], got {aperiodicity}")
+    if not 0 <= reference_state < mdp.num_states:
+        raise ValueError(f"reference_state must be a state in [0, {mdp.num_states})")
+    tau = aperiodicity
+    r = mdp.expected_rewards()
+    shape = (*mdp.batch_shape, mdp.num_states)
+    h = torch.zeros(shape, dtype=mdp.dtype, device=mdp.device)
+    done = torch.zeros(mdp.batch_shape, dtype=torch.bool, device=mdp.device)
+    iterations = torch.zeros(mdp.batch_shape, dtype=torch.long, device=mdp.device)
+    gain = torch.zeros(mdp.batch_shape, dtype=mdp.dtype, device=mdp.device)
+    for _ in range(max_iterations):
+        q = tau * (r + mdp.expected_next(h)) + (1 - tau) * h.unsqueeze(-1)
+        v = q.max(-1).values
+        diff = v - h
+        lo, hi = diff.min(-1).values, diff.max(-1).values
+        converged_now = (hi - lo) < epsilon * tau
+        new_h = v - v[..., reference_state : reference_state + 1]
+        h = torch.where(done.unsqueeze(-1), h, new_h)
+        gain = torch.where(done, gain, (lo + hi) / (2 * tau))
+        iterations = iterations + (~done).long()
+        done = done | converged_now
+        if bool(done.all()):
+            break
+    if not bool(done.all()):
+        logger.warning("average_reward: %d MDP(s) did not converge", int((~done).sum()))
+    # h is the relative value of (τ r, P_τ), which equals the bias of (r, P).
+    bias = h
+    q = r + mdp.expected_next(bias)
+    return AverageRewardResult(gain, bias, greedy_policy(q), iterations, done)
+
+
+def evaluate_policy_finite_horizon(mdp: MDPLike, policy: torch.Tensor, horizon: int) -> torch.Tensor:
+    """Expected undiscounted total reward of a stationary policy over ``horizon`` steps, ``[..., S]``."""
+    _check_positive_int("horizon", horizon)
+    pi = _policy_probs(policy, mdp.num_actions, mdp.dtype)
+    r = mdp.mask_terminal(mdp.expected_rewards())
+    v = torch.zeros(*mdp.batch_shape, mdp.num_states, dtype=mdp.dtype, device=mdp.device)
+    for _ in range(horizon):
+        v = (pi * (r + mdp.expected_next(mdp.mask_terminal(v)))).sum(-1)
+    return v

@@ -1,0 +1,71 @@
+"""Taxi (from gymnasium's ``Taxi-v3`` tables), Bernoulli bandits and random Dirichlet MDPs."""
+from __future__ import annotations
+
+import torch
+
+from ..priors import BetaRewards, DirichletMDPPrior, NormalGammaRewards, successor_form
+from .chains import _full_prior_of_known
+
+__all__ = ["taxi", "bernoulli_bandit", "random_dirichlet_mdp"]
+
+
+def taxi(alpha: float = 1.0) -> DirichletMDPPrior:
+    """Taxi (Dietterich 1998) built from gymnasium's ``Taxi-v3`` transition tables: 500 states,
+    6 actions, +20 delivery, −10 illegal pickup/drop-off, −1 otherwise. A delivery enters a
+    terminal state (passenger at its destination); the start distribution is gymnasium's."""
+    from gymnasium.envs.toy_text.taxi import TaxiEnv
+
+    # gymnasium >= 1.3 registers only Taxi-v4, whose deterministic tables (is_rainy=False,
+    # fickle_passenger=False) are Taxi-v3's; v4 only fixed the stochastic variants.
+    env = TaxiEnv(is_rainy=False, fickle_passenger=False)
+    S, A = env.observation_space.n, env.action_space.n
+    t, terminal = [], torch.zeros(S, dtype=torch.bool)
+    for s in range(S):
+        for a in range(A):
+            for p, s2, r, done in env.P[s][a]:
+                t.append((s, a, int(s2), float(p), float(r)))
+                if done:
+                    terminal[int(s2)] = True
+    initial = torch.as_tensor(env.initial_state_distrib, dtype=torch.float64)
+    env.close()
+    succ, probs, rewards = successor_form(S, A, t)
+    return _full_prior_of_known(succ, probs, rewards, alpha, initial=initial, terminal=terminal,
+                                discount=0.95, name="taxi")
+
+
+def bernoulli_bandit(num_arms: int = 2, alpha: float = 1.0, beta: float = 1.0,
+                     means=None) -> DirichletMDPPrior:
+    """k-armed Bernoulli bandit with independent Beta(``alpha``, ``beta``) priors on the arm means:
+    one state, ``num_arms`` actions, reward 1 w.p. ``θ_a``. ``means`` fixes the true arm means."""
+    if not isinstance(num_arms, int) or num_arms < 1:
+        raise ValueError(f"bernoulli_bandit: num_arms must be a positive integer, got {num_arms}")
+    succ = torch.zeros(1, num_arms, 1, dtype=torch.long)
+    group = torch.full((1, num_arms), -1)
+    true_means = None
+    if means is not None:
+        true_means = torch.as_tensor(means, dtype=torch.float64).reshape(1, num_arms)
+        if ((true_means < 0) | (true_means > 1)).any():
+            raise ValueError("bernoulli_bandit: means must lie in [0, 1]")
+    return DirichletMDPPrior(
+        succ, group, torch.zeros(0, 1), torch.zeros(1, num_arms, 1),
+        known_probs=torch.ones(1, num_arms, 1),
+        reward_prior=BetaRewards(torch.full((1, num_arms), float(alpha)),
+                                 torch.full((1, num_arms), float(beta))),
+        true_reward_means=true_means, discount=1.0, name=f"bernoulli-bandit-{num_arms}",
+    )
+
+
+def random_dirichlet_mdp(num_states: int = 10, num_actions: int = 5,
+                         concentration: float | None = None) -> DirichletMDPPrior:
+    """Osband et al.'s (2013) random MDPs: transitions ``Dirichlet(1/S)`` for every (s, a) (or
+    ``concentration``), Gaussian rewards with a Normal-Gamma prior (μ0 = 1, λ = 1, a = b = 1)."""
+    S, A = num_states, num_actions
+    c = 1.0 / S if concentration is None else concentration
+    if c <= 0:
+        raise ValueError(f"random_dirichlet_mdp: concentration must be > 0, got {c}")
+    succ = torch.arange(S).view(1, 1, S).expand(S, A, S).clone()
+    return DirichletMDPPrior(
+        succ, torch.arange(S * A).view(S, A), torch.full((S * A, S), float(c)),
+        torch.zeros(S, A, S), reward_prior=NormalGammaRewards(1.0, 1.0, 1.0, 1.0), initial=0,
+        discount=0.95, name=f"random-mdp-{S}x{A}",
+    )
