@@ -1,0 +1,79 @@
+"""The ``brl`` command: ``brl list`` shows the recipes, ``brl run NAME [key=value ...]`` runs one
+with Hydra-style overrides (``brl run`` alone runs the default recipe)."""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from pathlib import Path
+
+__all__ = ["main", "list_recipes", "load_config", "DEFAULT_RECIPE"]
+
+DEFAULT_RECIPE = "planning"
+
+
+def _recipes_root() -> Path:
+    import brl_recipes
+
+    return Path(brl_recipes.__path__[0])
+
+
+def list_recipes() -> dict[str, str]:
+    """Recipe name -> first line of its docstring."""
+    out = {}
+    for folder in sorted(p for p in _recipes_root().iterdir() if p.is_dir()):
+        script = folder / f"{folder.name}.py"
+        if script.exists() and (folder / "config.yaml").exists():
+            module = importlib.import_module(f"brl_recipes.{folder.name}.{folder.name}")
+            doc = (module.__doc__ or "").strip().splitlines()
+            out[folder.name] = doc[0] if doc else ""
+    return out
+
+
+def load_config(name: str, overrides: list[str] | None = None):
+    """Compose a recipe's Hydra config with ``key=value`` overrides."""
+    from hydra import compose, initialize_config_dir
+
+    recipes = list_recipes()
+    if name not in recipes:
+        raise ValueError(f"unknown recipe {name!r}; available: {', '.join(recipes)}")
+    config_dir = str(_recipes_root() / name)
+    with initialize_config_dir(config_dir=config_dir, version_base=None):
+        return compose(config_name="config", overrides=list(overrides or []))
+
+
+def run_recipe(name: str, overrides: list[str] | None = None):
+    cfg = load_config(name, overrides)
+    module = importlib.import_module(f"brl_recipes.{name}.{name}")
+    return module.run(cfg)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="brl", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    sub.add_parser("list", help="list the recipes")
+    run = sub.add_parser("run", help="run a recipe: brl run NAME [key=value ...]")
+    run.add_argument("name", nargs="?", default=DEFAULT_RECIPE)
+    run.add_argument("overrides", nargs="*", help="Hydra-style overrides, e.g. epsilon=1e-8")
+    args = parser.parse_args(argv)
+    if args.command == "list":
+        for name, doc in list_recipes().items():
+            mark = " (default)" if name == DEFAULT_RECIPE else ""
+            print(f"{name}{mark}: {doc}")
+        return 0
+    if "=" in args.name:  # `brl run key=value` runs the default recipe
+        args.overrides.insert(0, args.name)
+        args.name = DEFAULT_RECIPE
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        run_recipe(args.name, args.overrides)
+    except (ValueError, HydraException, OmegaConfBaseException) as err:
+        print(f"brl run {args.name}: error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

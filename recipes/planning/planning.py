@@ -1,0 +1,218 @@
+"""Solve every shipped domain exactly and compare with the published optima.
+
+    brl run planning [domains=[chain,grid5]] [epsilon=1e-8] [logger.backend=csv]
+
+Prints a table (domain, criterion, our exact value, the reference value and its source), writes
+``planning.csv`` to ``output_dir`` and logs the values to the configured logger.
+"""
+from __future__ import annotations
+
+import csv
+import math
+import os
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import hydra
+import torch
+
+from brl_envs.domains import DOMAINS
+from brl_torchrl.loggers import check_logger_config, make_logger
+from brl_torchrl.planning import average_reward, finite_horizon, value_iteration
+
+
+@dataclass
+class Row:
+    domain: str
+    criterion: str
+    value: float
+    reference: float | None = None
+    source: str = ""
+    tolerance: float = 0.0
+    ci95: float | None = None
+
+    @property
+    def status(self) -> str:
+        if self.reference is None:
+            return ""
+        err = abs(self.value - self.reference)
+        slack = self.tolerance + (self.ci95 or 0.0)
+        return "ok" if err <= slack else "MISMATCH"
+
+
+EXACT = "anchors (exact DP)"
+
+
+def _vi(mdp, gamma, eps):
+    mdp.discount = gamma
+    return value_iteration(mdp, stop="sup", epsilon=eps).value_from_start(mdp).item()
+
+
+def _fh(mdp, horizon):
+    return finite_horizon(mdp, horizon).value_from_start(mdp).item()
+
+
+def _gain(mdp, eps):
+    return average_reward(mdp, epsilon=eps).gain.item()
+
+
+def _sampled(prior, n, gen, fn):
+    task = prior.sample(n, gen)
+    vals = fn(prior.mdp(task))
+    mean = vals.mean().item()
+    ci = 1.96 * vals.std().item() / math.sqrt(n) if n > 1 else float("nan")
+    return mean, ci
+
+
+def solve_domain(name: str, eps: float, n: int, gen: torch.Generator) -> list[Row]:
+    prior = DOMAINS[name]()
+    rows: list[Row] = []
+    if name == "chain":
+        m = prior.true_mdp()
+        g = _gain(m, eps)
+        rows += [
+            Row(name, "gain per step", g, 3.6768, EXACT, 5e-5),
+            Row(name, "1000 x gain", 1000 * g, 3677, "Poupart et al. 2006 (optimal)", 0.5),
+            Row(name, "1000-step total from s0", _fh(m, 1000), 3665.83, EXACT, 5e-3),
+            Row(name, "V*(s0), gamma 0.95", _vi(m, 0.95, eps), 61.379, EXACT, 5e-4),
+            Row(name, "V*(s0), gamma 0.99", _vi(m, 0.99, eps), 354.768, EXACT, 5e-4),
+        ]
+    elif name == "double_loop":
+        m = prior.true_mdp()
+        rows += [
+            Row(name, "1000-step total from s0", _fh(m, 1000), 400, EXACT, 0.5),
+            Row(name, "gain per step", _gain(m, eps), 0.4, EXACT, 5e-5),
+            Row(name, "V*(s0), gamma 0.95", _vi(m, 0.95, eps), 7.201, EXACT, 5e-4),
+        ]
+    elif name in ("grid5", "grid10"):
+        ref = {"grid5": 92.10, "grid10": 43.21}[name]
+        rows.append(Row(name, "1000-step total from s0", _fh(prior.true_mdp(), 1000), ref, EXACT, 5e-3))
+    elif name == "dearden_maze":
+        m = prior.true_mdp()
+        rows += [
+            Row(name, "1000-step total from s0", _fh(m, 1000), 90.50, EXACT, 5e-3),
+            Row(name, "20000-step total from s0", _fh(m, 20000), 1825.96, EXACT, 5e-3),
+            Row(name, "V*(s0), gamma 0.95", _vi(m, 0.95, eps), 0.7811, EXACT, 5e-5),
+        ]
+    elif name == "riverswim":
+        rows.append(Row(name, "gain per step", _gain(prior.true_mdp(), eps), 0.42862, EXACT, 5e-6))
+    elif name == "russell_norvig":
+        m = prior.true_mdp()
+        v = value_iteration(m, stop="sup", epsilon=eps).values
+        book = {(1, 3): 0.812, (2, 3): 0.868, (3, 3): 0.918, (1, 2): 0.762, (3, 2): 0.660,
+                (1, 1): 0.705, (2, 1): 0.655, (3, 1): 0.611, (4, 1): 0.388}
+        for cell, ref in book.items():
+            rows.append(Row(name, f"U{cell}", v[prior.state_of[cell]].item(), ref,
+                            "Russell & Norvig, AIMA fig. 17.3", 5e-4))
+    elif name == "taxi":
+        m = prior.true_mdp()
+        rows += [
+            Row(name, "optimal return, 200 steps (start distribution)", _fh(m, 200)),
+            Row(name, "V*(start), gamma 0.95", _vi(m, 0.95, eps)),
+        ]
+    elif name == "varibad_gridworld":
+        task = prior.task_for_goals(prior.goal_cells)
+        vals = finite_horizon(prior.mdp(task), 15).value_from_start(prior.mdp(task))
+        rows.append(Row(name, "oracle return per 15-step episode (mean over goals)",
+                        vals.mean().item(), 11.071, EXACT, 5e-4))
+    elif name == "bernoulli_bandit":
+        mean, ci = _sampled(prior, n, gen,
+                            lambda m: finite_horizon(m, 10).value_from_start(m))
+        rows.append(Row(name, f"oracle total over 10 pulls (mean of {n} tasks)", mean,
+                        20 / 3, "E[max of 2 uniforms] x 10 (exact)", 0.0, ci))
+    elif name in ("generalised_chain", "generalised_double_loop", "bbrl_grid"):
+        mean, ci = _sampled(prior, n, gen, lambda m: finite_horizon(m, 250, discount=0.95)
+                            .value_from_start(m))
+        rows.append(Row(name, f"oracle discounted return, 250 steps (mean of {n} MDPs)", mean,
+                        ci95=ci))
+    elif name == "random_dirichlet_mdp":
+        mean, ci = _sampled(prior, n, gen, lambda m: finite_horizon(m, 20).value_from_start(m))
+        rows.append(Row(name, f"oracle total over a 20-step episode (mean of {n} MDPs)", mean,
+                        ci95=ci))
+    else:  # pragma: no cover - every DOMAINS entry is handled above
+        raise ValueError(f"planning recipe: no criterion for domain {name!r}")
+    return rows
+
+
+def _fmt(x: float | None) -> str:
+    if x is None:
+        return "-"
+    return f"{x:.6g}" if abs(x) < 1e5 else f"{x:.1f}"
+
+
+def format_table(rows: list[Row]) -> str:
+    header = ("domain", "criterion", "ours", "+-95%", "reference", "source", "")
+    lines = [header] + [
+        (r.domain, r.criterion, _fmt(r.value), _fmt(r.ci95) if r.ci95 is not None else "",
+         _fmt(r.reference), r.source, r.status)
+        for r in rows
+    ]
+    widths = [max(len(line[i]) for line in lines) for i in range(len(header))]
+    out = ["  ".join(c.ljust(w) for c, w in zip(line, widths, strict=True)).rstrip() for line in lines]
+    out.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(out)
+
+
+def write_csv(rows: list[Row], path: Path) -> None:
+    """Write atomically: a crash never leaves a half-written file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".planning-", suffix=".csv")
+    try:
+        with os.fdopen(fd, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["domain", "criterion", "value", "ci95", "reference", "source", "status"])
+            for r in rows:
+                w.writerow([r.domain, r.criterion, repr(r.value), r.ci95 if r.ci95 is not None else "",
+                            r.reference if r.reference is not None else "", r.source, r.status])
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+
+
+def check_config(cfg) -> None:
+    unknown = [d for d in cfg.domains if d not in DOMAINS]
+    if unknown:
+        raise ValueError(f"domains: unknown {unknown}; allowed: {sorted(DOMAINS)}")
+    if not (isinstance(cfg.epsilon, (int, float)) and cfg.epsilon > 0):
+        raise ValueError(f"epsilon must be a positive number, got {cfg.epsilon!r}")
+    if not (isinstance(cfg.num_sampled_tasks, int) and cfg.num_sampled_tasks >= 2):
+        raise ValueError(f"num_sampled_tasks must be an integer >= 2, got {cfg.num_sampled_tasks!r}")
+    check_logger_config(cfg.logger)
+
+
+def run(cfg) -> list[Row]:
+    check_config(cfg)
+    gen = torch.Generator().manual_seed(int(cfg.seed))
+    rows: list[Row] = []
+    t0 = time.perf_counter()
+    for name in cfg.domains:
+        rows += solve_domain(name, float(cfg.epsilon), int(cfg.num_sampled_tasks), gen)
+    elapsed = time.perf_counter() - t0
+    print(format_table(rows))
+    bad = [r for r in rows if r.status == "MISMATCH"]
+    print(f"\n{len(rows)} values in {elapsed:.2f} s; {len(bad)} mismatch(es) with the references.")
+    path = Path(cfg.output_dir) / "planning.csv"
+    write_csv(rows, path)
+    print(f"wrote {path}")
+    from omegaconf import OmegaConf
+
+    logger = make_logger(cfg.logger, "planning", OmegaConf.to_container(cfg, resolve=True))
+    if logger is not None:
+        for r in rows:
+            logger.log_scalar(f"{r.domain}/{r.criterion}", r.value)
+        exp = getattr(logger, "experiment", None)
+        if hasattr(exp, "finish"):
+            exp.finish()
+    return rows
+
+
+@hydra.main(config_path=".", config_name="config", version_base=None)
+def main(cfg) -> None:
+    run(cfg)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,54 @@
+"""The `brl` command and the default `planning` recipe."""
+import csv
+import subprocess
+import sys
+
+import pytest
+
+from brl_torchrl.cli import list_recipes, main
+
+
+def test_list_shows_the_planning_recipe(capsys):
+    assert main(["list"]) == 0
+    out = capsys.readouterr().out
+    assert "planning (default)" in out
+    assert "planning" in list_recipes()
+
+
+def test_planning_recipe_reproduces_the_anchors(tmp_path, capsys):
+    code = main(["run", "planning", "domains=[chain,double_loop,riverswim,varibad_gridworld]",
+                 f"output_dir={tmp_path}", "logger.backend=csv", f"logger.dir={tmp_path}/logs"])
+    assert code == 0
+    out = capsys.readouterr().out
+    assert "0 mismatch(es)" in out
+    with open(tmp_path / "planning.csv") as f:
+        rows = list(csv.DictReader(f))
+    values = {(r["domain"], r["criterion"]): float(r["value"]) for r in rows}
+    assert values[("chain", "1000-step total from s0")] == pytest.approx(3665.83, abs=5e-3)
+    assert values[("riverswim", "gain per step")] == pytest.approx(0.42862, abs=5e-6)
+    assert all(r["status"] == "ok" for r in rows)
+    assert any((tmp_path / "logs").rglob("*.csv"))
+
+
+def test_bad_config_values_fail_before_writing(tmp_path, capsys):
+    assert main(["run", "planning", "domains=[chain,atlantis]", f"output_dir={tmp_path}"]) == 2
+    err = capsys.readouterr().err
+    assert "domains: unknown ['atlantis']" in err
+    assert main(["run", "planning", "domains=[chain]", "logger.backend=mlflow",
+                 f"output_dir={tmp_path}"]) == 2
+    assert "logger.backend must be one of" in capsys.readouterr().err
+    assert main(["run", "planning", "epsilon=-1", f"output_dir={tmp_path}"]) == 2
+    assert main(["run", "planning", "no_such_key=1", f"output_dir={tmp_path}"]) == 2
+    assert main(["run", "atlantis"]) == 2
+    assert "unknown recipe 'atlantis'" in capsys.readouterr().err
+    assert not (tmp_path / "planning.csv").exists()
+
+
+def test_wandb_offline_run_needs_no_network(tmp_path):
+    """The default logger: wandb in offline mode writes a local run folder and never waits."""
+    cmd = [sys.executable, "-m", "brl_torchrl.cli", "run", "planning", "domains=[grid5]",
+           f"output_dir={tmp_path}", f"logger.dir={tmp_path}/wb"]
+    env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path), "WANDB_SILENT": "true"}
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env)
+    assert res.returncode == 0, res.stderr
+    assert list((tmp_path / "wb").rglob("offline-run-*"))
