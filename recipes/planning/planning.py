@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+import re
 import tempfile
 import time
 from dataclasses import dataclass
@@ -183,8 +184,16 @@ def check_config(cfg) -> None:
     check_logger_config(cfg.logger)
 
 
+def metric_name(row: Row) -> str:
+    """A dashboard-safe metric key, e.g. ``chain/V_s0_gamma_0.95``."""
+    return f"{row.domain}/" + re.sub(r"[^A-Za-z0-9_.-]+", "_", row.criterion).strip("_")
+
+
 def run(cfg) -> list[Row]:
+    from omegaconf import OmegaConf
+
     check_config(cfg)
+    logger = make_logger(cfg.logger, "planning", OmegaConf.to_container(cfg, resolve=True))
     gen = torch.Generator().manual_seed(int(cfg.seed))
     rows: list[Row] = []
     t0 = time.perf_counter()
@@ -197,12 +206,9 @@ def run(cfg) -> list[Row]:
     path = Path(cfg.output_dir) / "planning.csv"
     write_csv(rows, path)
     print(f"wrote {path}")
-    from omegaconf import OmegaConf
-
-    logger = make_logger(cfg.logger, "planning", OmegaConf.to_container(cfg, resolve=True))
     if logger is not None:
         for r in rows:
-            logger.log_scalar(f"{r.domain}/{r.criterion}", r.value)
+            logger.log_scalar(metric_name(r), r.value)
         exp = getattr(logger, "experiment", None)
         if hasattr(exp, "finish"):
             exp.finish()
