@@ -85,6 +85,33 @@ class _MDPBase:
         d = torch.as_tensor(self.discount, dtype=self.dtype, device=self.device)
         return d.reshape(d.shape + (1,)) if d.ndim else d
 
+    def _setup_common(self, probs: torch.Tensor, rewards, initial, terminal, discount, last: str):
+        """Shared set-up of both forms: ``probs`` is ``[..., S, A, X]`` (``X`` = ``S`` or ``K``)."""
+        *batch, num_states, num_actions, width = probs.shape
+        self._batch_ndim = len(batch)
+        rewards = torch.as_tensor(rewards, device=probs.device).to(probs.dtype)
+        sa = (num_states, num_actions)
+        if rewards.ndim >= 3 and rewards.shape[-3:] == (*sa, width) and (
+            rewards.ndim == probs.ndim or rewards.shape[-2:] != sa
+        ):
+            rewards = rewards.expand(probs.shape)
+        elif rewards.shape[-2:] == sa:
+            rewards = rewards.expand(*batch, *sa)
+        else:
+            raise ValueError(
+                f"rewards must have shape [..., {num_states}, {num_actions}] or "
+                f"[..., {num_states}, {num_actions}, {last}], got {tuple(rewards.shape)}"
+            )
+        self.rewards = rewards
+        state_shape = (*batch, num_states)
+        self.initial = _initial(initial, state_shape, probs.dtype, probs.device)
+        self.terminal = _broadcast_terminal(terminal, state_shape, probs.device)
+        self.discount = discount
+
+    @property
+    def rewards_depend_on_next_state(self) -> bool:
+        return self.rewards.ndim == self._batch_ndim + 3
+
     def mask_terminal(self, values: torch.Tensor) -> torch.Tensor:
         """Zero the value of terminal (absorbing) states: ``values[..., s]`` or ``[..., s, a]``."""
         term = self.terminal
@@ -166,37 +193,14 @@ class TabularMDP(_MDPBase):
         transitions = torch.as_tensor(transitions)
         dtype = dtype or (transitions.dtype if transitions.is_floating_point() else torch.float64)
         transitions = transitions.to(dtype)
-        rewards = torch.as_tensor(rewards, device=transitions.device).to(dtype)
         if transitions.ndim < 3 or transitions.shape[-1] != transitions.shape[-3]:
             raise ValueError(
                 f"transitions must have shape [..., S, A, S], got {tuple(transitions.shape)}"
             )
-        *batch, num_states, num_actions, _ = transitions.shape
-        self._batch_ndim = len(batch)
-        sa = (num_states, num_actions)
-        if rewards.shape[-3:] == transitions.shape[-3:] and rewards.ndim >= 3 and (
-            rewards.ndim == transitions.ndim or rewards.shape[-2:] != sa
-        ):
-            rewards = rewards.expand(transitions.shape)
-        elif rewards.shape[-2:] == sa:
-            rewards = rewards.expand(*batch, *sa)
-        else:
-            raise ValueError(
-                f"rewards must have shape [..., {num_states}, {num_actions}] or "
-                f"[..., {num_states}, {num_actions}, {num_states}], got {tuple(rewards.shape)}"
-            )
         self.transitions = transitions
-        self.rewards = rewards
-        state_shape = (*batch, num_states)
-        self.initial = _initial(initial, state_shape, dtype, transitions.device)
-        self.terminal = _broadcast_terminal(terminal, state_shape, transitions.device)
-        self.discount = discount
+        self._setup_common(transitions, rewards, initial, terminal, discount, "S")
         if validate:
             self.validate()
-
-    @property
-    def rewards_depend_on_next_state(self) -> bool:
-        return self.rewards.ndim == self._batch_ndim + 3
 
     def validate(self) -> None:
         _check_finite_nonneg("transitions", self.transitions)
@@ -303,39 +307,16 @@ class SparseTabularMDP(_MDPBase):
         if probs.ndim < 3:
             raise ValueError(f"probs must have shape [..., S, A, K], got {tuple(probs.shape)}")
         successors = successors.expand(probs.shape) if successors.shape != probs.shape else successors
-        *batch, num_states, num_actions, num_succ = probs.shape
-        self._batch_ndim = len(batch)
-        rewards = torch.as_tensor(rewards, device=probs.device).to(dtype)
-        sa = (num_states, num_actions)
-        if rewards.ndim >= 3 and rewards.shape[-3:] == (*sa, num_succ) and (
-            rewards.ndim == probs.ndim or rewards.shape[-2:] != sa
-        ):
-            rewards = rewards.expand(probs.shape)
-        elif rewards.shape[-2:] == sa:
-            rewards = rewards.expand(*batch, *sa)
-        else:
-            raise ValueError(
-                f"rewards must have shape [..., {num_states}, {num_actions}] or "
-                f"[..., {num_states}, {num_actions}, {num_succ}], got {tuple(rewards.shape)}"
-            )
         self.successors = successors
         self.probs = probs
-        self.rewards = rewards
         self.transitions = None
-        state_shape = (*batch, num_states)
-        self.initial = _initial(initial, state_shape, dtype, probs.device)
-        self.terminal = _broadcast_terminal(terminal, state_shape, probs.device)
-        self.discount = discount
+        self._setup_common(probs, rewards, initial, terminal, discount, "K")
         if validate:
             self.validate()
 
     @property
     def num_successors(self) -> int:
         return self.probs.shape[-1]
-
-    @property
-    def rewards_depend_on_next_state(self) -> bool:
-        return self.rewards.ndim == self._batch_ndim + 3
 
     def validate(self) -> None:
         _check_finite_nonneg("probs", self.probs)
