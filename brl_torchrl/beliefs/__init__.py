@@ -1,0 +1,13 @@
+"""Belief-augmenting env transforms."""
+from .bonus import BONUS_KINDS, ExplorationBonus, exploration_bonus
+from .dirichlet import BELIEF_OUTPUTS, REWARD_MODELS, DirichletBelief, TransitionTying
+
+__all__ = [
+    "DirichletBelief",
+    "TransitionTying",
+    "REWARD_MODELS",
+    "BELIEF_OUTPUTS",
+    "ExplorationBonus",
+    "exploration_bonus",
+    "BONUS_KINDS",
+]

@@ -1,0 +1,29 @@
+"""Policies over beliefs: model-based planners, bandit policies and tabular action selectors."""
+from .bandits import BayesOptimalBanditPolicy, GittinsPolicy, ThompsonSamplingPolicy, UCB1Policy
+from .model_based import (
+    PSRL_SCHEDULES,
+    BEBPolicy,
+    BeliefPlanningPolicy,
+    ExploitPolicy,
+    MBIEEBPolicy,
+    OptimisticADPPolicy,
+    PSRLPolicy,
+    UCRL2Policy,
+    known_rewards,
+)
+
+__all__ = [
+    "BeliefPlanningPolicy",
+    "ExploitPolicy",
+    "BEBPolicy",
+    "MBIEEBPolicy",
+    "PSRLPolicy",
+    "UCRL2Policy",
+    "OptimisticADPPolicy",
+    "PSRL_SCHEDULES",
+    "known_rewards",
+    "ThompsonSamplingPolicy",
+    "UCB1Policy",
+    "BayesOptimalBanditPolicy",
+    "GittinsPolicy",
+]
