@@ -95,5 +95,16 @@ class PassiveADP:
         return TabularMDP(P, R, terminal=self.terminal, discount=self.gamma)
 
     def values(self, policy: torch.Tensor) -> torch.Tensor:
-        """``V^π`` of the learned model for a ``[S]`` (deterministic) or ``[S, A]`` policy."""
-        return policy_evaluation(self.model(), policy)
+        """``V^π`` of the learned model for a deterministic ``[S]`` policy. States whose action
+        ``π(s)`` was never tried have no estimate: they are NaN (and count as absorbing for the rest)."""
+        policy = torch.as_tensor(policy).long()
+        model = self.model()
+        tried = self.counts.sum(-1).gather(-1, policy.unsqueeze(-1)).squeeze(-1) > 0
+        unknown = ~tried
+        if self.terminal is not None:
+            unknown &= ~torch.as_tensor(self.terminal, dtype=torch.bool)
+        base = model.terminal | unknown
+        evaluated = TabularMDP(model.transitions, model.rewards, terminal=base, discount=self.gamma,
+                               validate=False)
+        v = policy_evaluation(evaluated, policy)
+        return torch.where(unknown, torch.full((), float("nan"), dtype=v.dtype), v)

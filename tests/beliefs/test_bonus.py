@@ -1,0 +1,57 @@
+"""Exploration bonuses: BEB β/(1+n), MBIE-EB β/√n, extrinsic reward kept."""
+import pytest
+import torch
+from torchrl.envs import Compose, TransformedEnv
+from torchrl.envs.utils import check_env_specs
+
+from brl_envs import TabularBAMDPEnv
+from brl_envs.domains import chain
+from brl_torchrl.beliefs import DirichletBelief, ExplorationBonus, exploration_bonus
+
+
+def test_bonus_formulas():
+    n = torch.tensor([0.0, 1.0, 3.0, 16.0])
+    torch.testing.assert_close(exploration_bonus(n, 2.0, "beb"), torch.tensor([2.0, 1.0, 0.5, 2 / 17]))
+    torch.testing.assert_close(exploration_bonus(n, 2.0, "mbie_eb"), torch.tensor([2.0, 2.0, 2 / 3**0.5, 0.5]))
+
+
+@pytest.mark.parametrize("kind", ["beb", "mbie_eb"])
+def test_own_counts_bonus_matches_the_visits(kind):
+    env = TransformedEnv(TabularBAMDPEnv(chain(), 4, horizon=10, episodes_per_trial=2, seed=0),
+                         ExplorationBonus(3.0, kind))
+    check_env_specs(env, seed=0)
+    td = env.rollout(25, break_when_any_done=False)
+    s, a = td["observation"], td["action"]
+    bonus = (td["next", "reward"] - td["next", "extrinsic_reward"]).squeeze(-1)
+    for i in range(4):
+        visits = {}
+        for t in range(25):
+            if t % 20 == 0:
+                visits = {}  # the trial (2 x 10 steps) restarts
+            key = (int(s[i, t]), int(a[i, t]))
+            visits[key] = visits.get(key, 0) + 1
+            expected = exploration_bonus(torch.tensor(float(visits[key])), 3.0, kind)
+            torch.testing.assert_close(bonus[i, t], expected)
+
+
+def test_bonus_reads_the_belief_counts():
+    prior = chain(prior="full")
+    belief = DirichletBelief.from_prior(prior)
+    env = TransformedEnv(TabularBAMDPEnv(prior, 3, seed=0), Compose(belief, ExplorationBonus(1.0, belief=belief)))
+    check_env_specs(env, seed=0)
+    td = env.rollout(12)
+    n = belief.group_totals(td["next", "transition_counts"])  # [3, T, S, A]
+    s, a = td["observation"], td["action"]
+    n_sa = n.gather(-1, a[..., None, None].expand(*a.shape, 5, 1)).squeeze(-1)
+    n_sa = n_sa.gather(-1, s.unsqueeze(-1)).squeeze(-1)
+    bonus = (td["next", "reward"] - td["next", "extrinsic_reward"]).squeeze(-1)
+    torch.testing.assert_close(bonus, 1.0 / (1.0 + n_sa))
+
+
+def test_bad_bonus_arguments():
+    with pytest.raises(ValueError, match="beta must be a number >= 0"):
+        ExplorationBonus(-0.5)
+    with pytest.raises(ValueError, match="kind must be one of"):
+        ExplorationBonus(1.0, "ucb")
+    with pytest.raises(TypeError, match="belief must be a DirichletBelief"):
+        ExplorationBonus(1.0, belief="counts")

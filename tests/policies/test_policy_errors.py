@@ -1,0 +1,57 @@
+"""Bad arguments to the agents fail at construction with clear messages."""
+import pytest
+from torchrl.envs import TransformedEnv
+
+from brl_envs import TabularBAMDPEnv
+from brl_envs.domains import bernoulli_bandit, chain
+from brl_torchrl.beliefs import DirichletBelief
+from brl_torchrl.policies import (
+    BEBPolicy,
+    ExploitPolicy,
+    MBIEEBPolicy,
+    OptimisticADPPolicy,
+    PSRLPolicy,
+    ThompsonSamplingPolicy,
+    UCRL2Policy,
+    known_rewards,
+)
+
+
+@pytest.fixture
+def belief():
+    prior = chain(prior="tied")
+    b = DirichletBelief.from_prior(prior)
+    TransformedEnv(TabularBAMDPEnv(prior, 2, seed=0), b)
+    return b, known_rewards(prior, b)
+
+
+def test_bad_agent_arguments(belief):
+    b, r = belief
+    with pytest.raises(ValueError, match="beta must be a number >= 0"):
+        BEBPolicy(b, -1.0, rewards=r)
+    with pytest.raises(ValueError, match="beta must be a number >= 0"):
+        MBIEEBPolicy(b, "big", rewards=r)
+    with pytest.raises(ValueError, match="schedule must be one of"):
+        PSRLPolicy(b, schedule="weekly", rewards=r)
+    with pytest.raises(ValueError, match="every must be a positive integer"):
+        PSRLPolicy(b, schedule="steps", every=0, rewards=r)
+    with pytest.raises(ValueError, match="discount must lie in"):
+        ExploitPolicy(b, rewards=r, discount=1.0)
+    with pytest.raises(ValueError, match="rewards are unknown to the agent"):
+        ExploitPolicy(b)
+    with pytest.raises(ValueError, match="rewards must be"):
+        ExploitPolicy(b, rewards=r[:2])
+    with pytest.raises(ValueError, match="delta must lie in"):
+        UCRL2Policy(b, rewards=r, delta=2.0)
+    with pytest.raises(ValueError, match="n_e must be a positive integer"):
+        OptimisticADPPolicy(b, r_plus=10.0, n_e=0, rewards=r)
+    with pytest.raises(TypeError, match="belief must be a DirichletBelief"):
+        ExploitPolicy("counts", rewards=r)
+
+
+def test_bandit_policies_need_a_bandit(belief):
+    b, _ = belief
+    with pytest.raises(ValueError, match="one-state env and a DirichletBelief with reward_model='beta'"):
+        ThompsonSamplingPolicy(b)
+    prior = bernoulli_bandit(3)
+    ThompsonSamplingPolicy(DirichletBelief.from_prior(prior))
