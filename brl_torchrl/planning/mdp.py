@@ -121,9 +121,22 @@ class _MDPBase:
 
     def bellman_q(self, values: torch.Tensor) -> torch.Tensor:
         """``Q(s,a) = r(s,a) + γ Σ_s' P(s'|s,a) V(s')`` with terminal states fixed at 0."""
+        return self.q_operator()(values)
+
+    def q_operator(self):
+        """The Bellman backup ``V ↦ Q`` as a closure, with ``r̄``, ``γ`` and the terminal mask
+        computed once (what iterative solvers call every sweep)."""
         gamma = self.discount_tensor().unsqueeze(-1)
-        q = self.expected_rewards() + gamma * self.expected_next(self.mask_terminal(values))
-        return self.mask_terminal(q)
+        r_bar = self.mask_terminal(self.expected_rewards())
+        if not bool(self.terminal.any()):
+            return lambda values: r_bar + gamma * self.expected_next(values)
+        term, term_q = self.terminal, self.terminal.unsqueeze(-1)
+
+        def backup(values: torch.Tensor) -> torch.Tensor:
+            q = r_bar + gamma * self.expected_next(values.masked_fill(term, 0.0))
+            return q.masked_fill(term_q, 0.0)
+
+        return backup
 
 
 def _broadcast_terminal(terminal, shape, device) -> torch.Tensor:

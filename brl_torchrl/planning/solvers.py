@@ -139,8 +139,9 @@ def value_iteration(
     iterations = torch.zeros(mdp.batch_shape, dtype=torch.long, device=mdp.device)
     done = torch.zeros(mdp.batch_shape, dtype=torch.bool, device=mdp.device)
     batched = len(mdp.batch_shape) > 0
+    backup = mdp.q_operator()
     for _ in range(max_iterations):
-        v_new = mdp.bellman_q(v).max(-1).values
+        v_new = backup(v).max(-1).values
         diff = v_new - v
         if stop == "span":
             err = diff.max(-1).values - diff.min(-1).values
@@ -161,7 +162,7 @@ def value_iteration(
     if not bool(done.all()):
         logger.warning("value_iteration: %d MDP(s) did not converge in %d sweeps",
                        int((~done).sum()), max_iterations)
-    q = mdp.bellman_q(v)
+    q = backup(v)
     return PlanningResult(v, q, greedy_policy(q), iterations, done)
 
 
