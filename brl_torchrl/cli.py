@@ -9,7 +9,7 @@ from pathlib import Path
 
 __all__ = ["main", "list_recipes", "load_config", "DEFAULT_RECIPE"]
 
-DEFAULT_RECIPE = "planning"
+DEFAULT_RECIPE = "classical"
 
 
 def _recipes_root() -> Path:

@@ -14,6 +14,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, OneHot, Unbounded
 from torchrl.envs import EnvBase
 
+from brl_torchrl.planning import SparseTabularMDP
+
 from .priors import TabularPrior
 
 __all__ = ["TabularBAMDPEnv", "OBSERVATION_MODES"]
@@ -184,6 +186,20 @@ class TabularBAMDPEnv(EnvBase):
     def current_tasks(self) -> TensorDict:
         """The parameter vectors of the sub-envs' current tasks, ``[N, D]`` (privileged)."""
         return self._params[self._task_index]
+
+    def task_mdp(self, discount: float | None = None) -> SparseTabularMDP:
+        """The MDPs of the sub-envs' current tasks as one ``[N]``-batched
+        :class:`~brl_torchrl.planning.SparseTabularMDP` (float64). Privileged: for oracles, exact
+        optima and regret, never for a non-oracle agent."""
+        S, A, K = self.num_states, self.num_actions, self.num_successors
+        cdf = self._cdf.view(-1, S, A, K)[self._task_index].to(torch.float64)
+        probs = torch.diff(cdf, dim=-1, prepend=torch.zeros_like(cdf[..., :1]))
+        rewards = self._rew.view(-1, S, A, K)[self._task_index].to(torch.float64)
+        return SparseTabularMDP(
+            self._succ.view(S, A, K), probs, rewards, initial=self.prior.initial.to(self.device),
+            terminal=self._terminal, discount=self.prior.discount if discount is None else discount,
+            validate=False,
+        )
 
     def _initial_states(self, n: int) -> torch.Tensor:
         if self._init_state is not None:

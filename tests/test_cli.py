@@ -11,7 +11,7 @@ from brl_torchrl.cli import list_recipes, main
 def test_list_shows_the_planning_recipe(capsys):
     assert main(["list"]) == 0
     out = capsys.readouterr().out
-    assert "planning (default)" in out
+    assert "classical (default)" in out and "planning" in out
     assert "planning" in list_recipes()
 
 
@@ -52,3 +52,58 @@ def test_wandb_offline_run_needs_no_network(tmp_path):
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env)
     assert res.returncode == 0, res.stderr
     assert list((tmp_path / "wb").rglob("offline-run-*"))
+
+
+def _short_classical(tmp_path, preset="classical", steps=40):
+    from omegaconf import OmegaConf
+
+    from brl_torchrl.cli import load_config
+
+    cfg = load_config("classical", [f"preset={preset}", "runs=4", "progress=false",
+                                    f"output_dir={tmp_path}", "logger.backend=csv",
+                                    f"logger.dir={tmp_path}/logs"])
+    OmegaConf.set_struct(cfg, False)
+    for exp in cfg.preset.experiments:
+        exp.steps = min(exp.steps, steps)
+        if exp.get("episode_length"):
+            exp.episode_length = 20
+    return cfg
+
+
+def test_classical_recipe_writes_its_table_plot_and_logs(tmp_path, capsys):
+    from brl_recipes.classical.classical import run
+
+    rows = run(_short_classical(tmp_path))
+    out = capsys.readouterr().out
+    assert "bayes_optimal" in out and "Poupart et al. 2006" in out
+    with open(tmp_path / "classical.csv") as f:
+        table = list(csv.DictReader(f))
+    assert len(table) == len(rows) == 14
+    by = {(r["experiment"], r["agent"]): r for r in table}
+    # a bandit over 10 pulls earns between 0 and 10; regrets are finite; totals below the optimum + noise
+    assert 0 <= float(by[("bandit-2arm-T10", "bayes_optimal")]["mean"]) <= 10
+    assert float(by[("chain-full", "beb")]["optimum"]) > 0
+    assert (tmp_path / "classical.png").stat().st_size > 10_000
+    assert any((tmp_path / "logs").rglob("*.csv"))
+
+
+@pytest.mark.parametrize("preset", ["poupart2006", "guez2012", "osband2013", "bbrl", "bandit"])
+def test_every_preset_is_valid_and_runs(tmp_path, preset):
+    from brl_recipes.classical.classical import check_config
+
+    cfg = _short_classical(tmp_path, preset)
+    check_config(cfg)  # builds every agent of the preset
+
+
+def test_classical_bad_inputs_fail_before_any_run(tmp_path, capsys):
+    assert main(["run", "classical", "preset=atlantis", f"output_dir={tmp_path}"]) == 2
+    assert "atlantis" in capsys.readouterr().err
+    assert main(["run", "classical", "preset.experiments.0.agents.0=wizard", f"output_dir={tmp_path}"]) == 2
+    assert "unknown agent 'wizard'" in capsys.readouterr().err
+    assert main(["run", "classical", "preset.experiments.0.agents.1.beta=-1", f"output_dir={tmp_path}",
+                 "progress=false"]) == 2
+    assert "beta must be a number >= 0" in capsys.readouterr().err
+    assert main(["run", "classical", "preset.experiments.0.domain=atlantis", f"output_dir={tmp_path}"]) == 2
+    assert "domain must be one of" in capsys.readouterr().err
+    assert main(["run", "classical", "runs=1", f"output_dir={tmp_path}"]) == 2
+    assert not list(tmp_path.glob("*.csv"))

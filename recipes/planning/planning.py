@@ -7,11 +7,7 @@ Prints a table (domain, criterion, our exact value, the reference value and its 
 """
 from __future__ import annotations
 
-import csv
-import math
-import os
 import re
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +18,7 @@ import torch
 from brl_envs.domains import DOMAINS
 from brl_torchrl.loggers import check_logger_config, make_logger
 from brl_torchrl.planning import average_reward, finite_horizon, value_iteration
+from brl_torchrl.results import format_table, mean_ci95, write_csv_atomic
 
 
 @dataclass
@@ -61,10 +58,7 @@ def _gain(mdp, eps):
 
 def _sampled(prior, n, gen, fn):
     task = prior.sample(n, gen)
-    vals = fn(prior.mdp(task))
-    mean = vals.mean().item()
-    ci = 1.96 * vals.std().item() / math.sqrt(n) if n > 1 else float("nan")
-    return mean, ci
+    return mean_ci95(fn(prior.mdp(task)))
 
 
 def solve_domain(name: str, eps: float, n: int, gen: torch.Generator) -> list[Row]:
@@ -143,34 +137,18 @@ def _fmt(x: float | None) -> str:
     return f"{x:.6g}" if abs(x) < 1e5 else f"{x:.1f}"
 
 
-def format_table(rows: list[Row]) -> str:
-    header = ("domain", "criterion", "ours", "+-95%", "reference", "source", "")
-    lines = [header] + [
-        (r.domain, r.criterion, _fmt(r.value), _fmt(r.ci95) if r.ci95 is not None else "",
-         _fmt(r.reference), r.source, r.status)
-        for r in rows
-    ]
-    widths = [max(len(line[i]) for line in lines) for i in range(len(header))]
-    out = ["  ".join(c.ljust(w) for c, w in zip(line, widths, strict=True)).rstrip() for line in lines]
-    out.insert(1, "  ".join("-" * w for w in widths))
-    return "\n".join(out)
+HEADER = ("domain", "criterion", "ours", "+-95%", "reference", "source", "")
+
+
+def table_rows(rows: list[Row]) -> list[tuple[str, ...]]:
+    return [(r.domain, r.criterion, _fmt(r.value), _fmt(r.ci95) if r.ci95 is not None else "",
+             _fmt(r.reference), r.source, r.status) for r in rows]
 
 
 def write_csv(rows: list[Row], path: Path) -> None:
-    """Write atomically: a crash never leaves a half-written file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".planning-", suffix=".csv")
-    try:
-        with os.fdopen(fd, "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(["domain", "criterion", "value", "ci95", "reference", "source", "status"])
-            for r in rows:
-                w.writerow([r.domain, r.criterion, repr(r.value), r.ci95 if r.ci95 is not None else "",
-                            r.reference if r.reference is not None else "", r.source, r.status])
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
+    write_csv_atomic(path, ["domain", "criterion", "value", "ci95", "reference", "source", "status"],
+                     [[r.domain, r.criterion, repr(r.value), r.ci95 if r.ci95 is not None else "",
+                       r.reference if r.reference is not None else "", r.source, r.status] for r in rows])
 
 
 def check_config(cfg) -> None:
@@ -200,7 +178,7 @@ def run(cfg) -> list[Row]:
     for name in cfg.domains:
         rows += solve_domain(name, float(cfg.epsilon), int(cfg.num_sampled_tasks), gen)
     elapsed = time.perf_counter() - t0
-    print(format_table(rows))
+    print(format_table(HEADER, table_rows(rows)))
     bad = [r for r in rows if r.status == "MISMATCH"]
     print(f"\n{len(rows)} values in {elapsed:.2f} s; {len(bad)} mismatch(es) with the references.")
     path = Path(cfg.output_dir) / "planning.csv"

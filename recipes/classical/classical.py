@@ -1,0 +1,190 @@
+"""Compare classical Bayesian RL agents with the exact optimum and the published tables.
+
+    brl run classical [preset=classical|poupart2006|guez2012|osband2013|bbrl|bandit] [runs=N]
+
+Each experiment of the preset runs every agent on ``runs`` independent sub-envs of one batched
+env (one trial per run), prints mean ± 95% interval next to the exact optimum and the published
+values, writes ``<preset>.csv`` and ``<preset>.png`` (reward or regret over time) to
+``output_dir``, and logs both to the configured logger (wandb offline by default).
+"""
+from __future__ import annotations
+
+import re
+import time
+from pathlib import Path
+
+import hydra
+import torch
+from omegaconf import OmegaConf
+from torchrl.collectors import Collector
+from tqdm import tqdm
+
+from brl_torchrl.loggers import check_logger_config, make_logger
+from brl_torchrl.results import format_table, mean_ci95, write_csv_atomic
+
+try:  # as a package module (brl run) or as a script (python recipes/classical/classical.py)
+    from .utils import check_experiment, make_agent, make_env, optimum
+except ImportError:  # pragma: no cover
+    from utils import check_experiment, make_agent, make_env, optimum
+
+PRESETS = ("classical", "poupart2006", "guez2012", "osband2013", "bbrl", "bandit")
+
+
+def run_agent(exp, spec, runs, seed, device):
+    """Run one agent on ``runs`` sub-envs; returns (score per run [N], curve [T], optimum [N], secs)."""
+    env, belief, rewards, _ = make_env(exp, runs, seed, device)
+    agent = make_agent(spec, env, belief, rewards, exp, seed)
+    steps = exp["steps"]
+    collector = Collector(env, agent.policy, frames_per_batch=runs, total_frames=runs * steps,
+                          auto_register_policy_transforms=False, device=device, trust_policy=True)
+    best = optimum(env, exp)  # the tasks drawn by the collector's first reset
+    t0 = time.perf_counter()
+    rewards_t = []
+    for batch in collector:
+        rewards_t.append(batch["next", "reward"].reshape(runs).to(torch.float64).cpu())
+        if agent.learn is not None:
+            agent.learn(batch)
+    elapsed = time.perf_counter() - t0
+    collector.shutdown()
+    r = torch.stack(rewards_t, -1)  # [N, T]
+    crit = exp.get("criterion", "total")
+    if crit == "discounted":
+        weights = exp["discount"] ** torch.arange(steps, dtype=torch.float64)
+        score = (r * weights).sum(-1)
+        curve = (r * weights).cumsum(-1).mean(0)
+    elif crit == "regret":
+        score = best.cpu() - r.sum(-1)
+        per_step = best.cpu() / steps
+        curve = (per_step.unsqueeze(-1) * torch.arange(1, steps + 1) - r.cumsum(-1)).mean(0)
+    else:
+        score = r.sum(-1)
+        curve = r.cumsum(-1).mean(0)
+    return agent.name, score, curve, best.cpu(), elapsed
+
+
+def _fmt(x):
+    if x is None:
+        return "-"
+    return f"{x:.4g}" if abs(x) < 1e4 else f"{x:.3e}"
+
+
+def _published(exp, label):
+    pub = (exp.get("published") or {}).get(label)
+    if pub is None:
+        return None, ""
+    return float(pub["value"]), str(pub.get("source", ""))
+
+
+def check_config(cfg) -> None:
+    preset = cfg.preset
+    if preset.get("name") not in PRESETS:
+        raise ValueError(f"preset must be one of {PRESETS}, got {preset.get('name')!r}")
+    if cfg.runs is not None and (not isinstance(cfg.runs, int) or cfg.runs < 2):
+        raise ValueError(f"runs must be an integer >= 2 (or null for the preset's), got {cfg.runs!r}")
+    if not preset.get("experiments"):
+        raise ValueError("preset.experiments must be a non-empty list")
+    for exp in preset.experiments:
+        exp = OmegaConf.to_container(exp, resolve=True)
+        check_experiment(exp)
+        # build every agent once on a 2-run env: bad agent parameters fail before any run
+        for spec in exp["agents"]:
+            env, belief, rewards, _ = make_env(exp, 2, 0, "cpu")
+            make_agent(spec, env, belief, rewards, exp, 0)
+    check_logger_config(cfg.logger)
+
+
+def plot(curves, preset_name, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(curves)
+    fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.4), squeeze=False)
+    for ax, name in zip(axes[0], names, strict=True):
+        info = curves[name]
+        for label, curve in info["agents"].items():
+            ax.plot(range(1, len(curve) + 1), curve.numpy(), label=label)
+        if info["criterion"] == "total" and info["optimum_curve"] is not None:
+            ax.plot(range(1, len(info["optimum_curve"]) + 1), info["optimum_curve"], "k--", lw=0.8,
+                    label="optimum")
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel("step")
+        ax.set_ylabel({"regret": "cumulative regret", "discounted": "discounted return"}.get(
+            info["criterion"], "cumulative reward"))
+        ax.legend(fontsize=7)
+    fig.suptitle(f"brl run classical preset={preset_name}", fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}")
+    fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+    tmp.replace(path)
+    return path
+
+
+def run(cfg):
+    check_config(cfg)
+    preset = OmegaConf.to_container(cfg.preset, resolve=True)
+    logger = make_logger(cfg.logger, f"classical-{preset['name']}", OmegaConf.to_container(cfg, resolve=True))
+    rows, table, curves = [], [], {}
+    jobs = [(exp, spec) for exp in preset["experiments"] for spec in exp["agents"]]
+    bar = tqdm(jobs, desc=f"classical/{preset['name']}", disable=not cfg.progress)
+    for exp, spec in bar:
+        runs = cfg.runs or exp["runs"]
+        label, score, curve, best, secs = run_agent(exp, spec, runs, int(cfg.seed), cfg.device)
+        bar.set_postfix_str(f"{exp['name']}/{label}")
+        mean, ci = mean_ci95(score)
+        opt_mean = best.mean().item()
+        pub, source = _published(exp, label)
+        crit = exp.get("criterion", "total")
+        rows.append([exp["name"], label, crit, runs, exp["steps"], mean, ci, opt_mean,
+                     pub if pub is not None else "", source, round(secs, 3)])
+        table.append((exp["name"], label, crit, f"{_fmt(mean)} ± {_fmt(ci)}",
+                      "0" if crit == "regret" else _fmt(opt_mean), _fmt(pub), source,
+                      f"{runs * exp['steps'] / secs:.3g}"))
+        info = curves.setdefault(exp["name"], {"criterion": crit, "agents": {}, "optimum_curve": None})
+        info["agents"][label] = curve
+        if crit == "total":
+            info["optimum_curve"] = [opt_mean * (t + 1) / exp["steps"] for t in range(exp["steps"])]
+        if logger is not None:
+            key = re.sub(r"[^A-Za-z0-9_.-]+", "_", f"{exp['name']}/{label}")
+            logger.log_scalar(f"{key}/{crit}_mean", mean)
+            logger.log_scalar(f"{key}/{crit}_ci95", ci)
+    # published values of methods that are not (yet) among the agents
+    refs = list(preset.get("references") or [])
+    for exp in preset["experiments"]:
+        labels = {r[1] for r in rows if r[0] == exp["name"]}
+        for label, pub in (exp.get("published") or {}).items():
+            if label not in labels:
+                refs.append({"experiment": exp["name"], "label": label, **pub})
+    for ref in refs:
+        table.append((ref["experiment"], str(ref["label"]), "", "-", "", _fmt(float(ref["value"])),
+                      str(ref.get("source", "")), ""))
+    header = ("experiment", "agent", "criterion", "ours (mean ± 95%)", "optimum", "published",
+              "source", "steps/s")
+    print(format_table(header, table))
+    out = Path(cfg.output_dir)
+    csv_path = write_csv_atomic(out / f"{preset['name']}.csv",
+                                ["experiment", "agent", "criterion", "runs", "steps", "mean", "ci95",
+                                 "optimum", "published", "source", "seconds"], rows)
+    png = plot(curves, preset["name"], out / f"{preset['name']}.png") if cfg.plot else None
+    print(f"wrote {csv_path}" + (f" and {png}" if png else ""))
+    if logger is not None:
+        exp_obj = getattr(logger, "experiment", None)
+        if png is not None and cfg.logger.backend == "wandb":
+            import wandb
+
+            exp_obj.log({"curves": wandb.Image(str(png))})
+        if hasattr(exp_obj, "finish"):
+            exp_obj.finish()
+    return rows
+
+
+@hydra.main(config_path=".", config_name="config", version_base=None)
+def main(cfg) -> None:
+    run(cfg)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,47 @@
+# Guez, Silver & Dayan (2012) domains: 1000-step totals (the maze: 20 000 steps).
+name: guez2012
+experiments:
+  - name: double-loop
+    domain: double_loop
+    belief: full
+    belief_alpha: 0.1111
+    steps: 1000
+    runs: 20
+    discount: 0.95
+    agents: [exploit, {name: beb, beta: 1.0}, {name: mbie_eb, beta: 1.0}, {name: psrl, schedule: steps, every: 10}]
+    published:
+      beb: {value: 386, source: "Guez et al. 2012 (approx.)"}
+  - name: grid5
+    domain: grid5
+    belief: full
+    belief_alpha: 0.04
+    steps: 1000
+    runs: 20
+    discount: 0.95
+    agents: [exploit, {name: beb, beta: 1.0}, {name: mbie_eb, beta: 1.0}, {name: psrl, schedule: steps, every: 10}]
+    published:
+      beb: {value: 67.5, source: "Guez et al. 2012 (approx.)"}
+  - name: grid10
+    domain: grid10
+    belief: full
+    belief_alpha: 0.01
+    steps: 1000
+    runs: 10
+    discount: 0.95
+    agents: [exploit, {name: beb, beta: 1.0}, {name: psrl, schedule: steps, every: 10}]
+    published:
+      beb: {value: 10, source: "Guez et al. 2012 (approx.)"}
+  - name: dearden-maze
+    domain: dearden_maze
+    steps: 20000
+    runs: 10
+    discount: 0.95
+    agents: [exploit, {name: beb, beta: 1.0}, {name: psrl, schedule: steps, every: 20}]
+    published:
+      beb: {value: 185, source: "Guez et al. 2012 (approx.)"}
+references:
+  - {experiment: double-loop, label: "BAMCP", value: 387.6, source: "Guez et al. 2012 (approx.)"}
+  - {experiment: double-loop, label: "BFS3", value: 382, source: "Guez et al. 2012 (approx.)"}
+  - {experiment: grid5, label: "BAMCP", value: 72.9, source: "Guez et al. 2012 (approx.)"}
+  - {experiment: grid10, label: "BAMCP", value: 32.7, source: "Guez et al. 2012 (approx.)"}
+  - {experiment: dearden-maze, label: "BAMCP", value: 965, source: "Guez et al. 2012 (approx.)"}

@@ -1,0 +1,49 @@
+# Osband, Russo & Van Roy (2013): total regret over 10 000 steps, 20 runs, 20-step episodes or no reset.
+name: osband2013
+experiments:
+  - name: riverswim-episodes
+    domain: riverswim
+    belief: full
+    belief_alpha: 0.1667
+    criterion: regret
+    steps: 10000
+    episode_length: 20
+    runs: 20
+    discount: 0.95
+    agents: [{name: psrl, schedule: episode}, ucrl2]
+    published:
+      psrl: {value: 68.8, source: "Osband et al. 2013"}
+      ucrl2: {value: 1260, source: "Osband et al. 2013"}
+  - name: riverswim-no-reset
+    domain: riverswim
+    belief: full
+    belief_alpha: 0.1667
+    criterion: regret
+    steps: 10000
+    runs: 20
+    discount: 0.95
+    agents: [{name: psrl, schedule: steps, every: 20}, ucrl2]
+    published:
+      psrl: {value: 106, source: "Osband et al. 2013"}
+      ucrl2: {value: 3640, source: "Osband et al. 2013"}
+  - name: random-mdp-episodes
+    domain: random_dirichlet_mdp
+    criterion: regret
+    steps: 10000
+    episode_length: 20
+    runs: 20
+    discount: 0.95
+    agents: [{name: psrl, schedule: episode}, ucrl2]
+    published:
+      psrl: {value: 10400, source: "Osband et al. 2013"}
+      ucrl2: {value: 59200, source: "Osband et al. 2013"}
+  - name: random-mdp-no-reset
+    domain: random_dirichlet_mdp
+    criterion: regret
+    steps: 10000
+    runs: 20
+    discount: 0.95
+    agents: [{name: psrl, schedule: steps, every: 20}, ucrl2]
+    published:
+      psrl: {value: 7300, source: "Osband et al. 2013"}
+      ucrl2: {value: 113000, source: "Osband et al. 2013"}
