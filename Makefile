@@ -22,6 +22,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/bench_value_iteration.py
 	$(VENV)/bin/python benchmarks/bench_env.py
+	$(VENV)/bin/python benchmarks/bench_agents.py
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check brl_torchrl envs recipes tests benchmarks

@@ -52,7 +52,8 @@ def known_rewards(prior, belief: DirichletBelief) -> torch.Tensor:
 def random_argmax(q: torch.Tensor, generator: torch.Generator | None, atol: float = 1e-9) -> torch.Tensor:
     """argmax over the last dim with ties broken uniformly at random."""
     best = q.max(-1, keepdim=True).values
-    ties = q >= best - atol * (1 + best.abs())
+    floor = torch.where(torch.isinf(best), best, best - atol * (1 + best.abs()))
+    ties = q >= floor
     noise = torch.rand(q.shape, generator=generator, dtype=torch.float32, device=q.device)
     return torch.where(ties, noise + 1, noise.new_zeros(())).argmax(-1)
 

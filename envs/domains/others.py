@@ -9,10 +9,7 @@ from .chains import _full_prior_of_known
 __all__ = ["taxi", "bernoulli_bandit", "random_dirichlet_mdp"]
 
 
-def taxi(alpha: float = 1.0) -> DirichletMDPPrior:
-    """Taxi (Dietterich 1998) built from gymnasium's ``Taxi-v3`` transition tables: 500 states,
-    6 actions, +20 delivery, −10 illegal pickup/drop-off, −1 otherwise. A delivery enters a
-    terminal state (passenger at its destination); the start distribution is gymnasium's."""
+def _taxi_tables():
     from gymnasium.envs.toy_text.taxi import TaxiEnv
 
     # gymnasium >= 1.3 registers only Taxi-v4, whose deterministic tables (is_rainy=False,
@@ -28,9 +25,73 @@ def taxi(alpha: float = 1.0) -> DirichletMDPPrior:
                     terminal[int(s2)] = True
     initial = torch.as_tensor(env.initial_state_distrib, dtype=torch.float64)
     env.close()
-    succ, probs, rewards = successor_form(S, A, t)
-    return _full_prior_of_known(succ, probs, rewards, alpha, initial=initial, terminal=terminal,
-                                discount=0.95, name="taxi")
+    return S, A, t, terminal, initial
+
+
+# taxi moves of the navigation actions 0-3 (south, north, east, west) and the "stay" outcome
+_TAXI_MOVES = ((0, 0), (1, 0), (-1, 0), (0, 1), (0, -1))
+
+
+def _taxi_encode(row, col, passenger, destination):
+    return ((row * 5 + col) * 5 + passenger) * 4 + destination
+
+
+def taxi(prior: str = "structural", alpha: float = 1.0) -> DirichletMDPPrior:
+    """Taxi (Dietterich 1998) built from gymnasium's ``Taxi-v3`` transition tables: 500 states,
+    6 actions, +20 delivery, −10 illegal pickup/drop-off, −1 otherwise. A delivery enters a
+    terminal state (passenger at its destination); the start distribution is gymnasium's.
+
+    ``prior="structural"``: a Dirichlet(``alpha``) over each (s, a)'s true successor (the model is
+    known). ``prior="factored"``: the navigation factoring of the seed slides -- the 4 moves from a
+    taxi cell share one Dirichlet over {stay, south, north, east, west} across all 20
+    passenger/destination configurations (100 navigation groups instead of 400 · 4 rows), while
+    pick-up and drop-off have a Dirichlet over the passenger's next location per (s, a).
+    """
+    if prior not in ("structural", "factored"):
+        raise ValueError(f"taxi: prior must be 'structural' or 'factored', got {prior!r}")
+    S, A, t, terminal, initial = _taxi_tables()
+    if prior == "structural":
+        succ, probs, rewards = successor_form(S, A, t)
+        return _full_prior_of_known(succ, probs, rewards, alpha, initial=initial, terminal=terminal,
+                                    discount=0.95, name="taxi")
+    K = 5
+    succ = torch.full((S, A, K), -1, dtype=torch.long)
+    group = torch.zeros(S, A, dtype=torch.long)
+    for row in range(5):
+        for col in range(5):
+            for p in range(5):
+                for d in range(4):
+                    s = _taxi_encode(row, col, p, d)
+                    for a in range(A):
+                        if a < 4:
+                            group[s, a] = (row * 5 + col) * 4 + a
+                            for k, (dr, dc) in enumerate(_TAXI_MOVES):
+                                r2, c2 = row + dr, col + dc
+                                if 0 <= r2 < 5 and 0 <= c2 < 5:
+                                    succ[s, a, k] = _taxi_encode(r2, c2, p, d)
+                        else:
+                            group[s, a] = 100 + s * 2 + (a - 4)
+                            for k in range(K):
+                                succ[s, a, k] = _taxi_encode(row, col, k, d)
+    G = 100 + 2 * S
+    rewards = torch.zeros(S, A, K, dtype=torch.float64)
+    theta = torch.zeros(G, K, dtype=torch.float64)
+    for s, a, s2, _p, r in t:
+        ks = (succ[s, a] == s2).nonzero()
+        if len(ks) != 1:
+            raise AssertionError(f"taxi tables: ({s}, {a}) -> {s2} is outside the factoring")
+        k = int(ks[0])
+        rewards[s, a, k] = r
+        g = int(group[s, a])
+        if theta[g].sum() > 0 and theta[g, k] != 1:
+            raise AssertionError("taxi tables: navigation differs across passenger configurations")
+        theta[g, k] = 1.0
+    possible = torch.zeros(G, K, dtype=torch.bool)
+    possible.index_put_((group.reshape(-1),), (succ >= 0).reshape(-1, K), accumulate=True)
+    alpha_t = torch.where(possible, float(alpha), 0.0)
+    succ = torch.where(succ >= 0, succ, torch.arange(S).view(S, 1, 1).expand(S, A, K))
+    return DirichletMDPPrior(succ, group, alpha_t, rewards, true_theta=theta, initial=initial,
+                             terminal=terminal, discount=0.95, name="taxi-factored")
 
 
 def bernoulli_bandit(num_arms: int = 2, alpha: float = 1.0, beta: float = 1.0,

@@ -205,3 +205,20 @@ def test_transition_outside_the_tying_map_is_reported():
     td["action"] = torch.zeros(1, dtype=torch.long)
     with pytest.raises(ValueError, match=r"observed transition \(s=0, a=0, s'=\d\) is impossible"):
         env.step(td)
+
+
+def test_taxi_navigation_factoring():
+    from brl_envs.domains import taxi
+    from brl_torchrl.planning import value_iteration
+
+    factored, plain = taxi(prior="factored"), taxi()
+    vf = value_iteration(factored.true_mdp(), stop="sup", epsilon=1e-9)
+    vp = value_iteration(plain.true_mdp(), stop="sup", epsilon=1e-9)
+    torch.testing.assert_close(vf.values, vp.values)
+    belief = DirichletBelief.from_prior(factored)
+    assert belief.num_groups == 100 + 2 * 500  # 100 navigation groups, pick-up/drop-off per (s, a)
+    env = TransformedEnv(TabularBAMDPEnv(factored, 8, horizon=200, seed=0), belief)
+    td = env.rollout(50)
+    nav = td["next", "transition_counts"][:, -1, :100].sum()
+    moves = (td["action"] < 4).sum()
+    assert nav == moves  # every navigation step lands in a shared group

@@ -114,3 +114,16 @@ def test_bayes_optimal_bandit_policy_earns_the_exact_value():
     env2 = TransformedEnv(TabularBAMDPEnv(prior, runs, horizon=T, seed=3), belief2)
     ts = env2.rollout(T, ThompsonSamplingPolicy(belief2, seed=0))["next", "reward"].sum((1, 2))
     assert ts.mean().item() < 6.021786 - 2 * ci  # Thompson sampling is not Bayes-optimal
+
+
+def test_ucb1_tries_every_arm_first_then_is_better_than_random():
+    prior = bernoulli_bandit(3)
+    belief = DirichletBelief.from_prior(prior)
+    env = TransformedEnv(TabularBAMDPEnv(prior, 4000, horizon=50, seed=0), belief)
+    from brl_torchrl.policies import UCB1Policy
+
+    td = env.rollout(50, UCB1Policy(belief, seed=0))
+    first = td["action"][:, :3].sort(-1).values
+    assert (first == torch.arange(3)).all()  # each untried arm once, in some order
+    total = td["next", "reward"].sum((1, 2)).mean().item()
+    assert total > 0.5 * 50 + 5  # random play earns 25 on average
