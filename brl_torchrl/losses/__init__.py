@@ -1,4 +1,8 @@
 """TorchRL loss modules of the library."""
+from .bayesian_q import BayesianQLearningLoss
 from .td import ExpectedSARSALoss, QLearningLoss, SARSALoss, TD0Loss, add_next_actions
 
-__all__ = ["QLearningLoss", "SARSALoss", "ExpectedSARSALoss", "TD0Loss", "add_next_actions"]
+__all__ = [
+    "BayesianQLearningLoss", "QLearningLoss", "SARSALoss", "ExpectedSARSALoss", "TD0Loss",
+    "add_next_actions",
+]

@@ -1,4 +1,5 @@
 """Networks and tables for agents."""
+from .bayesian_q import NormalGammaQTable
 from .tabular import BoltzmannActionSelector, TabularQFunction, TabularValueFunction
 
-__all__ = ["TabularQFunction", "TabularValueFunction", "BoltzmannActionSelector"]
+__all__ = ["NormalGammaQTable", "TabularQFunction", "TabularValueFunction", "BoltzmannActionSelector"]

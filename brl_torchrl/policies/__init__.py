@@ -1,4 +1,5 @@
 """Policies over beliefs: model-based planners, bandit policies and tabular action selectors."""
+from .bayesian_q import MyopicVPIPolicy, QValueSamplingPolicy, myopic_vpi
 from .bandits import BayesOptimalBanditPolicy, GittinsPolicy, ThompsonSamplingPolicy, UCB1Policy
 from .model_based import (
     PSRL_SCHEDULES,
@@ -26,4 +27,7 @@ __all__ = [
     "UCB1Policy",
     "BayesOptimalBanditPolicy",
     "GittinsPolicy",
+    "MyopicVPIPolicy",
+    "QValueSamplingPolicy",
+    "myopic_vpi",
 ]
