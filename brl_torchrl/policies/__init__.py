@@ -1,5 +1,6 @@
 """Policies over beliefs: model-based planners, bandit policies and tabular action selectors."""
 from .bayesian_q import MyopicVPIPolicy, QValueSamplingPolicy, myopic_vpi
+from .bamcp import BAMCPPolicy, depth_bound
 from .bandits import BayesOptimalBanditPolicy, GittinsPolicy, ThompsonSamplingPolicy, UCB1Policy
 from .model_based import (
     PSRL_SCHEDULES,
@@ -30,4 +31,6 @@ __all__ = [
     "MyopicVPIPolicy",
     "QValueSamplingPolicy",
     "myopic_vpi",
+    "BAMCPPolicy",
+    "depth_bound",
 ]
