@@ -8,8 +8,9 @@ learnt by Q-learning from the real transitions) runs to the depth bound ``d`` wi
 One node is added per simulation; returns are backed up along the tree path.
 
 The search of all ``B`` runs of a batched env advances in lockstep in torch: one tensor op serves
-every run, so the cost of a simulation step is shared by the batch. Trees are not reused between
-real steps (each step starts a fresh tree from the new root).
+every run (and ``parallel_simulations`` simulations per run), so the cost of a simulation step is
+shared by the batch. Trees are not reused between real steps (each step starts a fresh tree from
+the new root); reusing the subtree of the real transition would save simulations but is not done.
 """
 from __future__ import annotations
 
@@ -36,6 +37,13 @@ def depth_bound(discount: float, epsilon: float) -> int:
     return max(1, math.ceil(math.log(epsilon) / math.log(discount)))
 
 
+def _argmax_with_noise(q: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+    """argmax with ties (within 1e-9 relative, or equal infinities) broken by ``noise``."""
+    best = q.max(-1, keepdim=True).values
+    floor = torch.where(torch.isinf(best), best, best - 1e-9 * (1 + best.abs()))
+    return torch.where(q >= floor, noise + 1, noise).argmax(-1)
+
+
 def _positive_int(name, v):
     if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
         raise ValueError(f"{name} must be a positive integer, got {v!r}")
@@ -56,6 +64,9 @@ class BAMCPPolicy(TensorDictModuleBase):
         rollout_lr: step size of the rollout policy's Q-learning on real transitions.
         lazy_sampling: sample a group's parameters only when a simulation first needs them
             (``False``: the whole model at the start of each simulation; same distribution).
+        parallel_simulations: ``P`` simulations per run advance together on the run's tree, which
+            is updated after each group of ``P`` (batch MCTS: ``P = 1`` is sequential BAMCP; larger
+            ``P`` trades statistics that are up to ``P - 1`` simulations stale for throughput).
         seed: seed of the policy's generator.
 
     Example:
@@ -74,7 +85,8 @@ class BAMCPPolicy(TensorDictModuleBase):
     def __init__(self, belief: DirichletBelief, *, rewards: torch.Tensor, discount: float = 0.95,
                  num_simulations: int = 1000, exploration: float = 3.0, max_depth: int | None = None,
                  depth_epsilon: float = 0.01, rollout_epsilon: float = 0.5, rollout_lr: float = 0.1,
-                 lazy_sampling: bool = True, seed: int | None = None, action_key="action"):
+                 lazy_sampling: bool = True, parallel_simulations: int = 1, seed: int | None = None,
+                 action_key="action"):
         super().__init__()
         if not isinstance(belief, DirichletBelief) or not belief._built:
             raise ValueError("belief must be a DirichletBelief attached to an env (or built with sizes)")
@@ -100,6 +112,7 @@ class BAMCPPolicy(TensorDictModuleBase):
         self.discount, self.c = float(discount), float(exploration)
         self.rollout_epsilon, self.rollout_lr = float(rollout_epsilon), float(rollout_lr)
         self.lazy = bool(lazy_sampling)
+        self.parallel = _positive_int("parallel_simulations", parallel_simulations)
         self.register_buffer("_rewards", rewards)
         self.generator = torch.Generator()
         if seed is not None:
@@ -140,96 +153,122 @@ class BAMCPPolicy(TensorDictModuleBase):
     # ------------------------------------------------------------------ search
     @torch.no_grad()
     def search(self, root: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
-        """Root action values ``[B, A]`` (mean simulated returns) after ``num_simulations``."""
+        """Root action values ``[B, A]`` (mean simulated returns) after the simulation budget."""
         b = self.belief[0]
         B = root.shape[0]
         S, A, K = b.successors.shape
         G = b.num_groups
-        M, D = self.num_simulations + 1, self.max_depth
+        P = self.parallel
+        rounds = -(-self.num_simulations // P)
+        M, D = rounds * P + 1, self.max_depth
         gen, gamma = self.generator, self.discount
-        runs = torch.arange(B)
-        alpha = b.posterior_alpha(counts.to(torch.float64))  # [B, G, K], 0 = impossible
+        E = B * P  # simulation slots: P per run, sharing the run's tree
+        runs = torch.arange(B).repeat_interleave(P)
+        alpha = b.posterior_alpha(counts.to(torch.float64))[runs]  # [E, G, K], 0 = impossible
         group, succ, valid = b._group, b.successors, b._valid
         terminal = self._terminal(S)
-        # tree
         children = torch.full((B, M, A, S), -1, dtype=torch.long)
         visits = torch.zeros(B, M)
         n_sa = torch.zeros(B, M, A)
-        q_sum = torch.zeros(B, M, A, dtype=torch.float64)
+        q_sum = torch.zeros(B, M, A)
         n_nodes = torch.ones(B, dtype=torch.long)
         if self._q_rollout is None or self._q_rollout.shape[0] != B:
             self._q_rollout, self._prev = torch.zeros(B, S, A, dtype=torch.float64), None
-        q_ro = self._q_rollout
-        for _ in range(self.num_simulations):
+        q_ro = self._q_rollout[runs]
+        zero = torch.zeros((), dtype=torch.float64)
+        inf = torch.full((), math.inf)
+        minus_one = torch.full((E,), -1, dtype=torch.long)
+        # flat views and offsets: advanced indexing with several index tensors is slow in torch
+        base_node = runs * M
+        base_ro = torch.arange(E) * S
+        base_g = torch.arange(E) * G
+        n_sa_v, q_sum_v = n_sa.view(B * M, A), q_sum.view(B * M, A)
+        visits_v, children_v = visits.view(-1), children.view(-1)
+        q_ro_v = q_ro.reshape(E * S, A)
+        group_v, valid_v = group.reshape(-1), valid.reshape(S * A, K).to(torch.float64)
+        succ_v, rewards_v = succ.reshape(-1), self._rewards.reshape(-1)
+        for _ in range(rounds):
             if self.lazy:
-                theta = torch.zeros(B, G, K, dtype=torch.float64)
-                sampled = torch.zeros(B, G, dtype=torch.bool)
+                theta = torch.zeros(E, G, K, dtype=torch.float64)
+                sampled = torch.zeros(E, G, dtype=torch.bool)
             else:
                 g_all = torch._standard_gamma(alpha.clamp_min(1e-30), generator=gen) * (alpha > 0)
-                theta = g_all / g_all.sum(-1, keepdim=True)
-            node = torch.zeros(B, dtype=torch.long)  # -1: below the tree (rollout)
-            s = root.clone()
-            alive = torch.ones(B, dtype=torch.bool)
-            path_node = torch.full((B, D), -1, dtype=torch.long)
-            path_act = torch.zeros(B, D, dtype=torch.long)
-            rew = torch.zeros(B, D, dtype=torch.float64)
+                theta = (g_all / g_all.sum(-1, keepdim=True)).contiguous()
+            node = torch.zeros(E, dtype=torch.long)  # -1: below the tree (rollout)
+            s = root[runs].clone()
+            alive = torch.ones(E, dtype=torch.bool)
+            # the round's randomness in a few large draws: tie-break noise, ε coins, actions, uniforms
+            tie = torch.rand(D, 2, E, A, generator=gen)
+            coin = torch.rand(D, E, generator=gen) < self.rollout_epsilon
+            rand_a = torch.randint(A, (D, E), generator=gen)
+            unif = torch.rand(D, E, 1, generator=gen, dtype=torch.float64)
+            path_node = torch.full((E, D), -1, dtype=torch.long)
+            path_act = torch.zeros(E, D, dtype=torch.long)
+            rew = torch.zeros(E, D, dtype=torch.float64)
             for t in range(D):
                 in_tree = node >= 0
                 nd = node.clamp_min(0)
+                flat_node = base_node + nd  # run * M + node
                 # UCT in the tree, ε-greedy rollout below it
-                na = n_sa[runs, nd]
-                n_tot = visits[runs, nd].clamp_min(1).unsqueeze(-1)
-                ucb = q_sum[runs, nd] / na.clamp_min(1) + self.c * torch.sqrt(torch.log(n_tot) / na.clamp_min(1))
-                ucb = torch.where(na == 0, torch.full((), math.inf, dtype=ucb.dtype), ucb)
-                a_tree = random_argmax(ucb, gen)
-                greedy = random_argmax(q_ro[runs, s], gen)
-                explore = torch.rand(B, generator=gen) < self.rollout_epsilon
-                a_ro = torch.where(explore, torch.randint(A, (B,), generator=gen), greedy)
+                na = n_sa_v.index_select(0, flat_node)
+                n_tot = visits_v.take(flat_node).clamp_min(1).unsqueeze(-1)
+                mean = q_sum_v.index_select(0, flat_node) / na.clamp_min(1)
+                ucb = mean + self.c * torch.sqrt(torch.log(n_tot) / na.clamp_min(1))
+                ucb = torch.where(na == 0, inf, ucb)
+                a_tree = _argmax_with_noise(ucb, tie[t, 0])
+                greedy = _argmax_with_noise(q_ro_v.index_select(0, base_ro + s), tie[t, 1])
+                a_ro = torch.where(coin[t], rand_a[t], greedy)
                 a = torch.where(in_tree, a_tree, a_ro)
+                sa = s * A + a
+                g = group_v.take(sa)
                 # the sampled model, drawn lazily group by group
-                g = group[s, a]
                 if self.lazy:
-                    need = ~sampled[runs, g]
+                    need = ~sampled.view(-1).take(base_g + g)
                     if bool(need.any()):
-                        row = alpha[runs, g]
+                        row = alpha.view(E * G, K).index_select(0, base_g + g)
                         draw = torch._standard_gamma(row.clamp_min(1e-30), generator=gen) * (row > 0)
                         draw = draw / draw.sum(-1, keepdim=True)
-                        theta[runs, g] = torch.where(need.unsqueeze(-1), draw, theta[runs, g])
-                        sampled[runs, g] = True
-                p = theta[runs, g] * valid[s, a]
-                cdf = p.cumsum(-1)
-                u = torch.rand(B, 1, generator=gen, dtype=torch.float64) * cdf[:, -1:]
+                        cur = theta.view(E * G, K).index_select(0, base_g + g)
+                        theta.view(E * G, K).index_copy_(0, base_g + g, torch.where(need.unsqueeze(-1), draw, cur))
+                        sampled.view(-1).index_fill_(0, base_g + g, True)
+                p_out = theta.view(E * G, K).index_select(0, base_g + g) * valid_v.index_select(0, sa)
+                cdf = p_out.cumsum(-1)
+                u = unif[t] * cdf[:, -1:]
                 k = (u > cdf).sum(-1).clamp_max(K - 1)
-                s2 = succ[s, a, k]
-                rew[:, t] = torch.where(alive, self._rewards[s, a, k], torch.zeros((), dtype=torch.float64))
-                path_node[:, t] = torch.where(alive & in_tree, node, torch.full_like(node, -1))
+                sak = sa * K + k
+                s2 = succ_v.take(sak)
+                rew[:, t] = torch.where(alive, rewards_v.take(sak), zero)
+                path_node[:, t] = torch.where(alive & in_tree, node, minus_one)
                 path_act[:, t] = a
-                # expand: the first step that leaves the tree adds its child
-                child = children[runs, nd, a, s2]
+                # the first step that leaves the tree adds its child (one node per distinct edge)
+                edge = (flat_node * A + a) * S + s2
+                child = children_v.take(edge)
                 expand = alive & in_tree & (child < 0)
                 if bool(expand.any()):
-                    new = n_nodes.clone()
-                    idx = expand.nonzero().squeeze(-1)
-                    children[idx, nd[idx], a[idx], s2[idx]] = new[idx]
-                    visits[idx, new[idx]] += 1
-                    n_nodes = n_nodes + expand.long()
-                node = torch.where(in_tree & ~expand, child, torch.full_like(node, -1))
-                alive = alive & ~terminal[s2]
+                    uniq, inverse = torch.unique(edge[expand], return_inverse=True)
+                    run_u = uniq // (M * A * S)
+                    per_run = torch.bincount(run_u, minlength=B)
+                    first = torch.cumsum(per_run, 0) - per_run
+                    new_u = n_nodes[run_u] + torch.arange(uniq.numel()) - first[run_u]
+                    children_v.index_copy_(0, uniq, new_u)
+                    visits_v.index_add_(0, run_u * M + new_u, torch.ones_like(new_u, dtype=visits.dtype))
+                    n_nodes = n_nodes + per_run
+                node = torch.where(in_tree & ~expand, child, minus_one)
+                alive = alive & ~terminal.take(s2)
                 s = s2
-            # back up the discounted returns along the tree path
-            ret = torch.zeros(B, dtype=torch.float64)
-            returns = torch.zeros(B, D, dtype=torch.float64)
+            # back up the discounted returns along the tree paths
+            ret = torch.zeros(E, dtype=torch.float64)
+            returns = torch.empty(E, D, dtype=torch.float64)
             for t in range(D - 1, -1, -1):
                 ret = rew[:, t] + gamma * ret
                 returns[:, t] = ret
             on = path_node >= 0
-            if bool(on.any()):
-                bi = runs.unsqueeze(-1).expand(B, D)[on]
-                ni, ai = path_node[on], path_act[on]
-                visits.index_put_((bi, ni), torch.ones_like(ni, dtype=visits.dtype), accumulate=True)
-                n_sa.index_put_((bi, ni, ai), torch.ones_like(ni, dtype=n_sa.dtype), accumulate=True)
-                q_sum.index_put_((bi, ni, ai), returns[on], accumulate=True)
-        self.simulations_run += self.num_simulations * B
+            bi = runs.unsqueeze(-1).expand(E, D)[on]
+            ni, ai = path_node[on], path_act[on]
+            visits.index_put_((bi, ni), torch.ones_like(ni, dtype=visits.dtype), accumulate=True)
+            n_sa.index_put_((bi, ni, ai), torch.ones_like(ni, dtype=n_sa.dtype), accumulate=True)
+            q_sum.index_put_((bi, ni, ai), returns[on].to(q_sum.dtype), accumulate=True)
+        self.simulations_run += rounds * E
         q_root = q_sum[:, 0] / n_sa[:, 0].clamp_min(1)
         return torch.where(n_sa[:, 0] > 0, q_root, torch.full((), -math.inf, dtype=q_root.dtype))
 
