@@ -6,9 +6,11 @@ wandb is always given its mode explicitly (never through the process-wide ``WAND
 from __future__ import annotations
 
 import os
+import re
 from typing import Any, Mapping
 
-__all__ = ["LOGGER_BACKENDS", "WANDB_MODES", "make_logger", "check_logger_config"]
+__all__ = ["LOGGER_BACKENDS", "WANDB_MODES", "make_logger", "check_logger_config", "metric_key",
+           "finish_logger"]
 
 LOGGER_BACKENDS = ("wandb", "csv", "tensorboard", "none")
 WANDB_MODES = ("offline", "online", "disabled")
@@ -54,3 +56,16 @@ def make_logger(cfg: Mapping[str, Any], exp_name: str, config: Mapping[str, Any]
         config=dict(config) if config is not None else None,
         log_env_packages=False,
     )
+
+
+def metric_key(*parts: str) -> str:
+    """A dashboard-safe metric name from its parts, e.g. ``chain/V_s0_gamma_0.95`` (wandb refuses
+    keys with characters such as ``*``)."""
+    return "/".join(re.sub(r"[^A-Za-z0-9_.-]+", "_", str(p)).strip("_") for p in parts)
+
+
+def finish_logger(logger) -> None:
+    """Close the logger's run (wandb: write the offline run folder) if it has one."""
+    exp = getattr(logger, "experiment", None) if logger is not None else None
+    if hasattr(exp, "finish"):
+        exp.finish()

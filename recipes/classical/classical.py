@@ -9,7 +9,6 @@ values, writes ``<preset>.csv`` and ``<preset>.png`` (reward or regret over time
 """
 from __future__ import annotations
 
-import re
 import time
 from pathlib import Path
 
@@ -19,7 +18,7 @@ from omegaconf import OmegaConf
 from torchrl.collectors import Collector
 from tqdm import tqdm
 
-from brl_torchrl.loggers import check_logger_config, make_logger
+from brl_torchrl.loggers import check_logger_config, finish_logger, make_logger, metric_key
 from brl_torchrl.results import format_table, mean_ci95, write_csv_atomic
 
 try:  # as a package module (brl run) or as a script (python recipes/classical/classical.py)
@@ -148,9 +147,8 @@ def run(cfg):
         if crit == "total":
             info["optimum_curve"] = [opt_mean * (t + 1) / exp["steps"] for t in range(exp["steps"])]
         if logger is not None:
-            key = re.sub(r"[^A-Za-z0-9_.-]+", "_", f"{exp['name']}/{label}")
-            logger.log_scalar(f"{key}/{crit}_mean", mean)
-            logger.log_scalar(f"{key}/{crit}_ci95", ci)
+            logger.log_scalar(metric_key(exp["name"], label, f"{crit}_mean"), mean)
+            logger.log_scalar(metric_key(exp["name"], label, f"{crit}_ci95"), ci)
     # published values of methods that are not (yet) among the agents
     refs = list(preset.get("references") or [])
     for exp in preset["experiments"]:
@@ -170,14 +168,11 @@ def run(cfg):
                                  "optimum", "published", "source", "seconds"], rows)
     png = plot(curves, preset["name"], out / f"{preset['name']}.png") if cfg.plot else None
     print(f"wrote {csv_path}" + (f" and {png}" if png else ""))
-    if logger is not None:
-        exp_obj = getattr(logger, "experiment", None)
-        if png is not None and cfg.logger.backend == "wandb":
-            import wandb
+    if logger is not None and png is not None and cfg.logger.backend == "wandb":
+        import wandb
 
-            exp_obj.log({"curves": wandb.Image(str(png))})
-        if hasattr(exp_obj, "finish"):
-            exp_obj.finish()
+        logger.experiment.log({"curves": wandb.Image(str(png))})
+    finish_logger(logger)
     return rows
 
 

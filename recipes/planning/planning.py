@@ -7,7 +7,6 @@ Prints a table (domain, criterion, our exact value, the reference value and its 
 """
 from __future__ import annotations
 
-import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,7 +15,7 @@ import hydra
 import torch
 
 from brl_envs.domains import DOMAINS
-from brl_torchrl.loggers import check_logger_config, make_logger
+from brl_torchrl.loggers import check_logger_config, finish_logger, make_logger, metric_key
 from brl_torchrl.planning import average_reward, finite_horizon, value_iteration
 from brl_torchrl.results import format_table, mean_ci95, write_csv_atomic
 
@@ -162,11 +161,6 @@ def check_config(cfg) -> None:
     check_logger_config(cfg.logger)
 
 
-def metric_name(row: Row) -> str:
-    """A dashboard-safe metric key, e.g. ``chain/V_s0_gamma_0.95``."""
-    return f"{row.domain}/" + re.sub(r"[^A-Za-z0-9_.-]+", "_", row.criterion).strip("_")
-
-
 def run(cfg) -> list[Row]:
     from omegaconf import OmegaConf
 
@@ -186,10 +180,8 @@ def run(cfg) -> list[Row]:
     print(f"wrote {path}")
     if logger is not None:
         for r in rows:
-            logger.log_scalar(metric_name(r), r.value)
-        exp = getattr(logger, "experiment", None)
-        if hasattr(exp, "finish"):
-            exp.finish()
+            logger.log_scalar(metric_key(r.domain, r.criterion), r.value)
+        finish_logger(logger)
     return rows
 
 
