@@ -35,20 +35,26 @@ def main():
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
           f"{torch.get_num_threads()} threads, device cpu")
     prior = double_loop()
-    print(f"{'runs':>5}{'parallel':>10}{'sampling':>10}{'sims/step':>11}{'wall s':>9}{'sims/s':>10}")
-    for runs, parallel, lazy in ((1, 1, True), (1, 1, False), (500, 1, False), (500, 10, False),
-                                 (500, 40, False)):
+    print(f"{'backend':>8}{'runs':>5}{'parallel':>10}{'sampling':>10}{'sims/step':>11}{'wall s':>9}"
+          f"{'sims/s':>10}")
+    cases = [("numba", 1, 1, True), ("numba", 500, 1, True), ("torch", 1, 1, True), ("torch", 500, 1, False),
+             ("torch", 500, 40, False)]
+    for backend, runs, parallel, lazy in cases:
         belief = DirichletBelief(tying=TransitionTying.full(9, 2), prior_counts=1 / 9)
         env = TransformedEnv(TabularBAMDPEnv(prior, runs, seed=0), belief)
         policy = BAMCPPolicy(belief, rewards=known_rewards(prior, belief), num_simulations=args.simulations,
-                             parallel_simulations=parallel, lazy_sampling=lazy, seed=0)
+                             parallel_simulations=parallel, lazy_sampling=lazy, backend=backend, seed=0)
+        if backend == "numba":  # compile outside the timing
+            policy(env.reset())
         steps = args.steps if runs > 1 else 1
+        policy.simulations_run = 0
         td = env.reset()
         t0 = time.perf_counter()
         for _ in range(steps):
             td = env.step_mdp(env.step(policy(td)))
         wall = time.perf_counter() - t0
-        print(f"{runs:>5}{parallel:>10}{'lazy' if lazy else 'full':>10}{args.simulations:>11}{wall:>9.2f}"
+        sampling = "lazy" if lazy else "full"
+        print(f"{backend:>8}{runs:>5}{parallel:>10}{sampling:>10}{args.simulations:>11}{wall:>9.2f}"
               f"{policy.simulations_run / wall:>10.0f}")
 
 

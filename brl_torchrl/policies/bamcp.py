@@ -37,6 +37,14 @@ def depth_bound(discount: float, epsilon: float) -> int:
     return max(1, math.ceil(math.log(epsilon) / math.log(discount)))
 
 
+def _numba_available() -> bool:
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
 def _argmax_with_noise(q: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
     """argmax with ties (within 1e-9 relative, or equal infinities) broken by ``noise``."""
     best = q.max(-1, keepdim=True).values
@@ -67,6 +75,9 @@ class BAMCPPolicy(TensorDictModuleBase):
         parallel_simulations: ``P`` simulations per run advance together on the run's tree, which
             is updated after each group of ``P`` (batch MCTS: ``P = 1`` is sequential BAMCP; larger
             ``P`` trades statistics that are up to ``P - 1`` simulations stale for throughput).
+        backend: ``"numba"`` (a compiled sequential search per run, runs in parallel over cores; the
+            default when numba is installed), ``"torch"`` (lockstep tensor search over runs), or
+            ``"auto"``.
         seed: seed of the policy's generator.
 
     Example:
@@ -85,8 +96,8 @@ class BAMCPPolicy(TensorDictModuleBase):
     def __init__(self, belief: DirichletBelief, *, rewards: torch.Tensor, discount: float = 0.95,
                  num_simulations: int = 1000, exploration: float = 3.0, max_depth: int | None = None,
                  depth_epsilon: float = 0.01, rollout_epsilon: float = 0.5, rollout_lr: float = 0.1,
-                 lazy_sampling: bool = True, parallel_simulations: int = 1, seed: int | None = None,
-                 action_key="action"):
+                 lazy_sampling: bool = True, parallel_simulations: int = 1, backend: str = "auto",
+                 seed: int | None = None, action_key="action"):
         super().__init__()
         if not isinstance(belief, DirichletBelief) or not belief._built:
             raise ValueError("belief must be a DirichletBelief attached to an env (or built with sizes)")
@@ -113,6 +124,16 @@ class BAMCPPolicy(TensorDictModuleBase):
         self.rollout_epsilon, self.rollout_lr = float(rollout_epsilon), float(rollout_lr)
         self.lazy = bool(lazy_sampling)
         self.parallel = _positive_int("parallel_simulations", parallel_simulations)
+        if backend not in ("auto", "numba", "torch"):
+            raise ValueError(f"backend must be 'auto', 'numba' or 'torch', got {backend!r}")
+        if backend == "auto":
+            backend = "numba" if _numba_available() else "torch"
+        if backend == "numba" and not _numba_available():
+            raise ValueError("backend='numba' needs the numba package")
+        if backend == "numba" and (not self.lazy or self.parallel != 1):
+            raise ValueError("the numba backend runs sequential simulations with lazy sampling: "
+                             "use backend='torch' for lazy_sampling=False or parallel_simulations > 1")
+        self.backend = backend
         self.register_buffer("_rewards", rewards)
         self.generator = torch.Generator()
         if seed is not None:
@@ -154,6 +175,30 @@ class BAMCPPolicy(TensorDictModuleBase):
     @torch.no_grad()
     def search(self, root: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
         """Root action values ``[B, A]`` (mean simulated returns) after the simulation budget."""
+        if self.backend == "numba":
+            return self._search_numba(root, counts)
+        return self._search_torch(root, counts)
+
+    def _search_numba(self, root, counts):
+        from ._bamcp_numba import bamcp_search
+
+        b = self.belief[0]
+        B = root.shape[0]
+        S, A, _ = b.successors.shape
+        if self._q_rollout is None or self._q_rollout.shape[0] != B:
+            self._q_rollout, self._prev = torch.zeros(B, S, A, dtype=torch.float64), None
+        alpha = b.posterior_alpha(counts.to(torch.float64)).numpy()
+        seeds = torch.randint(0, 2**62, (B,), generator=self.generator).numpy()
+        q = bamcp_search(
+            root.numpy().astype("int64"), alpha, b._group.numpy(), b.successors.numpy(),
+            b._valid.numpy(), self._rewards.numpy(), self._terminal(S).numpy(),
+            self._q_rollout.numpy(), self.num_simulations, self.max_depth, self.discount, self.c,
+            self.rollout_epsilon, seeds,
+        )
+        self.simulations_run += self.num_simulations * B
+        return torch.from_numpy(q)
+
+    def _search_torch(self, root: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
         b = self.belief[0]
         B = root.shape[0]
         S, A, K = b.successors.shape

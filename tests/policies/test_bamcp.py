@@ -17,16 +17,19 @@ def _setup():
     return belief, known_rewards(prior, belief)
 
 
-def test_bamcp_root_value_converges_to_the_exact_bayes_adaptive_value():
+@pytest.mark.parametrize("backend,sims", [("numba", 20000), ("torch", 3000)])
+def test_bamcp_root_value_converges_to_the_exact_bayes_adaptive_value(backend, sims):
     belief, rewards = _setup()
     horizon, gamma = 4, 0.95
     exact = ExactBayesAdaptivePlanner(belief, rewards, discount=gamma)
     counts = torch.tensor([[[3.0, 1.0]]])  # some evidence: 3 intended moves, 1 slip
     target = exact.value(2, horizon, counts=counts[0])
-    policy = BAMCPPolicy(belief, rewards=rewards, num_simulations=3000, max_depth=horizon,
-                         discount=gamma, seed=0)
+    # rewards reach 10 per step: the UCT constant must be of the value scale to explore enough
+    policy = BAMCPPolicy(belief, rewards=rewards, num_simulations=sims, max_depth=horizon,
+                         discount=gamma, exploration=10.0, backend=backend, seed=0)
     q = policy.search(torch.tensor([2]), counts)
-    assert q.max().item() == pytest.approx(target, rel=0.03)
+    # UCT's mean of the best action approaches the exact value from below as the budget grows
+    assert q.max().item() == pytest.approx(target, rel=0.05)
     assert q.argmax().item() == exact.q_values(2, horizon, counts=counts[0]).argmax().item()
 
 
@@ -41,3 +44,20 @@ def test_depth_bound_and_bad_arguments():
         BAMCPPolicy(belief, rewards=rewards, discount=1.0)
     with pytest.raises(ValueError, match="rewards must be"):
         BAMCPPolicy(belief, rewards=torch.zeros(3))
+    with pytest.raises(ValueError, match="backend must be"):
+        BAMCPPolicy(belief, rewards=rewards, backend="cuda")
+    with pytest.raises(ValueError, match="numba backend runs sequential simulations"):
+        BAMCPPolicy(belief, rewards=rewards, backend="numba", parallel_simulations=4)
+
+
+def test_numba_search_is_reproducible_and_plays_in_a_batched_env():
+    prior = chain(prior="tied")
+    belief = DirichletBelief.from_prior(prior)
+    env = TransformedEnv(TabularBAMDPEnv(prior, 6, seed=0), belief)
+    rewards = known_rewards(prior, belief)
+    runs = []
+    for _ in range(2):
+        policy = BAMCPPolicy(belief, rewards=rewards, num_simulations=200, backend="numba", seed=3)
+        runs.append(env.rollout(15, policy)["action"])
+        env.set_seed(0)
+    assert (runs[0] == runs[1]).all()

@@ -1,0 +1,131 @@
+"""numba kernel of BAMCP: one sequential search per run, runs in parallel over CPU cores.
+
+The torch version (lockstep over runs) pays ~40 small tensor ops per simulation step; a compiled
+scalar loop pays a few nanoseconds per step, which is what a tree search with 1000 simulations per
+real step needs. Each run seeds numba's (per-thread) generator at the start of its search, so
+results do not depend on how ``prange`` schedules runs.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+
+@njit(cache=True)
+def _search_one(root, alpha, group, succ, valid, rewards, terminal, q_ro, n_sims, depth, gamma, c,
+                eps_ro, seed):
+    np.random.seed(seed)
+    S, A = group.shape
+    G, K = alpha.shape
+    M = n_sims + 1
+    visits = np.zeros(M)
+    n_sa = np.zeros((M, A))
+    q_sum = np.zeros((M, A))
+    children = -np.ones((M, A, S), dtype=np.int64)
+    n_nodes = 1
+    theta = np.zeros((G, K))
+    stamp = -np.ones(G, dtype=np.int64)  # simulation that last sampled each group (lazy sampling)
+    path_node = np.zeros(depth, dtype=np.int64)
+    path_act = np.zeros(depth, dtype=np.int64)
+    rew = np.zeros(depth)
+    for sim in range(n_sims):
+        node = 0
+        s = root
+        in_tree = True
+        tree_len = 0
+        length = 0
+        for t in range(depth):
+            if in_tree:
+                # UCT: untried actions first (random order), else the largest upper bound
+                best, a, ties = -np.inf, 0, 0
+                log_n = np.log(max(visits[node], 1.0))
+                for b in range(A):
+                    if n_sa[node, b] == 0:
+                        u = np.inf
+                    else:
+                        u = q_sum[node, b] / n_sa[node, b] + c * np.sqrt(log_n / n_sa[node, b])
+                    if u > best:
+                        best, a, ties = u, b, 1
+                    elif u == best:
+                        ties += 1
+                        if np.random.random() * ties < 1.0:
+                            a = b
+            else:
+                if np.random.random() < eps_ro:
+                    a = np.random.randint(A)
+                else:
+                    best, a, ties = -np.inf, 0, 0
+                    for b in range(A):
+                        u = q_ro[s, b]
+                        if u > best:
+                            best, a, ties = u, b, 1
+                        elif u == best:
+                            ties += 1
+                            if np.random.random() * ties < 1.0:
+                                a = b
+            g = group[s, a]
+            if stamp[g] != sim:  # lazy root sampling: this group's parameters for this simulation
+                total = 0.0
+                for k in range(K):
+                    x = np.random.gamma(alpha[g, k]) if alpha[g, k] > 0 else 0.0
+                    theta[g, k] = x
+                    total += x
+                for k in range(K):
+                    theta[g, k] /= total
+                stamp[g] = sim
+            mass = 0.0
+            for k in range(K):
+                if valid[s, a, k]:
+                    mass += theta[g, k]
+            u = np.random.random() * mass
+            k_pick = K - 1
+            acc = 0.0
+            for k in range(K):
+                if valid[s, a, k]:
+                    acc += theta[g, k]
+                    if u < acc:
+                        k_pick = k
+                        break
+            s2 = succ[s, a, k_pick]
+            rew[t] = rewards[s, a, k_pick]
+            length = t + 1
+            if in_tree:
+                path_node[t] = node
+                path_act[t] = a
+                tree_len = t + 1
+                child = children[node, a, s2]
+                if child < 0:
+                    children[node, a, s2] = n_nodes
+                    visits[n_nodes] += 1
+                    n_nodes += 1
+                    in_tree = False
+                else:
+                    node = child
+            if terminal[s2]:
+                break
+            s = s2
+        ret = 0.0
+        for t in range(length - 1, -1, -1):
+            ret = rew[t] + gamma * ret
+            if t < tree_len:
+                nd, b = path_node[t], path_act[t]
+                visits[nd] += 1
+                n_sa[nd, b] += 1
+                q_sum[nd, b] += ret
+    out = np.empty(A)
+    for b in range(A):
+        out[b] = q_sum[0, b] / n_sa[0, b] if n_sa[0, b] > 0 else -np.inf
+    return out
+
+
+@njit(parallel=True, cache=True)
+def bamcp_search(roots, alphas, group, succ, valid, rewards, terminal, q_ro, n_sims, depth, gamma,
+                 c, eps_ro, seeds):
+    """Root action values ``[B, A]`` of ``B`` independent BAMCP searches."""
+    B = roots.shape[0]
+    A = group.shape[1]
+    out = np.empty((B, A))
+    for i in prange(B):
+        out[i] = _search_one(roots[i], alphas[i], group, succ, valid, rewards, terminal, q_ro[i],
+                             n_sims, depth, gamma, c, eps_ro, seeds[i])
+    return out
