@@ -105,7 +105,7 @@ class BoltzmannActionSelector(TensorDictModuleBase):
         super().__init__()
         if not temperature > 0:
             raise ValueError(f"temperature must be > 0, got {temperature}")
-        self.spec, self.temperature = spec, float(temperature)
+        self._action_spec, self.temperature = spec, float(temperature)
         self.in_keys, self.out_keys = [action_value_key], [action_key]
         self.generator = generator
 
@@ -117,7 +117,7 @@ class BoltzmannActionSelector(TensorDictModuleBase):
             probs = torch.softmax(q / self.temperature, -1)
             action = torch.multinomial(probs.reshape(-1, q.shape[-1]), 1,
                                        generator=self.generator).reshape(q.shape[:-1])
-        if isinstance(self.spec, OneHot):
-            action = torch.nn.functional.one_hot(action, q.shape[-1]).to(self.spec.dtype)
+        if isinstance(self._action_spec, OneHot):
+            action = torch.nn.functional.one_hot(action, q.shape[-1]).to(self._action_spec.dtype)
         tensordict.set(self.out_keys[0], action)
         return tensordict

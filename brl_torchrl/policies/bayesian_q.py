@@ -37,7 +37,7 @@ class _BQLPolicy(TensorDictModuleBase):
             raise TypeError(f"table must be a NormalGammaQTable, got {type(table).__name__}")
         if table.mu.shape[-1] < 2:
             raise ValueError("Bayesian Q-learning action selection needs at least two actions")
-        self.table, self.spec = table, action_spec
+        self.table, self._action_spec = table, action_spec
         self.generator = torch.Generator()
         if seed is not None:
             self.generator.manual_seed(seed)
@@ -50,8 +50,8 @@ class _BQLPolicy(TensorDictModuleBase):
         obs = tensordict.get(self.in_keys[0])
         rows = [self.table.rows(n, obs) for n in ("mu", "lam", "alpha", "beta")]
         action = random_argmax(self.scores(*rows), self.generator)
-        if isinstance(self.spec, OneHot):
-            action = torch.nn.functional.one_hot(action, rows[0].shape[-1]).to(self.spec.dtype)
+        if isinstance(self._action_spec, OneHot):
+            action = torch.nn.functional.one_hot(action, rows[0].shape[-1]).to(self._action_spec.dtype)
         tensordict.set(self.out_keys[0], action)
         return tensordict
 

@@ -11,17 +11,20 @@ from torchrl.modules import EGreedyModule, QValueActor
 from brl_envs import TabularBAMDPEnv
 from brl_envs.domains import DOMAINS
 from brl_torchrl.beliefs import DirichletBelief, TransitionTying
-from brl_torchrl.losses import QLearningLoss
-from brl_torchrl.modules import BoltzmannActionSelector, TabularQFunction
+from brl_torchrl.losses import BayesianQLearningLoss, QLearningLoss
+from brl_torchrl.modules import BoltzmannActionSelector, NormalGammaQTable, TabularQFunction
 from brl_torchrl.planning import average_reward, finite_horizon
 from brl_torchrl.policies import (
+    BAMCPPolicy,
     BayesOptimalBanditPolicy,
     BEBPolicy,
     ExploitPolicy,
     GittinsPolicy,
     MBIEEBPolicy,
+    MyopicVPIPolicy,
     OptimisticADPPolicy,
     PSRLPolicy,
+    QValueSamplingPolicy,
     ThompsonSamplingPolicy,
     UCB1Policy,
     UCRL2Policy,
@@ -73,8 +76,23 @@ def _q_learning(spec, env, seed):
     return policy, learn
 
 
+def _bql(spec, env, seed):
+    kw = _kw(spec, ("selection", "mu0", "lam0", "alpha0", "beta0", "gamma"), "bql")
+    runs = env.batch_size[0]
+    S, A = env.base_env.num_states, env.base_env.num_actions
+    table = NormalGammaQTable(S, A, num_tables=runs, **{k: kw[k] for k in ("mu0", "lam0", "alpha0", "beta0")
+                                                        if k in kw})
+    selection = kw.get("selection", "vpi")
+    if selection not in ("vpi", "sampling"):
+        raise ValueError(f"agent 'bql': selection must be 'vpi' or 'sampling', got {selection!r}")
+    cls = MyopicVPIPolicy if selection == "vpi" else QValueSamplingPolicy
+    policy = cls(table, env.action_spec, seed=seed)
+    loss = BayesianQLearningLoss(table, gamma=kw.get("gamma", 0.95))
+    return policy, lambda batch: loss(batch)
+
+
 def agent_names() -> tuple[str, ...]:
-    return ("exploit", "beb", "mbie_eb", "psrl", "ucrl2", "adp", "q_learning", "random",
+    return ("exploit", "beb", "mbie_eb", "psrl", "ucrl2", "adp", "q_learning", "bql", "bamcp", "random",
             "bayes_optimal", "gittins", "thompson", "ucb1")
 
 
@@ -101,6 +119,12 @@ def make_agent(spec, env, belief, rewards, exp, seed) -> Agent:
     if name == "q_learning":
         policy, learn = _q_learning(spec, env, seed)
         return Agent(label, policy, learn)
+    if name == "bql":
+        policy, learn = _bql(spec, env, seed)
+        return Agent(label, policy, learn)
+    if name == "bamcp":
+        kw = _kw(spec, ("num_simulations", "exploration", "max_depth", "rollout_epsilon", "backend"), name)
+        return Agent(label, BAMCPPolicy(belief, **kw, **common))
     if name == "random":
         _kw(spec, (), name)
         from torchrl.envs.utils import RandomPolicy

@@ -8,9 +8,11 @@ experiments:
     steps: 1000
     runs: 20
     discount: 0.95
-    agents: [exploit, {name: beb, beta: 1.0}, {name: mbie_eb, beta: 1.0}, {name: psrl, schedule: steps, every: 10}]
+    agents: [exploit, {name: beb, beta: 1.0}, {name: mbie_eb, beta: 1.0}, {name: psrl, schedule: steps, every: 10},
+             {name: bamcp, num_simulations: 1000, exploration: 3.0}, {name: bql, selection: vpi}]
     published:
       beb: {value: 386, source: "Guez et al. 2012 (approx.)"}
+      bamcp: {value: 387.6, source: "Guez et al. 2012 (approx.)"}
   - name: grid5
     domain: grid5
     belief: full
@@ -18,9 +20,11 @@ experiments:
     steps: 1000
     runs: 20
     discount: 0.95
-    agents: [exploit, {name: beb, beta: 1.0}, {name: mbie_eb, beta: 1.0}, {name: psrl, schedule: steps, every: 10}]
+    agents: [exploit, {name: beb, beta: 1.0}, {name: mbie_eb, beta: 1.0}, {name: psrl, schedule: steps, every: 10},
+             {name: bamcp, num_simulations: 1000, exploration: 3.0}]
     published:
       beb: {value: 67.5, source: "Guez et al. 2012 (approx.)"}
+      bamcp: {value: 72.9, source: "Guez et al. 2012 (approx.)"}
   - name: grid10
     domain: grid10
     belief: full
@@ -40,8 +44,6 @@ experiments:
     published:
       beb: {value: 185, source: "Guez et al. 2012 (approx.)"}
 references:
-  - {experiment: double-loop, label: "BAMCP", value: 387.6, source: "Guez et al. 2012 (approx.)"}
   - {experiment: double-loop, label: "BFS3", value: 382, source: "Guez et al. 2012 (approx.)"}
-  - {experiment: grid5, label: "BAMCP", value: 72.9, source: "Guez et al. 2012 (approx.)"}
   - {experiment: grid10, label: "BAMCP", value: 32.7, source: "Guez et al. 2012 (approx.)"}
   - {experiment: dearden-maze, label: "BAMCP", value: 965, source: "Guez et al. 2012 (approx.)"}

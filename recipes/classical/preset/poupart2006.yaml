@@ -14,6 +14,7 @@ experiments:
       - {name: psrl, schedule: steps, every: 5}
       - ucrl2
       - {name: q_learning, epsilon: 0.1, lr: 0.1}
+      - {name: bql, selection: vpi}
   - name: chain-semi
     domain: chain
     domain_kwargs: {prior: semi, alpha: 1.0}
@@ -27,6 +28,7 @@ experiments:
       - {name: psrl, schedule: steps, every: 5}
       - ucrl2
       - {name: q_learning, epsilon: 0.1, lr: 0.1}
+      - {name: bql, selection: vpi}
   - name: chain-full
     domain: chain
     domain_kwargs: {prior: full, alpha: 1.0}
@@ -40,6 +42,7 @@ experiments:
       - {name: psrl, schedule: steps, every: 5}
       - ucrl2
       - {name: q_learning, epsilon: 0.1, lr: 0.1}
+      - {name: bql, selection: vpi}
 references:
   - {experiment: chain-tied, label: "optimal", value: 3677, source: "Poupart et al. 2006"}
   - {experiment: chain-tied, label: "discrete POMDP", value: 3661, source: "Poupart et al. 2006 (±27)"}
