@@ -1,6 +1,7 @@
 """Policies over beliefs: model-based planners, bandit policies and tabular action selectors."""
 from .bayesian_q import MyopicVPIPolicy, QValueSamplingPolicy, myopic_vpi
 from .bamcp import BAMCPPolicy, depth_bound
+from .bfs3 import BFS3Policy
 from .bandits import BayesOptimalBanditPolicy, GittinsPolicy, ThompsonSamplingPolicy, UCB1Policy
 from .model_based import (
     PSRL_SCHEDULES,
@@ -33,4 +34,5 @@ __all__ = [
     "myopic_vpi",
     "BAMCPPolicy",
     "depth_bound",
+    "BFS3Policy",
 ]

@@ -17,6 +17,7 @@ from brl_torchrl.planning import average_reward, finite_horizon
 from brl_torchrl.policies import (
     BAMCPPolicy,
     BayesOptimalBanditPolicy,
+    BFS3Policy,
     BEBPolicy,
     ExploitPolicy,
     GittinsPolicy,
@@ -92,7 +93,7 @@ def _bql(spec, env, seed):
 
 
 def agent_names() -> tuple[str, ...]:
-    return ("exploit", "beb", "mbie_eb", "psrl", "ucrl2", "adp", "q_learning", "bql", "bamcp", "random",
+    return ("exploit", "beb", "mbie_eb", "psrl", "ucrl2", "adp", "q_learning", "bql", "bamcp", "bfs3", "random",
             "bayes_optimal", "gittins", "thompson", "ucb1")
 
 
@@ -122,6 +123,9 @@ def make_agent(spec, env, belief, rewards, exp, seed) -> Agent:
     if name == "bql":
         policy, learn = _bql(spec, env, seed)
         return Agent(label, policy, learn)
+    if name == "bfs3":
+        kw = _kw(spec, ("depth", "branching", "budget"), name)
+        return Agent(label, BFS3Policy(belief, **kw, **common))
     if name == "bamcp":
         kw = _kw(spec, ("num_simulations", "exploration", "max_depth", "rollout_epsilon", "backend"), name)
         return Agent(label, BAMCPPolicy(belief, **kw, **common))

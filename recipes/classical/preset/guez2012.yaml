@@ -9,10 +9,12 @@ experiments:
     runs: 20
     discount: 0.95
     agents: [exploit, {name: beb, beta: 1.0}, {name: mbie_eb, beta: 1.0}, {name: psrl, schedule: steps, every: 10},
-             {name: bamcp, num_simulations: 1000, exploration: 3.0}, {name: bql, selection: vpi}]
+             {name: bamcp, num_simulations: 1000, exploration: 3.0},
+             {name: bfs3, depth: 15, branching: 5, budget: 100}, {name: bql, selection: vpi}]
     published:
       beb: {value: 386, source: "Guez et al. 2012 (approx.)"}
       bamcp: {value: 387.6, source: "Guez et al. 2012 (approx.)"}
+      bfs3: {value: 382, source: "Guez et al. 2012 (approx.)"}
   - name: grid5
     domain: grid5
     belief: full
@@ -44,6 +46,5 @@ experiments:
     published:
       beb: {value: 185, source: "Guez et al. 2012 (approx.)"}
 references:
-  - {experiment: double-loop, label: "BFS3", value: 382, source: "Guez et al. 2012 (approx.)"}
   - {experiment: grid10, label: "BAMCP", value: 32.7, source: "Guez et al. 2012 (approx.)"}
   - {experiment: dearden-maze, label: "BAMCP", value: 965, source: "Guez et al. 2012 (approx.)"}
