@@ -59,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "list":
         for name, doc in list_recipes().items():
             mark = " (default)" if name == DEFAULT_RECIPE else ""
-            print(f"{name}{mark}: {doc}")
+            sys.stdout.write(f"{name}{mark}: {doc}\n")
         return 0
     if "=" in args.name:  # `brl run key=value` runs the default recipe
         args.overrides.insert(0, args.name)
@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         run_recipe(args.name, args.overrides)
     except (ValueError, HydraException, OmegaConfBaseException) as err:
-        print(f"brl run {args.name}: error: {err}", file=sys.stderr)
+        sys.stderr.write(f"brl run {args.name}: error: {err}\n")
         return 2
     return 0
 

@@ -430,6 +430,15 @@ class DirichletBelief(Transform):
     def action_index(self, value: torch.Tensor) -> torch.Tensor:
         return _as_index(value, self._act_spec)
 
+    def encode_action(self, action: torch.Tensor, batch: torch.Size, device=None) -> torch.Tensor:
+        """Action indices ``[n]`` in the env's action encoding (index or one-hot) for ``batch``."""
+        spec = self._act_spec
+        if isinstance(spec, OneHot):
+            out = torch.nn.functional.one_hot(action, self.num_actions).to(spec.dtype).reshape(*batch, -1)
+        else:
+            out = action.reshape(batch)
+        return out.to(device) if device is not None else out
+
     # --------------------------------------------------------------- specs
     def _stats_shape(self):
         return (self.num_states, self.num_actions, 2 if self.reward_model == "beta" else 3)

@@ -19,11 +19,10 @@ import math
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torchrl.data import OneHot
 
 from brl_torchrl.beliefs.dirichlet import DirichletBelief
 
-from .model_based import random_argmax
+from .model_based import random_argmax, reward_table
 
 __all__ = ["BAMCPPolicy", "depth_bound"]
 
@@ -103,12 +102,7 @@ class BAMCPPolicy(TensorDictModuleBase):
             raise ValueError("belief must be a DirichletBelief attached to an env (or built with sizes)")
         if belief.reward_model != "none" and rewards is None:
             raise ValueError("BAMCP plans with known rewards: pass rewards=known_rewards(prior, belief)")
-        S, A, K = belief.successors.shape
-        rewards = torch.as_tensor(rewards, dtype=torch.float64)
-        if rewards.shape == (S, A):
-            rewards = rewards.unsqueeze(-1).expand(S, A, K)
-        if rewards.shape != (S, A, K):
-            raise ValueError(f"rewards must be [S, A] or [S, A, K] = [{S}, {A}, {K}], got {tuple(rewards.shape)}")
+        rewards = reward_table(belief, rewards)
         self.num_simulations = _positive_int("num_simulations", num_simulations)
         if max_depth is None:
             max_depth = depth_bound(discount, depth_epsilon)
@@ -327,11 +321,5 @@ class BAMCPPolicy(TensorDictModuleBase):
         q = self.search(s, counts)
         action = random_argmax(q, self.generator)
         self._prev = (s, action)
-        spec = b._act_spec
-        if isinstance(spec, OneHot):
-            out = torch.nn.functional.one_hot(action, b.num_actions).to(spec.dtype).reshape(*batch, -1)
-        else:
-            out = action.reshape(batch)
-        device = tensordict.device
-        tensordict.set(self.action_key, out.to(device) if device is not None else out)
+        tensordict.set(self.action_key, b.encode_action(action, batch, tensordict.device))
         return tensordict

@@ -7,7 +7,6 @@ import math
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torchrl.data import OneHot
 
 from brl_torchrl.beliefs.dirichlet import DirichletBelief
 from brl_torchrl.planning.bandits import bernoulli_bandit_dp, gittins_table
@@ -41,12 +40,7 @@ class _BanditPolicy(TensorDictModuleBase):
         batch = tensordict.batch_size
         stats = stats.reshape(-1, b.num_actions, 2)
         action = random_argmax(self.scores(stats[..., 0], stats[..., 1]), self.generator)
-        spec = b._act_spec
-        if isinstance(spec, OneHot):
-            action = torch.nn.functional.one_hot(action, b.num_actions).to(spec.dtype).reshape(*batch, -1)
-        else:
-            action = action.reshape(batch)
-        tensordict.set(self.out_keys[0], action)
+        tensordict.set(self.out_keys[0], b.encode_action(action, batch, tensordict.device))
         return tensordict
 
 

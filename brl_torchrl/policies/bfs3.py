@@ -4,12 +4,11 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torchrl.data import OneHot
 
 from brl_torchrl.beliefs.dirichlet import DirichletBelief
 
 from .bamcp import _positive_int
-from .model_based import random_argmax
+from .model_based import random_argmax, reward_table
 
 __all__ = ["BFS3Policy"]
 
@@ -50,12 +49,7 @@ class BFS3Policy(TensorDictModuleBase):
         super().__init__()
         if not isinstance(belief, DirichletBelief) or not belief._built:
             raise ValueError("belief must be a DirichletBelief attached to an env (or built with sizes)")
-        S, A, K = belief.successors.shape
-        rewards = torch.as_tensor(rewards, dtype=torch.float64)
-        if rewards.shape == (S, A):
-            rewards = rewards.unsqueeze(-1).expand(S, A, K)
-        if rewards.shape != (S, A, K):
-            raise ValueError(f"rewards must be [S, A] or [S, A, K] = [{S}, {A}, {K}], got {tuple(rewards.shape)}")
+        rewards = reward_table(belief, rewards)
         if not 0 < discount <= 1:
             raise ValueError(f"discount must lie in (0, 1], got {discount}")
         self.depth = _positive_int("depth", depth)
@@ -96,11 +90,5 @@ class BFS3Policy(TensorDictModuleBase):
         counts = tensordict.get(b.counts_key).reshape(s.numel(), b.num_groups, b.num_outcomes).cpu()
         lower, _ = self.bounds(s, counts)
         action = random_argmax(lower, self.generator)
-        spec = b._act_spec
-        if isinstance(spec, OneHot):
-            out = torch.nn.functional.one_hot(action, b.num_actions).to(spec.dtype).reshape(*batch, -1)
-        else:
-            out = action.reshape(batch)
-        device = tensordict.device
-        tensordict.set(self.action_key, out.to(device) if device is not None else out)
+        tensordict.set(self.action_key, b.encode_action(action, batch, tensordict.device))
         return tensordict

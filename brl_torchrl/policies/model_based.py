@@ -19,7 +19,6 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torchrl.data import OneHot
 
 from brl_torchrl.beliefs.bonus import check_beta, exploration_bonus
 from brl_torchrl.beliefs.dirichlet import DirichletBelief
@@ -47,6 +46,18 @@ def known_rewards(prior, belief: DirichletBelief) -> torch.Tensor:
     dense = torch.zeros(S, A, S, dtype=torch.float64)
     dense.scatter_(-1, prior.successors, prior.rewards.to(torch.float64))
     return dense.gather(-1, belief.successors.cpu())
+
+
+def reward_table(belief: DirichletBelief, rewards) -> torch.Tensor:
+    """Known rewards as a float64 ``[S, A, K]`` table on ``belief.successors`` (``[S, A]`` is
+    broadcast over outcomes), or a clear error."""
+    S, A, K = belief.successors.shape
+    rewards = torch.as_tensor(rewards, dtype=torch.float64)
+    if rewards.shape == (S, A):
+        rewards = rewards.unsqueeze(-1).expand(S, A, K)
+    if rewards.shape != (S, A, K):
+        raise ValueError(f"rewards must be [S, A] or [S, A, K] = [{S}, {A}, {K}], got {tuple(rewards.shape)}")
+    return rewards.contiguous()
 
 
 def random_argmax(q: torch.Tensor, generator: torch.Generator | None, atol: float = 1e-9) -> torch.Tensor:
@@ -147,13 +158,7 @@ class BeliefPlanningPolicy(TensorDictModuleBase):
         q = self.plan(counts, stats, tensordict)
         q_s = q[torch.arange(n, device=q.device), s]
         action = random_argmax(q_s, self.generator)
-        spec = b._act_spec
-        if isinstance(spec, OneHot):
-            out = torch.nn.functional.one_hot(action, b.num_actions).to(spec.dtype).reshape(*batch, -1)
-        else:
-            out = action.reshape(*batch, *spec.shape[len(batch):]) if spec.shape[len(batch):] else \
-                action.reshape(batch)
-        tensordict.set(self.action_key, out)
+        tensordict.set(self.action_key, b.encode_action(action, batch, tensordict.device))
         return tensordict
 
 
