@@ -11,6 +11,16 @@ MODULES = [
     "brl_envs.tabular_env",
     "brl_envs.gym_env",
     "brl_envs.domains.chains",
+    "brl_torchrl.planning.bandits",
+    "brl_torchrl.planning.bayes_adaptive",
+    "brl_torchrl.beliefs.dirichlet",
+    "brl_torchrl.beliefs.bonus",
+    "brl_torchrl.policies.model_based",
+    "brl_torchrl.policies.bamcp",
+    "brl_torchrl.policies.bfs3",
+    "brl_torchrl.losses.td",
+    "brl_torchrl.losses.bayesian_q",
+    "brl_torchrl.modules.tabular",
 ]
 
 
