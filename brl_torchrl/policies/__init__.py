@@ -1,6 +1,7 @@
 """Policies over beliefs: model-based planners, bandit policies and tabular action selectors."""
 from .bayesian_q import MyopicVPIPolicy, QValueSamplingPolicy, myopic_vpi
 from .bamcp import BAMCPPolicy, depth_bound
+from .beetle import BeetlePolicy
 from .bfs3 import BFS3Policy
 from .bandits import BayesOptimalBanditPolicy, GittinsPolicy, ThompsonSamplingPolicy, UCB1Policy
 from .model_based import (
@@ -35,4 +36,5 @@ __all__ = [
     "BAMCPPolicy",
     "depth_bound",
     "BFS3Policy",
+    "BeetlePolicy",
 ]

@@ -14,9 +14,11 @@ from brl_torchrl.beliefs import DirichletBelief, TransitionTying
 from brl_torchrl.losses import BayesianQLearningLoss, QLearningLoss
 from brl_torchrl.modules import BoltzmannActionSelector, NormalGammaQTable, TabularQFunction
 from brl_torchrl.planning import average_reward, finite_horizon
+from brl_torchrl.planning.beetle import BeetleSolver
 from brl_torchrl.policies import (
     BAMCPPolicy,
     BayesOptimalBanditPolicy,
+    BeetlePolicy,
     BFS3Policy,
     BEBPolicy,
     ExploitPolicy,
@@ -93,8 +95,8 @@ def _bql(spec, env, seed):
 
 
 def agent_names() -> tuple[str, ...]:
-    return ("exploit", "beb", "mbie_eb", "psrl", "ucrl2", "adp", "q_learning", "bql", "bamcp", "bfs3", "random",
-            "bayes_optimal", "gittins", "thompson", "ucb1")
+    return ("exploit", "beb", "mbie_eb", "psrl", "ucrl2", "adp", "q_learning", "bql", "bamcp", "bfs3",
+            "beetle", "random", "bayes_optimal", "gittins", "thompson", "ucb1")
 
 
 def make_agent(spec, env, belief, rewards, exp, seed) -> Agent:
@@ -123,6 +125,10 @@ def make_agent(spec, env, belief, rewards, exp, seed) -> Agent:
     if name == "bql":
         policy, learn = _bql(spec, env, seed)
         return Agent(label, policy, learn)
+    if name == "beetle":
+        kw = _kw(spec, ("max_degree", "num_points", "points_horizon", "num_iterations"), name)
+        solver = BeetleSolver(belief, rewards, discount=exp["discount"], seed=seed, **kw)
+        return Agent(label, BeetlePolicy(solver))  # solved offline at its first step
     if name == "bfs3":
         kw = _kw(spec, ("depth", "branching", "budget"), name)
         return Agent(label, BFS3Policy(belief, **kw, **common))

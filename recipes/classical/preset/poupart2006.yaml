@@ -7,6 +7,8 @@ experiments:
     steps: 1000
     runs: 100
     discount: 0.95
+    published:
+      beetle: {value: 3650, source: "Poupart et al. 2006 (±41)"}
     agents:
       - exploit
       - {name: beb, beta: 20.0}
@@ -15,6 +17,7 @@ experiments:
       - ucrl2
       - {name: q_learning, epsilon: 0.1, lr: 0.1}
       - {name: bql, selection: vpi}
+      - {name: beetle}
   - name: chain-semi
     domain: chain
     domain_kwargs: {prior: semi, alpha: 1.0}
@@ -29,6 +32,7 @@ experiments:
       - ucrl2
       - {name: q_learning, epsilon: 0.1, lr: 0.1}
       - {name: bql, selection: vpi}
+      - {name: beetle, max_degree: 6, num_points: 100, num_iterations: 40}
   - name: chain-full
     domain: chain
     domain_kwargs: {prior: full, alpha: 1.0}
@@ -46,4 +50,3 @@ experiments:
 references:
   - {experiment: chain-tied, label: "optimal", value: 3677, source: "Poupart et al. 2006"}
   - {experiment: chain-tied, label: "discrete POMDP", value: 3661, source: "Poupart et al. 2006 (±27)"}
-  - {experiment: chain-tied, label: "BEETLE", value: 3650, source: "Poupart et al. 2006 (±41)"}
