@@ -82,6 +82,11 @@ def check_config(cfg) -> None:
         raise ValueError(f"runs must be an integer >= 2 (or null for the preset's), got {cfg.runs!r}")
     if not preset.get("experiments"):
         raise ValueError("preset.experiments must be a non-empty list")
+    if cfg.experiments is not None:
+        names = [e.name for e in preset.experiments]
+        unknown = [n for n in cfg.experiments if n not in names]
+        if unknown or not cfg.experiments:
+            raise ValueError(f"experiments: unknown {unknown}; the preset has {names}")
     for exp in preset.experiments:
         exp = OmegaConf.to_container(exp, resolve=True)
         check_experiment(exp)
@@ -125,6 +130,9 @@ def plot(curves, preset_name, path: Path) -> Path:
 def run(cfg):
     check_config(cfg)
     preset = OmegaConf.to_container(cfg.preset, resolve=True)
+    if cfg.experiments is not None:
+        preset["experiments"] = [e for e in preset["experiments"] if e["name"] in cfg.experiments]
+        preset["references"] = [r for r in preset.get("references") or [] if r["experiment"] in cfg.experiments]
     logger = make_logger(cfg.logger, f"classical-{preset['name']}", OmegaConf.to_container(cfg, resolve=True))
     rows, table, curves = [], [], {}
     jobs = [(exp, spec) for exp in preset["experiments"] for spec in exp["agents"]]

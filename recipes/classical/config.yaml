@@ -3,6 +3,7 @@ defaults:
   - preset: classical
   - _self_
 runs: null               # override every experiment's number of runs (null: the preset's)
+experiments: null        # names of the preset's experiments to run (null: all of them)
 seed: 0
 device: cpu
 progress: true           # tqdm progress bar

@@ -9,7 +9,8 @@ experiments:
     steps: 250
     runs: 500
     discount: 0.95
-    agents: [random, exploit, {name: beb, beta: 1.0}, {name: psrl, schedule: steps, every: 10}, {name: q_learning, epsilon: 0.1, lr: 0.1}]
+    agents: [random, exploit, {name: beb, beta: 1.0}, {name: psrl, schedule: steps, every: 10}, {name: q_learning, epsilon: 0.1, lr: 0.1},
+             {name: bamcp, num_simulations: 100, exploration: 3.0}, {name: bfs3, depth: 10, branching: 5, budget: 20}]
   - name: generalised_chain-inaccurate
     domain: generalised_chain
     domain_kwargs: {accurate: false}
@@ -17,7 +18,8 @@ experiments:
     steps: 250
     runs: 500
     discount: 0.95
-    agents: [random, exploit, {name: beb, beta: 1.0}, {name: psrl, schedule: steps, every: 10}, {name: q_learning, epsilon: 0.1, lr: 0.1}]
+    agents: [random, exploit, {name: beb, beta: 1.0}, {name: psrl, schedule: steps, every: 10}, {name: q_learning, epsilon: 0.1, lr: 0.1},
+             {name: bamcp, num_simulations: 100, exploration: 3.0}, {name: bfs3, depth: 10, branching: 5, budget: 20}]
   - name: generalised_double_loop-accurate
     domain: generalised_double_loop
     domain_kwargs: {accurate: true}
@@ -25,7 +27,8 @@ experiments:
     steps: 250
     runs: 500
     discount: 0.95
-    agents: [random, exploit, {name: beb, beta: 1.0}, {name: psrl, schedule: steps, every: 10}, {name: q_learning, epsilon: 0.1, lr: 0.1}]
+    agents: [random, exploit, {name: beb, beta: 1.0}, {name: psrl, schedule: steps, every: 10}, {name: q_learning, epsilon: 0.1, lr: 0.1},
+             {name: bamcp, num_simulations: 100, exploration: 3.0}, {name: bfs3, depth: 10, branching: 5, budget: 20}]
   - name: generalised_double_loop-inaccurate
     domain: generalised_double_loop
     domain_kwargs: {accurate: false}
@@ -33,7 +36,8 @@ experiments:
     steps: 250
     runs: 500
     discount: 0.95
-    agents: [random, exploit, {name: beb, beta: 1.0}, {name: psrl, schedule: steps, every: 10}, {name: q_learning, epsilon: 0.1, lr: 0.1}]
+    agents: [random, exploit, {name: beb, beta: 1.0}, {name: psrl, schedule: steps, every: 10}, {name: q_learning, epsilon: 0.1, lr: 0.1},
+             {name: bamcp, num_simulations: 100, exploration: 3.0}, {name: bfs3, depth: 10, branching: 5, budget: 20}]
   - name: bbrl_grid-accurate
     domain: bbrl_grid
     domain_kwargs: {accurate: true}
@@ -41,7 +45,8 @@ experiments:
     steps: 250
     runs: 500
     discount: 0.95
-    agents: [random, exploit, {name: beb, beta: 1.0}, {name: psrl, schedule: steps, every: 10}, {name: q_learning, epsilon: 0.1, lr: 0.1}]
+    agents: [random, exploit, {name: beb, beta: 1.0}, {name: psrl, schedule: steps, every: 10}, {name: q_learning, epsilon: 0.1, lr: 0.1},
+             {name: bamcp, num_simulations: 100, exploration: 3.0}, {name: bfs3, depth: 10, branching: 5, budget: 20}]
   - name: bbrl_grid-inaccurate
     domain: bbrl_grid
     domain_kwargs: {accurate: false}
@@ -49,4 +54,5 @@ experiments:
     steps: 250
     runs: 500
     discount: 0.95
-    agents: [random, exploit, {name: beb, beta: 1.0}, {name: psrl, schedule: steps, every: 10}, {name: q_learning, epsilon: 0.1, lr: 0.1}]
+    agents: [random, exploit, {name: beb, beta: 1.0}, {name: psrl, schedule: steps, every: 10}, {name: q_learning, epsilon: 0.1, lr: 0.1},
+             {name: bamcp, num_simulations: 100, exploration: 3.0}, {name: bfs3, depth: 10, branching: 5, budget: 20}]
