@@ -18,6 +18,8 @@ MODULES = [
     "brl_torchrl.policies.model_based",
     "brl_torchrl.policies.bamcp",
     "brl_torchrl.policies.bfs3",
+    "brl_torchrl.policies.beetle",
+    "brl_torchrl.planning.beetle",
     "brl_torchrl.losses.td",
     "brl_torchrl.losses.bayesian_q",
     "brl_torchrl.modules.tabular",
