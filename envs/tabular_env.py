@@ -281,11 +281,7 @@ class TabularBAMDPEnv(EnvBase):
         last = self._episode == self.episodes_per_trial - 1
         trial_end = inner_end & last
         restart = inner_end & ~last
-        if self._init_state is not None:
-            start = torch.full_like(s_next, self._init_state)
-        else:
-            start = self._initial_states(N)
-        state = torch.where(restart, start, s_next)
+        state = torch.where(restart, self._initial_states(N), s_next)
         self._state = state
         self._t = torch.where(inner_end, 0, t)
         self._episode = self._episode + restart.long()

@@ -430,6 +430,17 @@ class DirichletBelief(Transform):
     def action_index(self, value: torch.Tensor) -> torch.Tensor:
         return _as_index(value, self._act_spec)
 
+    def reward_table(self, rewards) -> torch.Tensor:
+        """Known rewards as a float64 ``[S, A, K]`` table on :attr:`successors` (``[S, A]`` is
+        broadcast over outcomes), or a clear error."""
+        S, A, K = self._succ.shape
+        rewards = torch.as_tensor(rewards, dtype=torch.float64)
+        if rewards.shape == (S, A):
+            rewards = rewards.unsqueeze(-1).expand(S, A, K)
+        if rewards.shape != (S, A, K):
+            raise ValueError(f"rewards must be [S, A] or [S, A, K] = [{S}, {A}, {K}], got {tuple(rewards.shape)}")
+        return rewards.contiguous()
+
     def encode_action(self, action: torch.Tensor, batch: torch.Size, device=None) -> torch.Tensor:
         """Action indices ``[n]`` in the env's action encoding (index or one-hot) for ``batch``."""
         spec = self._act_spec

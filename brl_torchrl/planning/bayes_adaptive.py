@@ -59,12 +59,7 @@ class ExactBayesAdaptivePlanner:
         self.succ = belief.successors.tolist()
         self.valid = belief._valid.tolist()
         if rewards is not None:
-            rewards = torch.as_tensor(rewards, dtype=torch.float64)
-            if rewards.shape == (S, A):
-                rewards = rewards.unsqueeze(-1).expand(S, A, K)
-            if rewards.shape != (S, A, K):
-                raise ValueError(f"rewards must be [S, A] or [S, A, K] = [{S}, {A}, {K}]")
-            self.rewards = rewards.tolist()
+            self.rewards = belief.reward_table(rewards).tolist()
         else:
             self.rewards = None
         self.reward_prior = belief.reward_prior

@@ -94,11 +94,7 @@ class BeetleSolver:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
         self.b = belief
         S, A, K = belief.successors.shape
-        rewards = torch.as_tensor(rewards, dtype=torch.float64)
-        if rewards.shape == (S, A):
-            rewards = rewards.unsqueeze(-1).expand(S, A, K)
-        if rewards.shape != (S, A, K):
-            raise ValueError(f"rewards must be [S, A] or [S, A, K] = [{S}, {A}, {K}]")
+        rewards = belief.reward_table(rewards)
         G = belief.num_groups
         if G > 4:
             raise ValueError(f"BEETLE's polynomial basis grows exponentially with the number of "

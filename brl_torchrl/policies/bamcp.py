@@ -22,7 +22,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from brl_torchrl.beliefs.dirichlet import DirichletBelief
 
-from .model_based import random_argmax, reward_table
+from .model_based import random_argmax
 
 __all__ = ["BAMCPPolicy", "depth_bound"]
 
@@ -102,7 +102,7 @@ class BAMCPPolicy(TensorDictModuleBase):
             raise ValueError("belief must be a DirichletBelief attached to an env (or built with sizes)")
         if belief.reward_model != "none" and rewards is None:
             raise ValueError("BAMCP plans with known rewards: pass rewards=known_rewards(prior, belief)")
-        rewards = reward_table(belief, rewards)
+        rewards = belief.reward_table(rewards)
         self.num_simulations = _positive_int("num_simulations", num_simulations)
         if max_depth is None:
             max_depth = depth_bound(discount, depth_epsilon)

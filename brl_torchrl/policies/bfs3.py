@@ -8,7 +8,7 @@ from tensordict.nn import TensorDictModuleBase
 from brl_torchrl.beliefs.dirichlet import DirichletBelief
 
 from .bamcp import _positive_int
-from .model_based import random_argmax, reward_table
+from .model_based import random_argmax
 
 __all__ = ["BFS3Policy"]
 
@@ -49,7 +49,7 @@ class BFS3Policy(TensorDictModuleBase):
         super().__init__()
         if not isinstance(belief, DirichletBelief) or not belief._built:
             raise ValueError("belief must be a DirichletBelief attached to an env (or built with sizes)")
-        rewards = reward_table(belief, rewards)
+        rewards = belief.reward_table(rewards)
         if not 0 < discount <= 1:
             raise ValueError(f"discount must lie in (0, 1], got {discount}")
         self.depth = _positive_int("depth", depth)

@@ -48,18 +48,6 @@ def known_rewards(prior, belief: DirichletBelief) -> torch.Tensor:
     return dense.gather(-1, belief.successors.cpu())
 
 
-def reward_table(belief: DirichletBelief, rewards) -> torch.Tensor:
-    """Known rewards as a float64 ``[S, A, K]`` table on ``belief.successors`` (``[S, A]`` is
-    broadcast over outcomes), or a clear error."""
-    S, A, K = belief.successors.shape
-    rewards = torch.as_tensor(rewards, dtype=torch.float64)
-    if rewards.shape == (S, A):
-        rewards = rewards.unsqueeze(-1).expand(S, A, K)
-    if rewards.shape != (S, A, K):
-        raise ValueError(f"rewards must be [S, A] or [S, A, K] = [{S}, {A}, {K}], got {tuple(rewards.shape)}")
-    return rewards.contiguous()
-
-
 def random_argmax(q: torch.Tensor, generator: torch.Generator | None, atol: float = 1e-9) -> torch.Tensor:
     """argmax over the last dim with ties broken uniformly at random."""
     best = q.max(-1, keepdim=True).values
@@ -347,8 +335,7 @@ class UCRL2Policy(BeliefPlanningPolicy):
             radius = torch.sqrt(14 * S * log_term / n_sa.clamp_min(1))
             if self._rewards.numel():
                 r = self._rewards.expand(rows.numel(), *self._rewards.shape)
-                r_bar = (p_hat * r).sum(-1) if r.ndim == 4 else r
-                r_opt = r_bar
+                r_opt = (p_hat * r).sum(-1) if r.ndim == 4 else r
             else:
                 st = stats[rows].to(torch.float64)
                 nr = b.reward_counts(st)

@@ -160,7 +160,7 @@ def generalised_chain(accurate: bool = True) -> DirichletMDPPrior:
     for s in range(S):
         for a in range(A):
             adv = min(s + 1, S - 1)
-            outcomes[(s, a)] = [(adv, rew(adv)), (0, rew(0))] if adv != 0 else [(0, rew(0))]
+            outcomes[(s, a)] = [(adv, rew(adv)), (0, rew(0))]
     return _bbrl(S, A, outcomes, {}, accurate, "generalised-chain")
 
 
