@@ -1,6 +1,7 @@
 """Belief-augmenting env transforms."""
 from .bonus import BONUS_KINDS, ExplorationBonus, exploration_bonus
 from .dirichlet import BELIEF_OUTPUTS, REWARD_MODELS, DirichletBelief, TransitionTying
+from .vae import RL2Inputs, VAEBelief
 
 __all__ = [
     "DirichletBelief",
@@ -10,4 +11,6 @@ __all__ = [
     "ExplorationBonus",
     "exploration_bonus",
     "BONUS_KINDS",
+    "VAEBelief",
+    "RL2Inputs",
 ]

@@ -1,5 +1,16 @@
 """Networks and tables for agents."""
 from .bayesian_q import NormalGammaQTable
 from .tabular import BoltzmannActionSelector, TabularQFunction, TabularValueFunction
+from .varibad import (
+    MultiHeadBernoulliRewardDecoder,
+    RewardRegressionDecoder,
+    StateTransitionDecoder,
+    TaskDecoder,
+    TrajectoryEncoder,
+    grid_cell_index,
+    mlp,
+)
 
-__all__ = ["NormalGammaQTable", "TabularQFunction", "TabularValueFunction", "BoltzmannActionSelector"]
+__all__ = ["NormalGammaQTable", "TabularQFunction", "TabularValueFunction", "BoltzmannActionSelector",
+           "TrajectoryEncoder", "MultiHeadBernoulliRewardDecoder", "RewardRegressionDecoder",
+           "StateTransitionDecoder", "TaskDecoder", "grid_cell_index", "mlp"]

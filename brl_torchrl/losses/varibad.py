@@ -1,0 +1,205 @@
+"""The variBAD ELBO over whole trials (Zintgraf et al., ICLR 2020)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.objectives import LossModule
+
+from ..modules.varibad import (
+    MultiHeadBernoulliRewardDecoder,
+    RewardRegressionDecoder,
+    StateTransitionDecoder,
+    TaskDecoder,
+    TrajectoryEncoder,
+)
+
+__all__ = ["VariBADLoss", "gaussian_kl", "KL_TARGETS"]
+
+KL_TARGETS = ("previous", "prior")
+
+
+def gaussian_kl(mean_q, logvar_q, mean_p, logvar_p) -> torch.Tensor:
+    """``KL(N(μ_q, σ_q²) || N(μ_p, σ_p²))`` of diagonal Gaussians, summed over the last dim.
+
+    ``½ Σ [log σ_p² − log σ_q² + (σ_q² + (μ_q − μ_p)²) / σ_p² − 1]``.
+
+    Example:
+        >>> z = torch.zeros(3)
+        >>> float(gaussian_kl(z + 1, z, z, z))
+        1.5
+    """
+    return 0.5 * (logvar_p - logvar_q + (logvar_q.exp() + (mean_q - mean_p).pow(2)) / logvar_p.exp() - 1).sum(-1)
+
+
+class VariBADLoss(LossModule):
+    """Negative ELBO of variBAD on a batch of whole trials ``[B, T]``.
+
+    For every posterior ``q_t = q(m | τ:t)``, ``t = 0 … T`` (``t = 0`` is the prior from ``h_0``):
+
+    ``L = Σ_t [ Σ_j −log p(r_{j+1} | s_j, a_j, s_{j+1}, m_t) (+ states, + task) ] + β Σ_t KL(q_t || q_{t−1})``
+
+    with ``m_t ~ q_t`` reparameterised, ``q_{−1} = N(0, I)`` (``kl_to="previous"``, the paper's choice) or
+    ``KL(q_t || N(0, I))`` for every ``t`` (``kl_to="prior"``). Terms are summed over decodes ``j`` and
+    ELBO terms ``t`` (``average_terms=True`` averages instead) and averaged over trials.
+    ``elbo_subsample`` / ``decode_subsample`` draw that many ``t`` / ``j`` per trial for long trials
+    (the sums are rescaled to stay unbiased); ``decode_only_past`` keeps ``j < t``.
+
+    Output keys: ``loss_reward``, ``loss_state``, ``loss_task`` (each only with its decoder),
+    ``loss_kl`` (already multiplied by ``kl_weight``), and ``kl`` (unweighted, not trained on).
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from brl_torchrl.modules import TrajectoryEncoder, MultiHeadBernoulliRewardDecoder, grid_cell_index
+        >>> enc = TrajectoryEncoder(obs_dim=2, action_dim=5)
+        >>> loss = VariBADLoss(enc, reward_decoder=MultiHeadBernoulliRewardDecoder(
+        ...     5, 25, cell_index=grid_cell_index(5)))
+        >>> B, T = 4, 6
+        >>> td = TensorDict({"observation": torch.zeros(B, T, 2), "action": torch.zeros(B, T, dtype=torch.long),
+        ...                  ("next", "reward"): -0.1 * torch.ones(B, T, 1),
+        ...                  ("next", "final_observation"): torch.zeros(B, T, 2)}, [B, T])
+        >>> sorted(loss(td).keys())
+        ['kl', 'loss_kl', 'loss_reward']
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        observation: NestedKey = "observation"
+        next_observation: NestedKey = ("next", "final_observation")
+        action: NestedKey = "action"
+        reward: NestedKey = ("next", "reward")
+        task: NestedKey = "task"
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+
+    def __init__(
+        self,
+        encoder: TrajectoryEncoder,
+        *,
+        reward_decoder: MultiHeadBernoulliRewardDecoder | RewardRegressionDecoder | None = None,
+        state_decoder: StateTransitionDecoder | None = None,
+        task_decoder: TaskDecoder | None = None,
+        kl_weight: float = 0.01,
+        kl_to: str = "previous",
+        reward_coeff: float = 1.0,
+        state_coeff: float = 1.0,
+        task_coeff: float = 1.0,
+        average_terms: bool = False,
+        elbo_subsample: int | None = None,
+        decode_subsample: int | None = None,
+        decode_only_past: bool = False,
+    ):
+        super().__init__()
+        if reward_decoder is None and state_decoder is None and task_decoder is None:
+            raise ValueError("VariBADLoss needs at least one decoder (reward_decoder, state_decoder or task_decoder)")
+        if kl_to not in KL_TARGETS:
+            raise ValueError(f"VariBADLoss: kl_to must be one of {KL_TARGETS}, got {kl_to!r}")
+        if not kl_weight >= 0:
+            raise ValueError(f"VariBADLoss: kl_weight must be >= 0, got {kl_weight!r}")
+        for name, v in (("elbo_subsample", elbo_subsample), ("decode_subsample", decode_subsample)):
+            if v is not None and (not isinstance(v, int) or v < 1):
+                raise ValueError(f"VariBADLoss: {name} must be None or an integer >= 1, got {v!r}")
+        self.encoder = encoder
+        self.reward_decoder = reward_decoder
+        self.state_decoder = state_decoder
+        self.task_decoder = task_decoder
+        self.kl_weight, self.kl_to = float(kl_weight), kl_to
+        self.reward_coeff, self.state_coeff, self.task_coeff = reward_coeff, state_coeff, task_coeff
+        self.average_terms = average_terms
+        self.elbo_subsample, self.decode_subsample = elbo_subsample, decode_subsample
+        self.decode_only_past = decode_only_past
+        self._set_in_keys()
+
+    def _set_in_keys(self):
+        k = self.tensor_keys
+        keys = [k.observation, k.next_observation, k.action, k.reward]
+        if self.task_decoder is not None:
+            keys.append(k.task)
+        self.in_keys = keys
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        self._set_in_keys()
+
+    @staticmethod
+    def _subsample(n_total: int, n: int | None, B: int, device) -> torch.Tensor | None:
+        if n is None or n >= n_total:
+            return None
+        return torch.rand(B, n_total, device=device).argsort(-1)[:, :n].sort(-1).values
+
+    def posteriors(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(μ, logvar)`` of ``q_0 … q_T`` for trials ``[B, T]``: two ``[B, T+1, L]`` tensors."""
+        k = self.tensor_keys
+        hidden = self.encoder(tensordict.get(k.action), tensordict.get(k.reward), tensordict.get(k.next_observation))
+        return self.encoder.posterior(hidden)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        k = self.tensor_keys
+        if tensordict.ndim != 2:
+            raise ValueError(f"VariBADLoss expects whole trials of shape [B, T], got batch {tuple(tensordict.shape)}")
+        B, T = tensordict.shape
+        dev = tensordict.device if tensordict.device is not None else self.encoder.fc_mean.weight.device
+        mean, logvar = self.posteriors(tensordict)  # [B, T+1, L]
+
+        # KL terms over all T+1 posteriors.
+        if self.kl_to == "previous":
+            zeros = torch.zeros_like(mean[:, :1])
+            mean_p = torch.cat([zeros, mean[:, :-1]], 1)
+            logvar_p = torch.cat([zeros, logvar[:, :-1]], 1)
+        else:
+            mean_p, logvar_p = torch.zeros_like(mean), torch.zeros_like(logvar)
+        kl = gaussian_kl(mean, logvar, mean_p, logvar_p)  # [B, T+1]
+
+        # ELBO terms (which posteriors) and decodes (which timesteps).
+        e_idx = self._subsample(T + 1, self.elbo_subsample, B, dev)
+        d_idx = self._subsample(T, self.decode_subsample, B, dev)
+        E = T + 1 if e_idx is None else e_idx.shape[1]
+        D = T if d_idx is None else d_idx.shape[1]
+        e_scale = (T + 1) / E
+        d_scale = T / D
+
+        def pick(x, idx):
+            if idx is None:
+                return x
+            return x.gather(1, idx.reshape(B, -1, *([1] * (x.ndim - 2))).expand(-1, -1, *x.shape[2:]))
+
+        mean_e, logvar_e = pick(mean, e_idx), pick(logvar, e_idx)
+        z = mean_e + (0.5 * logvar_e).exp() * torch.randn_like(mean_e)  # [B, E, L]
+        obs, nxt = pick(tensordict.get(k.observation), d_idx), pick(tensordict.get(k.next_observation), d_idx)
+        act, rew = pick(tensordict.get(k.action), d_idx), pick(tensordict.get(k.reward), d_idx)
+
+        mask = None
+        if self.decode_only_past:
+            t_of_e = torch.arange(T + 1, device=dev).expand(B, -1) if e_idx is None else e_idx
+            j_of_d = torch.arange(T, device=dev).expand(B, -1) if d_idx is None else d_idx
+            mask = (j_of_d.unsqueeze(1) < t_of_e.unsqueeze(2)).to(mean.dtype)  # [B, E, D]
+
+        def reduce_decodes(nll):  # [B, E, D] -> [B, E]
+            if mask is not None:
+                nll = nll * mask
+                if self.average_terms:
+                    return nll.sum(-1) / mask.sum(-1).clamp_min(1)
+                return nll.sum(-1) * d_scale
+            return nll.mean(-1) if self.average_terms else nll.sum(-1) * d_scale
+
+        def reduce_terms(per_term):  # [B, E] -> scalar
+            total = per_term.mean(-1) if self.average_terms else per_term.sum(-1) * e_scale
+            return total.mean()
+
+        out = {}
+        if self.reward_decoder is not None:
+            nll = self.reward_decoder.nll(z, obs, act, nxt, rew)
+            out["loss_reward"] = self.reward_coeff * reduce_terms(reduce_decodes(nll))
+        if self.state_decoder is not None:
+            nll = self.state_decoder.nll(z, obs, act, nxt)
+            out["loss_state"] = self.state_coeff * reduce_terms(reduce_decodes(nll))
+        if self.task_decoder is not None:
+            task = tensordict.get(k.task)[:, 0]
+            out["loss_task"] = self.task_coeff * reduce_terms(self.task_decoder.nll(z, task))
+        kl_total = kl.mean(-1) if self.average_terms else kl.sum(-1)
+        out["loss_kl"] = self.kl_weight * kl_total.mean()
+        out["kl"] = kl_total.mean().detach()
+        return TensorDict(out, batch_size=[])

@@ -1,0 +1,314 @@
+"""variBAD networks: the trajectory encoder ``q(m | τ:t)`` and the decoders of the ELBO.
+
+Zintgraf et al., "VariBAD: A Very Good Method for Bayes-Adaptive Deep RL via Meta-Learning", ICLR 2020.
+The encoder embeds each transition ``(a_t, r_{t+1}, s_{t+1})``, aggregates the embeddings with a GRU and
+maps its hidden state ``h_t`` to a diagonal Gaussian posterior ``N(μ_t, diag(exp(logvar_t)))``; the
+prior (``t = 0``) is the head's output at the initial hidden state ``h_0 = 0``. The decoders
+reconstruct rewards ``p(r_{j+1} | s_{j+1}, m)`` (one Bernoulli head per cell, or a regression on
+``(s_j, a_j, s_{j+1})``), states ``p(s_{j+1} | s_j, a_j, m)`` and the task.
+"""
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+import torch
+from torch import nn
+
+__all__ = [
+    "TrajectoryEncoder",
+    "MultiHeadBernoulliRewardDecoder",
+    "RewardRegressionDecoder",
+    "StateTransitionDecoder",
+    "TaskDecoder",
+    "mlp",
+    "grid_cell_index",
+]
+
+
+def _check_size(name: str, value, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return value
+
+
+def mlp(in_dim: int, layers: Sequence[int], out_dim: int | None, activation=nn.ReLU) -> nn.Sequential:
+    """``Linear → activation`` for each width in ``layers``, then an optional linear output layer."""
+    mods, d = [], in_dim
+    for i, width in enumerate(layers):
+        _check_size(f"layers[{i}]", int(width), 1)
+        mods += [nn.Linear(d, int(width)), activation()]
+        d = int(width)
+    if out_dim is not None:
+        mods.append(nn.Linear(d, out_dim))
+    return nn.Sequential(*mods)
+
+
+def _embedding(in_dim: int, size: int) -> nn.Module | None:
+    return nn.Sequential(nn.Linear(in_dim, size), nn.ReLU()) if size > 0 else None
+
+
+class TrajectoryEncoder(nn.Module):
+    """Recurrent encoder of a trial's transitions into a Gaussian belief over the task embedding ``m``.
+
+    ``e_t = [f_a(a_t), f_r(r_{t+1}), f_s(s_{t+1})]``, ``h_{t+1} = GRU(e_t, h_t)``, ``h_0 = 0``,
+    ``(μ_t, logvar_t) = head(h_t)``. An embedding size of 0 means "not fed".
+
+    Args:
+        obs_dim: size of the (vector) observation ``s``.
+        action_dim: size of the action input (number of actions for discrete actions, which are
+            one-hot encoded; the action vector's size for continuous ones).
+        latent_dim: size of ``m`` (> 0).
+        hidden_size: GRU units.
+        action_embedding, reward_embedding, state_embedding: embedding sizes (0: input not fed).
+        layers_after_gru: hidden layers between the GRU and the Gaussian head.
+        discrete_actions: whether actions arrive as indices (one-hot encoded here).
+
+    Example:
+        >>> import torch
+        >>> enc = TrajectoryEncoder(obs_dim=2, action_dim=5, latent_dim=5)
+        >>> h = enc.initial_hidden((3,))
+        >>> h = enc.step(h, torch.tensor([1, 2, 0]), torch.zeros(3, 1), torch.zeros(3, 2))
+        >>> [t.shape for t in enc.posterior(h)]
+        [torch.Size([3, 5]), torch.Size([3, 5])]
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        action_dim: int,
+        latent_dim: int = 5,
+        hidden_size: int = 64,
+        *,
+        action_embedding: int = 0,
+        reward_embedding: int = 8,
+        state_embedding: int = 8,
+        layers_after_gru: Sequence[int] = (),
+        discrete_actions: bool = True,
+    ):
+        super().__init__()
+        self.obs_dim = _check_size("obs_dim", obs_dim, 1)
+        self.action_dim = _check_size("action_dim", action_dim, 1)
+        self.latent_dim = _check_size("latent_dim", latent_dim, 1)
+        self.hidden_size = _check_size("hidden_size", hidden_size, 1)
+        for name, v in (("action_embedding", action_embedding), ("reward_embedding", reward_embedding),
+                        ("state_embedding", state_embedding)):
+            _check_size(name, v, 0)
+        if action_embedding + reward_embedding + state_embedding == 0:
+            raise ValueError("TrajectoryEncoder: at least one of action/reward/state_embedding must be > 0")
+        self.discrete_actions = discrete_actions
+        self.embed_action = _embedding(action_dim, action_embedding)
+        self.embed_reward = _embedding(1, reward_embedding)
+        self.embed_state = _embedding(obs_dim, state_embedding)
+        self.gru = nn.GRU(action_embedding + reward_embedding + state_embedding, hidden_size, batch_first=True)
+        self.after = mlp(hidden_size, layers_after_gru, None)
+        d = int(layers_after_gru[-1]) if len(layers_after_gru) else hidden_size
+        self.fc_mean = nn.Linear(d, latent_dim)
+        self.fc_logvar = nn.Linear(d, latent_dim)
+
+    def initial_hidden(self, batch_shape: Sequence[int], device=None) -> torch.Tensor:
+        """``h_0 = 0`` of shape ``[*batch_shape, hidden_size]``."""
+        return torch.zeros(*batch_shape, self.hidden_size, device=device or self.fc_mean.weight.device)
+
+    def _action_input(self, action: torch.Tensor) -> torch.Tensor:
+        if self.discrete_actions and (action.dtype in (torch.long, torch.int32, torch.int64, torch.uint8)):
+            if action.shape[-1:] == (self.action_dim,):  # already one-hot (integer dtype)
+                return action.float()
+            return nn.functional.one_hot(action.long(), self.action_dim).float()
+        return action.float()
+
+    def embed(self, action: torch.Tensor, reward: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
+        """Transition embeddings ``e_t`` (``[*, E]``) from actions, rewards ``[*, 1]`` and next states."""
+        parts = []
+        if self.embed_action is not None:
+            parts.append(self.embed_action(self._action_input(action)))
+        if self.embed_reward is not None:
+            parts.append(self.embed_reward(reward.float()))
+        if self.embed_state is not None:
+            parts.append(self.embed_state(next_obs.float()))
+        return torch.cat(parts, -1)
+
+    def posterior(self, hidden: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(μ, logvar)`` of ``q(m | h)``."""
+        x = self.after(hidden)
+        return self.fc_mean(x), self.fc_logvar(x)
+
+    def step(self, hidden, action, reward, next_obs) -> torch.Tensor:
+        """One GRU step ``h_{t+1} = GRU(e_t, h_t)`` for a batch ``[*B]`` of sub-envs."""
+        batch = hidden.shape[:-1]
+        e = self.embed(action, reward, next_obs).reshape(-1, 1, self.gru.input_size)
+        _, h = self.gru(e, hidden.reshape(1, -1, self.hidden_size).contiguous())
+        return h.reshape(*batch, self.hidden_size)
+
+    def forward(self, action, reward, next_obs, hidden: torch.Tensor | None = None) -> torch.Tensor:
+        """Hidden states ``[B, T+1, H]`` (``h_0 … h_T``) of whole trajectories ``[B, T, ...]``."""
+        B = reward.shape[0]
+        if hidden is None:
+            hidden = self.initial_hidden((B,), device=reward.device)
+        e = self.embed(action, reward, next_obs)
+        out, _ = self.gru(e, hidden.unsqueeze(0).contiguous())
+        return torch.cat([hidden.unsqueeze(1), out], 1)
+
+
+def grid_cell_index(size: int) -> Callable[[torch.Tensor], torch.Tensor]:
+    """Map ``(x, y)`` coordinates of a ``size × size`` grid to the cell index ``x·size + y``."""
+
+    def index(coords: torch.Tensor) -> torch.Tensor:
+        c = coords.round().long()
+        return c[..., 0] * size + c[..., 1]
+
+    return index
+
+
+class MultiHeadBernoulliRewardDecoder(nn.Module):
+    """``p(r = r⁺ | s', m) = σ(f(m)[s'])``: one Bernoulli logit per cell from the latent alone.
+
+    Args:
+        latent_dim: size of ``m``.
+        num_cells: number of heads (states).
+        layers: hidden widths.
+        cell_index: maps next observations to cell indices (default: the observation is the index).
+        positive_reward: the reward value that counts as a success (targets are ``r == r⁺``).
+
+    Example:
+        >>> dec = MultiHeadBernoulliRewardDecoder(5, num_cells=25, cell_index=grid_cell_index(5))
+        >>> dec(torch.zeros(4, 5)).shape
+        torch.Size([4, 25])
+    """
+
+    def __init__(self, latent_dim: int, num_cells: int, layers: Sequence[int] = (32, 32), *,
+                 cell_index: Callable[[torch.Tensor], torch.Tensor] | None = None, positive_reward: float = 1.0):
+        super().__init__()
+        _check_size("latent_dim", latent_dim, 1)
+        self.num_cells = _check_size("num_cells", num_cells, 2)
+        self.net = mlp(latent_dim, layers, num_cells)
+        self.cell_index = cell_index
+        self.positive_reward = positive_reward
+
+    def forward(self, latent: torch.Tensor) -> torch.Tensor:
+        return self.net(latent)
+
+    def cells(self, next_obs: torch.Tensor) -> torch.Tensor:
+        if self.cell_index is not None:
+            return self.cell_index(next_obs)
+        return next_obs.long().reshape(next_obs.shape[:-1]) if next_obs.shape[-1:] == (1,) else next_obs.long()
+
+    def probabilities(self, latent: torch.Tensor) -> torch.Tensor:
+        """Per-cell success probabilities ``σ(f(m))`` (what the belief pictures show)."""
+        return torch.sigmoid(self(latent))
+
+    def nll(self, latent, obs, action, next_obs, reward) -> torch.Tensor:
+        """``−log p(r_{j+1} | s_{j+1}, m_t)`` for latents ``[B, E, L]`` and decodes ``[B, D, ...]``.
+
+        Returns ``[B, E, D]``.
+        """
+        logits = self(latent)  # [B, E, S]
+        cells = self.cells(next_obs)  # [B, D]
+        idx = cells.unsqueeze(1).expand(-1, logits.shape[1], -1)
+        chosen = logits.gather(-1, idx)  # [B, E, D]
+        target = (reward.reshape(cells.shape) == self.positive_reward).to(chosen.dtype).unsqueeze(1)
+        return nn.functional.binary_cross_entropy_with_logits(chosen, target.expand_as(chosen), reduction="none")
+
+
+def _pairwise_inputs(latent, parts):
+    """Broadcast latents ``[B, E, L]`` against per-decode inputs ``[B, D, d]`` to ``[B, E, D, L + Σd]``."""
+    B, E, L = latent.shape
+    D = parts[0].shape[1] if parts else 1
+    z = latent.unsqueeze(2).expand(B, E, D, L)
+    if not parts:
+        return z
+    x = torch.cat([p.float() for p in parts], -1).unsqueeze(1).expand(B, E, D, -1)
+    return torch.cat([z, x], -1)
+
+
+class _TransitionDecoder(nn.Module):
+    def __init__(self, latent_dim, obs_dim, action_dim, layers, out_dim, *, input_state, input_action,
+                 input_next_state, discrete_actions):
+        super().__init__()
+        _check_size("latent_dim", latent_dim, 1)
+        self.obs_dim, self.action_dim = obs_dim, action_dim
+        self.input_state, self.input_action, self.input_next_state = input_state, input_action, input_next_state
+        self.discrete_actions = discrete_actions
+        d = latent_dim + obs_dim * (int(input_state) + int(input_next_state)) + action_dim * int(input_action)
+        self.net = mlp(d, layers, out_dim)
+
+    def _parts(self, obs, action, next_obs):
+        parts = []
+        if self.input_state:
+            parts.append(obs)
+        if self.input_action:
+            if self.discrete_actions and action.dtype in (torch.long, torch.int32, torch.int64):
+                action = nn.functional.one_hot(action.long(), self.action_dim)
+            parts.append(action)
+        if self.input_next_state:
+            parts.append(next_obs)
+        return parts
+
+
+class RewardRegressionDecoder(_TransitionDecoder):
+    """``r̂_{j+1} = f(m, s_j, a_j, s_{j+1})`` trained by squared error (a Gaussian with unit variance).
+
+    Example:
+        >>> dec = RewardRegressionDecoder(5, obs_dim=2, action_dim=5)
+        >>> z, s = torch.zeros(3, 4, 5), torch.zeros(3, 7, 2)
+        >>> dec.nll(z, s, torch.zeros(3, 7, dtype=torch.long), s, torch.zeros(3, 7, 1)).shape
+        torch.Size([3, 4, 7])
+    """
+
+    def __init__(self, latent_dim: int, obs_dim: int, action_dim: int, layers: Sequence[int] = (32, 32), *,
+                 input_state: bool = False, input_action: bool = False, input_next_state: bool = True,
+                 discrete_actions: bool = True):
+        super().__init__(latent_dim, obs_dim, action_dim, layers, 1, input_state=input_state,
+                         input_action=input_action, input_next_state=input_next_state,
+                         discrete_actions=discrete_actions)
+
+    def nll(self, latent, obs, action, next_obs, reward) -> torch.Tensor:
+        pred = self.net(_pairwise_inputs(latent, self._parts(obs, action, next_obs))).squeeze(-1)
+        return (pred - reward.reshape(reward.shape[0], 1, -1).float()).pow(2)
+
+
+class StateTransitionDecoder(_TransitionDecoder):
+    """``ŝ_{j+1} = f(m, s_j, a_j)`` trained by squared error.
+
+    Example:
+        >>> dec = StateTransitionDecoder(5, obs_dim=2, action_dim=5)
+        >>> z, s = torch.zeros(3, 4, 5), torch.zeros(3, 7, 2)
+        >>> dec.nll(z, s, torch.zeros(3, 7, dtype=torch.long), s).shape
+        torch.Size([3, 4, 7])
+    """
+
+    def __init__(self, latent_dim: int, obs_dim: int, action_dim: int, layers: Sequence[int] = (32, 32), *,
+                 discrete_actions: bool = True):
+        super().__init__(latent_dim, obs_dim, action_dim, layers, obs_dim, input_state=True, input_action=True,
+                         input_next_state=False, discrete_actions=discrete_actions)
+
+    def nll(self, latent, obs, action, next_obs) -> torch.Tensor:
+        pred = self.net(_pairwise_inputs(latent, self._parts(obs, action, next_obs)))
+        return (pred - next_obs.float().unsqueeze(1)).pow(2).sum(-1)
+
+
+class TaskDecoder(nn.Module):
+    """``p(task | m)``: a categorical over task ids (``num_tasks``) or a regression on the task vector.
+
+    Example:
+        >>> dec = TaskDecoder(5, num_tasks=25)
+        >>> dec.nll(torch.zeros(3, 4, 5), torch.tensor([[1.0], [2.0], [24.0]])).shape
+        torch.Size([3, 4])
+    """
+
+    def __init__(self, latent_dim: int, *, num_tasks: int | None = None, task_dim: int | None = None,
+                 layers: Sequence[int] = (32, 32)):
+        super().__init__()
+        _check_size("latent_dim", latent_dim, 1)
+        if (num_tasks is None) == (task_dim is None):
+            raise ValueError("TaskDecoder: give exactly one of num_tasks (task ids) or task_dim (task vectors)")
+        self.num_tasks, self.task_dim = num_tasks, task_dim
+        self.net = mlp(latent_dim, layers, num_tasks if num_tasks is not None else task_dim)
+
+    def nll(self, latent: torch.Tensor, task: torch.Tensor) -> torch.Tensor:
+        """``−log p(task | m_t)`` for latents ``[B, E, L]`` and a per-trial task ``[B, d]``: ``[B, E]``."""
+        out = self.net(latent)
+        if self.num_tasks is not None:
+            target = task.reshape(task.shape[0], -1)[:, 0].round().long()
+            target = target.unsqueeze(1).expand(-1, out.shape[1])
+            return nn.functional.cross_entropy(out.transpose(1, 2), target, reduction="none")
+        return (out - task.float().reshape(task.shape[0], 1, -1)).pow(2).sum(-1)

@@ -1,0 +1,115 @@
+import pytest
+import torch
+from tensordict import TensorDict
+from torch.distributions import Normal, kl_divergence
+
+from brl_torchrl.losses import VariBADLoss, gaussian_kl
+from brl_torchrl.modules import (
+    MultiHeadBernoulliRewardDecoder,
+    RewardRegressionDecoder,
+    StateTransitionDecoder,
+    TaskDecoder,
+    TrajectoryEncoder,
+    grid_cell_index,
+)
+
+
+def _batch(B=3, T=5, seed=0):
+    """Hand-made gridworld trials: random moves on a 5×5 grid, reward +1 on cell (2, 3)."""
+    g = torch.Generator().manual_seed(seed)
+    pos = torch.randint(0, 5, (B, T + 1, 2), generator=g).float()
+    pos[:, 2] = torch.tensor([2.0, 3.0])  # everyone reaches the goal at step 1
+    reward = torch.where((pos[:, 1:] == torch.tensor([2.0, 3.0])).all(-1, keepdim=True), 1.0, -0.1)
+    return TensorDict({
+        "observation": pos[:, :-1], "action": torch.randint(5, (B, T), generator=g),
+        "task": torch.full((B, T, 1), 13.0),
+        ("next", "reward"): reward, ("next", "final_observation"): pos[:, 1:],
+    }, [B, T])
+
+
+def _loss(**kw):
+    torch.manual_seed(0)
+    enc = TrajectoryEncoder(obs_dim=2, action_dim=5, latent_dim=4, hidden_size=16)
+    dec = MultiHeadBernoulliRewardDecoder(4, 25, (16,), cell_index=grid_cell_index(5))
+    return VariBADLoss(enc, reward_decoder=dec, **kw)
+
+
+def test_gaussian_kl_matches_torch_distributions():
+    g = torch.Generator().manual_seed(1)
+    mq, lq, mp, lp = (torch.randn(7, 5, generator=g) for _ in range(4))
+    ref = kl_divergence(Normal(mq, (0.5 * lq).exp()), Normal(mp, (0.5 * lp).exp())).sum(-1)
+    assert torch.allclose(gaussian_kl(mq, lq, mp, lp), ref, atol=1e-5)
+    assert torch.allclose(gaussian_kl(mq, lq, mq, lq), torch.zeros(7), atol=1e-6)
+
+
+def test_kl_to_previous_posterior_is_the_closed_form_chain():
+    loss = _loss(kl_weight=0.5)
+    td = _batch()
+    mean, logvar = loss.posteriors(td)
+    assert mean.shape == (3, 6, 4) and logvar.shape == (3, 6, 4)
+    q = Normal(mean, (0.5 * logvar).exp())
+    prev = Normal(torch.cat([torch.zeros_like(mean[:, :1]), mean[:, :-1]], 1),
+                  torch.cat([torch.ones_like(mean[:, :1]), (0.5 * logvar[:, :-1]).exp()], 1))
+    expected = kl_divergence(q, prev).sum(-1).sum(-1).mean()
+    out = loss(td)
+    assert torch.allclose(out["kl"], expected, atol=1e-5)
+    assert torch.allclose(out["loss_kl"], 0.5 * expected, atol=1e-5)
+    prior_out = _loss(kl_to="prior")(td)
+    mean, logvar = loss.posteriors(td)
+    to_prior = kl_divergence(Normal(mean, (0.5 * logvar).exp()), Normal(0.0, 1.0)).sum(-1).sum(-1).mean()
+    assert torch.allclose(prior_out["kl"], to_prior, atol=1e-5)
+
+
+def test_reward_term_decodes_every_timestep_from_every_posterior():
+    loss = _loss()
+    td = _batch()
+    B, T = td.shape
+    torch.manual_seed(5)
+    out = loss(td)
+    # Recompute by hand with the same noise: Σ_t Σ_j BCE(logit_t[cell_j], [r_j = 1]), mean over trials.
+    torch.manual_seed(5)
+    mean, logvar = loss.posteriors(td)
+    z = mean + (0.5 * logvar).exp() * torch.randn_like(mean)
+    logits = loss.reward_decoder(z)  # [B, T+1, 25]
+    pos = td["next", "final_observation"].long()
+    cells = pos[..., 0] * 5 + pos[..., 1]
+    target = (td["next", "reward"].squeeze(-1) == 1).float()
+    total = 0.0
+    for b in range(B):
+        for t in range(T + 1):
+            for j in range(T):
+                total = total + torch.nn.functional.binary_cross_entropy_with_logits(
+                    logits[b, t, cells[b, j]], target[b, j])
+    assert torch.allclose(out["loss_reward"], total / B, rtol=1e-5)
+    assert out["loss_reward"] > 0 and out["loss_kl"] >= 0
+    assert set(out.keys()) == {"loss_reward", "loss_kl", "kl"}
+
+
+def test_every_decoder_and_the_subsampling_options():
+    torch.manual_seed(0)
+    enc = TrajectoryEncoder(obs_dim=2, action_dim=5, latent_dim=4, hidden_size=16, action_embedding=4)
+    loss = VariBADLoss(enc, reward_decoder=RewardRegressionDecoder(4, 2, 5, (8,), input_action=True),
+                       state_decoder=StateTransitionDecoder(4, 2, 5, (8,)), task_decoder=TaskDecoder(4, num_tasks=25),
+                       elbo_subsample=3, decode_subsample=2)
+    out = loss(_batch(T=7))
+    for key in ("loss_reward", "loss_state", "loss_task", "loss_kl"):
+        assert out[key].shape == () and torch.isfinite(out[key]) and out[key] >= 0, key
+    total = sum(v for k, v in out.items() if k.startswith("loss_"))
+    total.backward()
+    assert all(p.grad is not None for p in enc.parameters())
+    past = _loss(decode_only_past=True)(_batch())
+    full = _loss()(_batch())
+    assert past["loss_reward"] < full["loss_reward"]  # fewer (j < t) terms
+
+
+def test_bad_arguments():
+    enc = TrajectoryEncoder(2, 5)
+    with pytest.raises(ValueError, match="at least one decoder"):
+        VariBADLoss(enc)
+    dec = MultiHeadBernoulliRewardDecoder(5, 25)
+    with pytest.raises(ValueError, match="kl_to"):
+        VariBADLoss(enc, reward_decoder=dec, kl_to="next")
+    with pytest.raises(ValueError, match="elbo_subsample"):
+        VariBADLoss(enc, reward_decoder=dec, elbo_subsample=0)
+    with pytest.raises(ValueError, match=r"\[B, T\]"):
+        VariBADLoss(enc, reward_decoder=dec)(_batch().reshape(-1))
