@@ -1,6 +1,7 @@
 """Belief-augmenting env transforms."""
 from .bonus import BONUS_KINDS, ExplorationBonus, exploration_bonus
 from .dirichlet import BELIEF_OUTPUTS, REWARD_MODELS, DirichletBelief, TransitionTying
+from .goal_posterior import GOAL_OBSERVATION_MODES, GoalPosterior, goal_prior_probs
 from .vae import RL2Inputs, VAEBelief
 
 __all__ = [
@@ -12,5 +13,8 @@ __all__ = [
     "exploration_bonus",
     "BONUS_KINDS",
     "VAEBelief",
+    "GoalPosterior",
+    "GOAL_OBSERVATION_MODES",
+    "goal_prior_probs",
     "RL2Inputs",
 ]

@@ -1,4 +1,12 @@
 """Exact, batched planners over tabular MDPs (float64 by default)."""
+from .goal_search import (
+    GoalSearchResult,
+    goal_distances,
+    goal_oracle_returns,
+    goal_plan_returns,
+    goal_search_bayes_optimal,
+    posterior_sampling_goal_returns,
+)
 from .mdp import MDPLike, SparseTabularMDP, TabularMDP
 from .solvers import (
     AverageRewardResult,
@@ -15,6 +23,12 @@ from .solvers import (
 )
 
 __all__ = [
+    "GoalSearchResult",
+    "goal_distances",
+    "goal_oracle_returns",
+    "goal_plan_returns",
+    "goal_search_bayes_optimal",
+    "posterior_sampling_goal_returns",
     "MDPLike",
     "TabularMDP",
     "SparseTabularMDP",

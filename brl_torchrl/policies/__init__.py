@@ -3,6 +3,7 @@ from .bayesian_q import MyopicVPIPolicy, QValueSamplingPolicy, myopic_vpi
 from .bamcp import BAMCPPolicy, depth_bound
 from .beetle import BeetlePolicy
 from .bfs3 import BFS3Policy
+from .goal_search import BayesOptimalGoalPolicy, GoalOraclePolicy, PosteriorSamplingGoalPolicy
 from .bandits import BayesOptimalBanditPolicy, GittinsPolicy, ThompsonSamplingPolicy, UCB1Policy
 from .model_based import (
     PSRL_SCHEDULES,
@@ -37,4 +38,7 @@ __all__ = [
     "depth_bound",
     "BFS3Policy",
     "BeetlePolicy",
+    "GoalOraclePolicy",
+    "PosteriorSamplingGoalPolicy",
+    "BayesOptimalGoalPolicy",
 ]

@@ -1,0 +1,222 @@
+"""Exact posterior over the goal cell of a goal-search domain (:class:`~brl_envs.GoalPrior`)."""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, OneHot
+from torchrl.envs.transforms import Transform
+from torchrl.envs.transforms.utils import _get_reset
+
+__all__ = ["GoalPosterior", "GOAL_OBSERVATION_MODES", "goal_prior_probs"]
+
+GOAL_OBSERVATION_MODES = ("index", "one_hot", "coords")
+
+
+def goal_prior_probs(prior, what: str = "prior") -> torch.Tensor:
+    """The goal distribution of a :class:`~brl_envs.GoalPrior` over all ``S`` cells, float32 ``[S]``
+    (``goal_cells`` drawn uniformly, zero elsewhere), or a clear error for any other prior."""
+    from brl_envs.priors import GoalPrior  # lazily: brl_envs imports brl_torchrl
+
+    if not isinstance(prior, GoalPrior):
+        raise TypeError(f"{what} must be a brl_envs GoalPrior (a goal-search domain such as "
+                        f"brl_envs.domains.varibad_gridworld()), got {type(prior).__name__}")
+    counts = torch.bincount(prior.goal_cells, minlength=prior.num_states).to(torch.float32)
+    return counts / counts.sum()
+
+
+def goal_observation_mode(spec, prior, key, what: str) -> str:
+    """``"index"`` / ``"one_hot"`` / ``"coords"`` from an observation spec, or a clear error."""
+    if isinstance(spec, Categorical):
+        return "index"
+    if isinstance(spec, OneHot):
+        return "one_hot"
+    if spec is not None and spec.dtype.is_floating_point and spec.shape[-1:] == (2,) \
+            and prior.coords is not None:
+        return "coords"
+    raise ValueError(
+        f"{what}: cannot read cells from the {key!r} observation spec ({type(spec).__name__}, "
+        f"dtype {getattr(spec, 'dtype', None)}, shape {tuple(getattr(spec, 'shape', ()))}); allowed: "
+        f"a Categorical state index, a OneHot state or float (x, y) coordinates of a grid prior "
+        f"(observation_mode in {GOAL_OBSERVATION_MODES})"
+    )
+
+
+def cells_from_observation(value: torch.Tensor, mode: str, coords: torch.Tensor | None) -> torch.Tensor:
+    """Cell indices ``[*B]`` of observations in ``mode`` (coordinates: the nearest row of ``coords``)."""
+    if mode == "index":
+        return value.long()
+    if mode == "one_hot":
+        return value.argmax(-1)
+    flat = value.reshape(-1, 1, value.shape[-1]).to(coords.dtype)
+    return (flat - coords.unsqueeze(0)).abs().sum(-1).argmin(-1).reshape(value.shape[:-1])
+
+
+class GoalPosterior(Transform):
+    """Per-sub-env exact posterior over the goal cell of a goal-search domain.
+
+    With ``b_0(g) = p(g)`` (uniform over ``prior.goal_cells``), reaching cell ``c`` with reward ``r``
+    gives ``b'(g) = δ_{g=c}`` if ``r = r_goal`` and ``b'(g) ∝ b(g) 1[g ≠ c]`` otherwise. The posterior
+    is carried in the tensordict (``goal_posterior``, float32 ``[*B, S]`` over all cells, zero off the
+    candidates), declared in the observation and state specs, written at reset and every step, and
+    reset to the prior only for the sub-envs whose trial starts (the env's inner-episode ends are not
+    resets). The cell reached is read from ``final_observation`` when the env has it (the state reached
+    before an in-step inner-episode reset). Observations may be state indices, one-hot states or grid
+    coordinates (mapped to cells by ``prior.coords``); the reward is read as "goal" when it is closer
+    to ``prior.goal_reward`` than to ``prior.step_reward``.
+
+    Args:
+        prior: the env's :class:`~brl_envs.GoalPrior`.
+        observation_mode: one of ``GOAL_OBSERVATION_MODES``; inferred from the env's spec when omitted.
+        observation_key, next_observation_key, reward_key, posterior_key: keys (``next_observation_key``
+            defaults to ``final_observation`` when the env provides it, else ``observation_key``).
+
+    Paper: Zintgraf et al. (2020), variBAD (the belief of its gridworld is this posterior).
+
+    Example:
+        >>> from torchrl.envs import TransformedEnv
+        >>> from brl_envs import TabularBAMDPEnv
+        >>> from brl_envs.domains import varibad_gridworld
+        >>> from brl_torchrl.beliefs.goal_posterior import GoalPosterior
+        >>> prior = varibad_gridworld()
+        >>> env = TransformedEnv(TabularBAMDPEnv(prior, 2, episodes_per_trial=4, horizon=15, tasks="prior",
+        ...                                      seed=0), GoalPosterior(prior))
+        >>> td = env.reset()
+        >>> (td["goal_posterior"] > 0).sum(-1)  # 21 candidate goals
+        tensor([21, 21])
+    """
+
+    def __init__(
+        self,
+        prior,
+        *,
+        observation_mode: str | None = None,
+        observation_key="observation",
+        next_observation_key=None,
+        reward_key="reward",
+        posterior_key="goal_posterior",
+    ):
+        probs = goal_prior_probs(prior, "GoalPosterior: prior")
+        if observation_mode is not None and observation_mode not in GOAL_OBSERVATION_MODES:
+            raise ValueError(f"GoalPosterior: observation_mode must be one of {GOAL_OBSERVATION_MODES} or None "
+                             f"(inferred from the env), got {observation_mode!r}")
+        if observation_mode == "coords" and prior.coords is None:
+            raise ValueError(f"GoalPosterior: observation_mode='coords' needs a grid prior with coordinates; "
+                             f"{prior.name} has none")
+        super().__init__(in_keys=[observation_key, reward_key], out_keys=[posterior_key])
+        self.prior = prior
+        self.num_states = prior.num_states
+        self.goal_reward, self.step_reward = float(prior.goal_reward), float(prior.step_reward)
+        self._mode_arg = observation_mode
+        self.observation_mode = observation_mode
+        self.observation_key, self.reward_key, self.posterior_key = observation_key, reward_key, posterior_key
+        self._next_obs_key_arg = next_observation_key
+        self.next_observation_key = next_observation_key or observation_key
+        self.register_buffer("prior_probs", probs)
+        coords = prior.coords if prior.coords is not None else torch.zeros(0, 2)
+        self.register_buffer("coords", torch.as_tensor(coords, dtype=torch.float32))
+        self._checked = False
+
+    # --------------------------------------------------------------- env checks
+    def set_container(self, container) -> None:
+        super().set_container(container)
+        parent = self.parent
+        if parent is not None:
+            self._check_env(parent)
+
+    def _check_env(self, parent) -> None:
+        obs_specs = parent.full_observation_spec
+        spec = obs_specs.get(self.observation_key, None)
+        if spec is None:
+            raise ValueError(f"GoalPosterior: the env has no {self.observation_key!r} observation "
+                             f"(observation_key); it has {list(obs_specs.keys())}")
+        mode = goal_observation_mode(spec, self.prior, self.observation_key, "GoalPosterior")
+        if self._mode_arg is not None and self._mode_arg != mode:
+            raise ValueError(f"GoalPosterior: observation_mode={self._mode_arg!r} but the env's "
+                             f"{self.observation_key!r} spec is {mode!r}")
+        n_spec = spec.space.n if mode in ("index", "one_hot") else None
+        if n_spec is not None and int(n_spec) != self.num_states:
+            raise ValueError(f"GoalPosterior: the prior has {self.num_states} cells but the env's "
+                             f"{self.observation_key!r} spec has {int(n_spec)} states")
+        if self.reward_key not in parent.full_reward_spec.keys():
+            raise ValueError(f"GoalPosterior: the env has no {self.reward_key!r} reward (reward_key)")
+        nk = self._next_obs_key_arg
+        if nk is None:
+            nk = "final_observation" if "final_observation" in obs_specs.keys() else self.observation_key
+        elif nk not in obs_specs.keys():
+            raise ValueError(f"GoalPosterior: the env has no {nk!r} observation (next_observation_key)")
+        self.next_observation_key = nk
+        self.observation_mode = mode
+        self._checked = True
+
+    # --------------------------------------------------------------- posterior maths
+    def cells(self, value: torch.Tensor) -> torch.Tensor:
+        """Cell indices ``[*B]`` of observations of the env."""
+        return cells_from_observation(value, self.observation_mode, self.coords)
+
+    def update(self, posterior: torch.Tensor, cell: torch.Tensor, reward: torch.Tensor) -> torch.Tensor:
+        """``b'`` from ``b [n, S]`` after reaching ``cell [n]`` with ``reward [n]``."""
+        found = (reward - self.goal_reward).abs() < (reward - self.step_reward).abs()
+        hit = torch.nn.functional.one_hot(cell, self.num_states).bool()
+        support = (posterior > 0) & ~hit
+        support = torch.where(found.unsqueeze(-1), hit, support)
+        weights = self.prior_probs.to(posterior.device) * support
+        total = weights.sum(-1, keepdim=True)
+        bad = total.squeeze(-1) <= 0
+        if bool(bad.any()):
+            i = int(torch.nonzero(bad)[0])
+            what = "the goal found" if bool(found[i]) else "no goal left"
+            raise ValueError(f"GoalPosterior: sub-env {i} reached cell {int(cell[i])} with reward "
+                             f"{float(reward[i])}: {what} is impossible under the prior (is the env's prior "
+                             f"the transform's?)")
+        return weights / total
+
+    # --------------------------------------------------------------- specs
+    def _spec(self, batch, device) -> Composite:
+        return Composite({self.posterior_key: Bounded(0.0, 1.0, shape=(*batch, self.num_states),
+                                                      dtype=torch.float32, device=device)},
+                         shape=batch, device=device)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        parent = self.parent
+        if parent is not None and not self._checked:
+            self._check_env(parent)
+        observation_spec.update(self._spec(observation_spec.shape, observation_spec.device))
+        return observation_spec
+
+    def transform_input_spec(self, input_spec: Composite) -> Composite:
+        parent = self.parent
+        if parent is not None and not self._checked:
+            self._check_env(parent)
+        state_spec = input_spec["full_state_spec"]
+        if state_spec is None:
+            state_spec = Composite(shape=input_spec.shape, device=input_spec.device)
+        state_spec.update(self._spec(input_spec.shape, input_spec.device))
+        input_spec["full_state_spec"] = state_spec
+        return input_spec
+
+    # --------------------------------------------------------------- TorchRL hooks
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        batch = tensordict_reset.batch_size
+        device = tensordict_reset.device or self.prior_probs.device
+        fresh = self.prior_probs.to(device).expand(*batch, self.num_states)
+        old = tensordict.get(self.posterior_key, None) if tensordict is not None else None
+        reset = _get_reset("_reset", tensordict) if tensordict is not None else None
+        if old is None or reset is None:
+            new = fresh.clone()
+        else:
+            keep = (~reset).reshape(*reset.shape, *([1] * (old.ndim - reset.ndim)))
+            new = torch.where(keep.to(old.device), old, fresh.to(old.device))
+        tensordict_reset.set(self.posterior_key, new)
+        return tensordict_reset
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        post = tensordict.get(self.posterior_key)
+        batch = post.shape[:-1]
+        cell = self.cells(next_tensordict.get(self.next_observation_key)).reshape(-1)
+        reward = next_tensordict.get(self.reward_key).reshape(-1).to(torch.float32)
+        new = self.update(post.reshape(-1, self.num_states), cell.to(post.device), reward.to(post.device))
+        next_tensordict.set(self.posterior_key, new.reshape(*batch, self.num_states))
+        return next_tensordict
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        raise NotImplementedError("GoalPosterior is an env transform: it needs (cell, reward) from env.step")
