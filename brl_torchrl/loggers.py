@@ -9,7 +9,7 @@ import os
 import re
 from typing import Any, Mapping
 
-__all__ = ["LOGGER_BACKENDS", "WANDB_MODES", "make_logger", "check_logger_config", "metric_key",
+__all__ = ["LOGGER_BACKENDS", "WANDB_MODES", "make_logger", "check_logger_config", "metric_key", "log_image",
            "finish_logger"]
 
 LOGGER_BACKENDS = ("wandb", "csv", "tensorboard", "none")
@@ -69,3 +69,21 @@ def finish_logger(logger) -> None:
     exp = getattr(logger, "experiment", None) if logger is not None else None
     if hasattr(exp, "finish"):
         exp.finish()
+
+
+def log_image(logger, name: str, path, step: int | None = None) -> None:
+    """Log a saved PNG to the run's dashboard (wandb image, TensorBoard image); the CSV logger and no
+    logger keep only the file."""
+    if logger is None:
+        return
+    exp = getattr(logger, "experiment", None)
+    kind = type(logger).__name__
+    if kind == "WandbLogger":
+        import wandb
+
+        exp.log({name: wandb.Image(str(path))}, step=step)
+    elif kind == "TensorboardLogger":
+        import matplotlib.image as mpimg
+
+        img = mpimg.imread(str(path))[..., :3]
+        exp.add_image(name, img, global_step=step, dataformats="HWC")

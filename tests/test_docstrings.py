@@ -23,6 +23,9 @@ MODULES = [
     "brl_torchrl.losses.td",
     "brl_torchrl.losses.bayesian_q",
     "brl_torchrl.modules.tabular",
+    "brl_torchrl.modules.varibad",
+    "brl_torchrl.beliefs.vae",
+    "brl_torchrl.losses.varibad",
 ]
 
 

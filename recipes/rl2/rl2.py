@@ -1,0 +1,15 @@
+"""RL² (Duan et al. 2016; Wang et al. 2016) with PPO on the gridworld: a GRU policy trained end to end.
+
+    brl run rl2 [env=gridworld|gridworld3] [seed=S] [frames=N] [key=value ...]
+
+The policy's recurrent encoder reads the state, the previous action, reward and inner-episode flag
+(``RL2Inputs``); its hidden state is reset only when a trial starts. Same loop, evaluation, logging and
+checkpoints as ``brl run varibad`` (see that recipe), with no decoder and no KL.
+"""
+from __future__ import annotations
+
+from brl_recipes.varibad.varibad import run as _run
+
+
+def run(cfg):
+    return _run(cfg)

@@ -1,0 +1,5 @@
+# variBAD's 5x5 gridworld (anchors): 4 episodes of 15 steps per trial, goal uniform over 21 cells.
+name: gridworld
+size: 5
+horizon: 15
+episodes: 4

@@ -1,0 +1,67 @@
+# Shared config of the meta-RL PPO recipes (varibad, rl2). Defaults follow the reference
+# implementation's gridworld configuration (anchors.md), except the number of parallel sub-envs
+# (64 instead of 16: cheaper per frame on this machine).
+defaults:
+  - env: gridworld
+  - _self_
+agent: varibad            # varibad | rl2 | oracle | belief_oracle
+seed: 0
+device: cpu
+threads: 1                # torch intra-op threads (small nets: 1 is fastest)
+num_envs: 64              # parallel sub-envs; one trial each per update
+frames: 2.0e7             # training frame budget (reference: 2e7)
+time_limit_minutes: null  # stop training (and evaluate) after this wall time
+ppo:
+  lr: 7.0e-4
+  eps: 1.0e-8
+  epochs: 2
+  minibatches: 4
+  clip: 0.05
+  entropy: 0.01
+  value_coeff: 0.5
+  loss_critic_type: smooth_l1
+  normalize_advantage: true
+  max_grad_norm: 0.5
+  gamma: 0.95
+  gae_lambda: 0.95
+  layers: [32, 32]
+  activation: tanh
+vae:
+  lr: 1.0e-3
+  latent_dim: 5
+  hidden_size: 64
+  action_embedding: 0
+  reward_embedding: 8
+  state_embedding: 8
+  reward_decoder: multihead   # multihead (one Bernoulli per cell) | regression (on s, a, s')
+  decoder_layers: [32, 32]
+  decode_state: false
+  decode_task: false
+  kl_weight: 0.01
+  kl_to: previous             # previous posterior | prior (standard normal)
+  elbo_subsample: null        # ELBO terms per trial (null: all T+1)
+  decode_subsample: null      # decoded timesteps per ELBO term (null: all T)
+  buffer_trials: 10000
+  batch_trials: 25
+  updates: 3                  # VAE updates per PPO update
+rl2:
+  hidden_size: 64
+  state_embedding: 8
+  reward_embedding: 8
+  action_embedding: 0
+eval:
+  interval: 25                # iterations between evaluations
+  trials: 256
+  extra_episodes: 2           # episodes beyond the trained k, to show generalisation
+  exploration: deterministic  # deterministic (mode) | random (sampled actions)
+checkpoint:
+  interval: 100               # iterations between checkpoints (and one at the end)
+resume: null                  # path of a checkpoint to continue from
+progress: true
+plot: true
+output_dir: runs/varibad
+logger:
+  backend: wandb              # wandb | csv | tensorboard | none
+  mode: offline
+  project: brl-torchrl
+  dir: runs

@@ -1,0 +1,286 @@
+"""Builders of the variBAD / RL² / oracle recipes: envs, networks, losses, evaluation, checkpoints."""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.data.replay_buffers.samplers import RandomSampler
+from torchrl.envs import Compose, InitTracker, TransformedEnv
+from torchrl.modules import GRUModule, ProbabilisticActor, ValueOperator
+from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.value import GAE
+
+from brl_envs import TabularBAMDPEnv
+from brl_envs.domains import varibad_gridworld
+from brl_torchrl.beliefs import RL2Inputs, VAEBelief
+from brl_torchrl.losses import KL_TARGETS, VariBADLoss
+from brl_torchrl.modules import (
+    MultiHeadBernoulliRewardDecoder,
+    RewardRegressionDecoder,
+    StateTransitionDecoder,
+    TaskDecoder,
+    TrajectoryEncoder,
+    grid_cell_index,
+    mlp,
+)
+
+AGENTS = ("varibad", "rl2", "oracle", "belief_oracle")
+ENVS = ("gridworld",)
+REWARD_DECODERS = ("multihead", "regression")
+ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
+EXPLORATION = ("deterministic", "random")
+
+
+# ---------------------------------------------------------------------------------------------- config
+def check_config(cfg) -> None:
+    """Every config error the recipe can detect, raised before anything is built or written."""
+    if cfg.agent not in AGENTS:
+        raise ValueError(f"agent must be one of {AGENTS}, got {cfg.agent!r}")
+    if cfg.env.name not in ENVS:
+        raise ValueError(f"env.name must be one of {ENVS}, got {cfg.env.name!r}")
+    for name in ("num_envs", "eval.trials", "eval.interval", "checkpoint.interval"):
+        v = _get(cfg, name)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+    if not float(cfg.frames) > 0:
+        raise ValueError(f"frames must be > 0, got {cfg.frames!r}")
+    if not isinstance(cfg.vae.latent_dim, int) or cfg.vae.latent_dim <= 0:
+        raise ValueError(f"vae.latent_dim must be an integer > 0, got {cfg.vae.latent_dim!r}")
+    if cfg.vae.reward_decoder not in REWARD_DECODERS:
+        raise ValueError(f"vae.reward_decoder must be one of {REWARD_DECODERS}, got {cfg.vae.reward_decoder!r}")
+    if cfg.vae.kl_to not in KL_TARGETS:
+        raise ValueError(f"vae.kl_to must be one of {KL_TARGETS}, got {cfg.vae.kl_to!r}")
+    if cfg.ppo.activation not in ACTIVATIONS:
+        raise ValueError(f"ppo.activation must be one of {tuple(ACTIVATIONS)}, got {cfg.ppo.activation!r}")
+    if cfg.eval.exploration not in EXPLORATION:
+        raise ValueError(f"eval.exploration must be one of {EXPLORATION}, got {cfg.eval.exploration!r}")
+    mb = cfg.ppo.minibatches
+    if not isinstance(mb, int) or mb < 1 or (cfg.agent == "rl2" and cfg.num_envs % mb):
+        raise ValueError(f"ppo.minibatches must be an integer >= 1 (dividing num_envs for rl2), got {mb!r}")
+    if cfg.resume is not None and not Path(str(cfg.resume)).is_file():
+        raise ValueError(f"resume must be the path of a checkpoint file, got {cfg.resume!r} (no such file)")
+
+
+def _get(cfg, dotted):
+    for part in dotted.split("."):
+        cfg = cfg[part]
+    return cfg
+
+
+# ---------------------------------------------------------------------------------------------- envs
+def make_prior(cfg):
+    return varibad_gridworld(size=cfg.env.size)
+
+
+def make_env(cfg, num_envs: int, episodes: int, seed: int, device) -> TransformedEnv:
+    """The batched gridworld with the agent's belief / input transforms."""
+    prior = make_prior(cfg)
+    base = TabularBAMDPEnv(prior, num_envs=num_envs, episodes_per_trial=episodes, horizon=cfg.env.horizon,
+                           tasks="prior", observation_mode="coords", expose_task=True, device=device, seed=seed)
+    return TransformedEnv(base)
+
+
+@dataclass
+class Agent:
+    """Everything a run trains: the modules, their losses and optimisers."""
+
+    policy: nn.Module
+    actor: nn.Module
+    critic: nn.Module
+    ppo: ClipPPOLoss
+    advantage: GAE
+    ppo_optim: torch.optim.Optimizer
+    encoder: TrajectoryEncoder | None = None
+    vae_loss: VariBADLoss | None = None
+    vae_optim: torch.optim.Optimizer | None = None
+    recurrent: bool = False
+    modules: dict = field(default_factory=dict)
+    kind: str = "varibad"
+    prior: object = None
+    gru: GRUModule | None = None
+
+    def attach(self, env: TransformedEnv) -> TransformedEnv:
+        """Append the agent's input transforms (sharing its modules) to ``env``."""
+        if self.kind == "varibad":
+            env.append_transform(VAEBelief(self.encoder))
+        elif self.kind == "belief_oracle":
+            from brl_torchrl.beliefs import GoalPosterior
+
+            env.append_transform(GoalPosterior(self.prior))
+        elif self.kind == "rl2":
+            env.append_transform(Compose(RL2Inputs(), InitTracker(), self.gru.make_tensordict_primer()))
+        return env
+
+    def state_dict(self):
+        out = {name: m.state_dict() for name, m in self.modules.items()}
+        out["ppo_optim"] = self.ppo_optim.state_dict()
+        if self.vae_optim is not None:
+            out["vae_optim"] = self.vae_optim.state_dict()
+        return out
+
+    def load_state_dict(self, state):
+        for name, m in self.modules.items():
+            m.load_state_dict(state[name])
+        self.ppo_optim.load_state_dict(state["ppo_optim"])
+        if self.vae_optim is not None:
+            self.vae_optim.load_state_dict(state["vae_optim"])
+
+
+class Concat(nn.Module):
+    """Concatenate inputs, one-hot encoding the ones listed in ``one_hot`` (index → size)."""
+
+    def __init__(self, one_hot: dict[int, int] | None = None):
+        super().__init__()
+        self.one_hot = dict(one_hot or {})
+
+    def forward(self, *xs):
+        parts = []
+        for i, x in enumerate(xs):
+            if i in self.one_hot:
+                x = nn.functional.one_hot(x.reshape(x.shape[:-1]).round().long(), self.one_hot[i])
+            parts.append(x.float())
+        return torch.cat(parts, -1)
+
+
+def _heads(cfg, in_dim, num_actions, in_key):
+    act = ACTIVATIONS[cfg.ppo.activation]
+    layers = list(cfg.ppo.layers)
+    actor_net = TensorDictModule(mlp(in_dim, layers, num_actions, act), in_keys=[in_key], out_keys=["logits"])
+    critic = ValueOperator(mlp(in_dim, layers, 1, act), in_keys=[in_key])
+    return actor_net, critic
+
+
+def _actor(*modules):
+    """A categorical policy over the logits computed by ``modules``."""
+    return ProbabilisticActor(TensorDictSequential(*modules), in_keys=["logits"], out_keys=["action"],
+                              distribution_class=torch.distributions.Categorical, return_log_prob=True)
+
+
+def make_agent(cfg, prior, device) -> Agent:
+    """Build the agent's networks, PPO loss and optimisers; ``agent.attach(env)`` adds its transforms."""
+    S, A = prior.num_states, prior.num_actions
+    obs_dim = 2
+    encoder = vae_loss = vae_optim = None
+    modules = {}
+    recurrent = cfg.agent == "rl2"
+    gru = None
+    if cfg.agent == "varibad":
+        v = cfg.vae
+        encoder = TrajectoryEncoder(obs_dim, A, v.latent_dim, v.hidden_size,
+                                    action_embedding=v.action_embedding, reward_embedding=v.reward_embedding,
+                                    state_embedding=v.state_embedding).to(device)
+        if v.reward_decoder == "multihead":
+            rdec = MultiHeadBernoulliRewardDecoder(v.latent_dim, S, list(v.decoder_layers),
+                                                   cell_index=grid_cell_index(cfg.env.size),
+                                                   positive_reward=prior.goal_reward)
+        else:
+            rdec = RewardRegressionDecoder(v.latent_dim, obs_dim, A, list(v.decoder_layers))
+        sdec = StateTransitionDecoder(v.latent_dim, obs_dim, A, list(v.decoder_layers)) if v.decode_state else None
+        tdec = TaskDecoder(v.latent_dim, num_tasks=S, layers=list(v.decoder_layers)) if v.decode_task else None
+        vae_loss = VariBADLoss(encoder, reward_decoder=rdec, state_decoder=sdec, task_decoder=tdec,
+                               kl_weight=v.kl_weight, kl_to=v.kl_to, elbo_subsample=v.elbo_subsample,
+                               decode_subsample=v.decode_subsample).to(device)
+        vae_optim = torch.optim.Adam(vae_loss.parameters(), lr=v.lr)
+        modules["vae"] = vae_loss
+        keys, one_hot, in_dim = ["observation", "belief_mean", "belief_logvar"], {}, obs_dim + 2 * v.latent_dim
+    elif cfg.agent == "oracle":
+        keys, one_hot, in_dim = ["observation", "task"], {1: S}, obs_dim + S
+    elif cfg.agent == "belief_oracle":
+        keys, one_hot, in_dim = ["observation", "goal_posterior"], {}, obs_dim + S
+    if not recurrent:
+        hyper = TensorDictModule(Concat(one_hot), in_keys=keys, out_keys=["hyper_state"])
+        actor_head, critic_head = _heads(cfg, in_dim, A, "hyper_state")
+        actor = _actor(hyper, actor_head).to(device)
+        critic = TensorDictSequential(hyper, critic_head).to(device)
+    else:
+        r = cfg.rl2
+        embed_in = TensorDictModule(
+            _RL2Embedding(obs_dim, A, r.state_embedding, r.reward_embedding, r.action_embedding),
+            in_keys=["observation", "prev_action", "prev_reward", "prev_inner_done"], out_keys=["rl2_embedding"])
+        gru = GRUModule(input_size=embed_in.module.out_dim, hidden_size=r.hidden_size, in_key="rl2_embedding",
+                        out_key="rl2_features", default_recurrent_mode=False)
+        hyper = TensorDictModule(Concat(), in_keys=["rl2_features", "observation"], out_keys=["hyper_state"])
+        actor_head, critic_head = _heads(cfg, r.hidden_size + obs_dim, A, "hyper_state")
+        actor = _actor(embed_in, gru, hyper, actor_head).to(device)
+        critic = TensorDictSequential(embed_in, gru, hyper, critic_head).to(device)
+    p = cfg.ppo
+    ppo = ClipPPOLoss(actor, critic, clip_epsilon=p.clip, entropy_coeff=p.entropy, critic_coeff=p.value_coeff,
+                      loss_critic_type=p.loss_critic_type, normalize_advantage=p.normalize_advantage)
+    advantage = GAE(gamma=p.gamma, lmbda=p.gae_lambda, value_network=critic, average_gae=False,
+                    shifted=recurrent)
+    ppo_optim = torch.optim.Adam(ppo.parameters(), lr=p.lr, eps=p.eps)
+    modules["actor"], modules["critic"] = actor, critic
+    return Agent(policy=actor, actor=actor, critic=critic, ppo=ppo, advantage=advantage, ppo_optim=ppo_optim,
+                 encoder=encoder, vae_loss=vae_loss, vae_optim=vae_optim, recurrent=recurrent, modules=modules,
+                 kind=cfg.agent, prior=prior, gru=gru)
+
+
+class _RL2Embedding(nn.Module):
+    """RL²'s per-step input: embeddings of the state, previous reward and action, and the episode flag."""
+
+    def __init__(self, obs_dim, num_actions, state_embedding, reward_embedding, action_embedding):
+        super().__init__()
+        def embed(d, size):
+            return nn.Sequential(nn.Linear(d, size), nn.ReLU()) if size else None
+
+        self.state = embed(obs_dim, state_embedding)
+        self.reward = embed(1, reward_embedding)
+        self.action = embed(num_actions, action_embedding)
+        self.out_dim = (state_embedding or obs_dim) + (reward_embedding or 1) + (action_embedding or num_actions) + 1
+
+    def forward(self, obs, prev_action, prev_reward, prev_done):
+        parts = [self.state(obs) if self.state is not None else obs,
+                 self.reward(prev_reward) if self.reward is not None else prev_reward,
+                 self.action(prev_action) if self.action is not None else prev_action,
+                 prev_done]
+        return torch.cat(parts, -1)
+
+
+# ---------------------------------------------------------------------------------------------- VAE data
+VAE_KEYS = ["observation", "action", "task", ("next", "reward"), ("next", "final_observation")]
+
+
+def make_vae_buffer(cfg, device) -> ReplayBuffer:
+    """A buffer of whole trials (each item ``[T]``) for the ELBO, sampled uniformly."""
+    return ReplayBuffer(storage=LazyTensorStorage(cfg.vae.buffer_trials, device=device), sampler=RandomSampler(),
+                        batch_size=cfg.vae.batch_trials)
+
+
+def trials_of(batch: TensorDict) -> TensorDict:
+    """The VAE's keys of a ``[N, T]`` batch of whole trials."""
+    return batch.select(*VAE_KEYS)
+
+
+# ---------------------------------------------------------------------------------------------- evaluation
+def per_episode_returns(td: TensorDict, episodes: int) -> torch.Tensor:
+    """Undiscounted return of each inner episode ``[N, episodes]`` of a ``[N, T]`` rollout."""
+    ep = td["episode"]
+    r = td["next", "reward"].squeeze(-1).to(torch.float64)
+    onehot = nn.functional.one_hot(ep, episodes).to(torch.float64)
+    return (onehot * r.unsqueeze(-1)).sum(1)
+
+
+# ---------------------------------------------------------------------------------------------- checkpoints
+def save_checkpoint(path: Path, state: dict) -> None:
+    """Write atomically: a crash while saving never leaves a half-written checkpoint."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def env_rng_state(env: TransformedEnv) -> dict:
+    base = env.base_env
+    return {"gen": base._gen.get_state(), "cpu_gen": base._cpu_gen.get_state()}
+
+
+def set_env_rng_state(env: TransformedEnv, state: dict) -> None:
+    base = env.base_env
+    base._gen.set_state(state["gen"])
+    base._cpu_gen.set_state(state["cpu_gen"])

@@ -1,0 +1,69 @@
+"""The variBAD / RL² recipe: learning on a 3×3 variant, exact resume, clear start-up errors."""
+import pytest
+import torch
+
+from brl_envs import TabularBAMDPEnv
+from brl_envs.domains import varibad_gridworld
+from brl_torchrl.cli import load_config, main
+from brl_recipes.varibad.varibad import run
+
+QUICK = ["env=gridworld3", "logger.backend=none", "progress=false", "plot=false", "num_envs=32"]
+
+
+def _random_policy_return(size=3, horizon=8, episodes=2, n=4000):
+    env = TabularBAMDPEnv(varibad_gridworld(size), num_envs=n, episodes_per_trial=episodes, horizon=horizon,
+                          observation_mode="coords", seed=0)
+    td = env.rollout(horizon * episodes, break_when_any_done=False)
+    return float(td["next", "reward"].sum((1, 2)).mean()) / episodes
+
+
+def test_short_varibad_run_on_3x3_beats_the_uniform_random_policy(tmp_path):
+    random_return = _random_policy_return()  # ≈ −0.34 per episode
+    cfg = load_config("varibad", QUICK + ["frames=6.0e4", "eval.interval=1000", f"output_dir={tmp_path}"])
+    out = run(cfg)
+    final = out["history"][-1]
+    for e in (1, 2):
+        assert final[f"episode_{e}"] > random_return + 0.5, (final, random_return)
+    assert out["references"]["oracle"][0] == pytest.approx(6.02, abs=1e-9)  # from the env definition
+    assert (tmp_path / "varibad-gridworld3-seed0" / "eval.csv").exists()
+
+
+@pytest.mark.parametrize("agent", ["varibad", "rl2"])
+def test_checkpoint_then_resume_gives_the_same_next_losses(tmp_path, agent):
+    recipe = "rl2" if agent == "rl2" else "varibad"
+    per_iter = 32 * 16
+    common = QUICK + ["eval.interval=1", "eval.trials=16", "checkpoint.interval=1", "vae.batch_trials=8"]
+    straight = run(load_config(recipe, common + [f"frames={3 * per_iter}", f"output_dir={tmp_path / 'a'}"]))
+    run(load_config(recipe, common + [f"frames={2 * per_iter}", f"output_dir={tmp_path / 'b'}"]))
+    ckpt = tmp_path / "b" / f"{agent}-gridworld3-seed0" / "checkpoint.pt"
+    assert torch.load(ckpt, weights_only=False)["iteration"] == 2
+    resumed = run(load_config(recipe, common + [f"frames={3 * per_iter}", f"resume={ckpt}"]))
+    assert resumed["frames"] == straight["frames"] == 3 * per_iter
+    assert resumed["losses"].keys() == straight["losses"].keys() and straight["losses"]
+    for k, v in straight["losses"].items():
+        assert resumed["losses"][k] == pytest.approx(v, rel=1e-6, abs=1e-7), k
+    strip = [{k: v for k, v in row.items() if k != "wall_s"} for row in straight["history"]]
+    assert [{k: v for k, v in row.items() if k != "wall_s"} for row in resumed["history"]] == strip
+
+
+@pytest.mark.parametrize("override, message", [
+    ("vae.latent_dim=0", "vae.latent_dim must be an integer > 0"),
+    ("vae.latent_dim=-2", "vae.latent_dim must be an integer > 0"),
+    ("env.name=maze", "env.name must be one of"),
+    ("logger.backend=mlflow", "logger.backend must be one of"),
+    ("agent=pearl", "agent must be one of"),
+    ("vae.kl_to=next", "vae.kl_to must be one of"),
+    ("resume=/nonexistent/checkpoint.pt", "resume must be the path of a checkpoint"),
+])
+def test_bad_config_fails_at_start_up_and_writes_nothing(tmp_path, capsys, override, message):
+    out = tmp_path / "out"
+    code = main(["run", "varibad", override, f"output_dir={out}", "logger.backend=none", "progress=false"]
+                if not override.startswith("logger") else ["run", "varibad", override, f"output_dir={out}"])
+    assert code == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_unknown_env_config_group(capsys):
+    assert main(["run", "varibad", "env=maze"]) == 2
+    assert "env" in capsys.readouterr().err
