@@ -95,7 +95,8 @@ class VariBADLoss(LossModule):
     ):
         super().__init__()
         if reward_decoder is None and state_decoder is None and task_decoder is None:
-            raise ValueError("VariBADLoss needs at least one decoder (reward_decoder, state_decoder or task_decoder)")
+            raise ValueError("VariBADLoss needs at least one decoder "
+                             "(reward_decoder, state_decoder or task_decoder)")
         if kl_to not in KL_TARGETS:
             raise ValueError(f"VariBADLoss: kl_to must be one of {KL_TARGETS}, got {kl_to!r}")
         if not kl_weight >= 0:
@@ -133,13 +134,15 @@ class VariBADLoss(LossModule):
     def posteriors(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
         """``(μ, logvar)`` of ``q_0 … q_T`` for trials ``[B, T]``: two ``[B, T+1, L]`` tensors."""
         k = self.tensor_keys
-        hidden = self.encoder(tensordict.get(k.action), tensordict.get(k.reward), tensordict.get(k.next_observation))
+        hidden = self.encoder(tensordict.get(k.action), tensordict.get(k.reward),
+                              tensordict.get(k.next_observation))
         return self.encoder.posterior(hidden)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         k = self.tensor_keys
         if tensordict.ndim != 2:
-            raise ValueError(f"VariBADLoss expects whole trials of shape [B, T], got batch {tuple(tensordict.shape)}")
+            raise ValueError(f"VariBADLoss expects whole trials of shape [B, T], "
+                             f"got batch {tuple(tensordict.shape)}")
         B, T = tensordict.shape
         dev = tensordict.device if tensordict.device is not None else self.encoder.fc_mean.weight.device
         mean, logvar = self.posteriors(tensordict)  # [B, T+1, L]

@@ -89,7 +89,8 @@ def test_every_decoder_and_the_subsampling_options():
     torch.manual_seed(0)
     enc = TrajectoryEncoder(obs_dim=2, action_dim=5, latent_dim=4, hidden_size=16, action_embedding=4)
     loss = VariBADLoss(enc, reward_decoder=RewardRegressionDecoder(4, 2, 5, (8,), input_action=True),
-                       state_decoder=StateTransitionDecoder(4, 2, 5, (8,)), task_decoder=TaskDecoder(4, num_tasks=25),
+                       state_decoder=StateTransitionDecoder(4, 2, 5, (8,)),
+                       task_decoder=TaskDecoder(4, num_tasks=25),
                        elbo_subsample=3, decode_subsample=2)
     out = loss(_batch(T=7))
     for key in ("loss_reward", "loss_state", "loss_task", "loss_kl"):
