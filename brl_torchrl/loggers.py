@@ -24,6 +24,11 @@ def check_logger_config(cfg: Mapping[str, Any]) -> None:
     mode = cfg.get("mode", "offline")
     if backend == "wandb" and mode not in WANDB_MODES:
         raise ValueError(f"logger.mode must be one of {WANDB_MODES}, got {mode!r}")
+    if backend == "tensorboard":
+        import importlib.util
+
+        if importlib.util.find_spec("tensorboard") is None:
+            raise ValueError("logger.backend=tensorboard needs the tensorboard package (pip install tensorboard)")
 
 
 def make_logger(cfg: Mapping[str, Any], exp_name: str, config: Mapping[str, Any] | None = None):

@@ -7,7 +7,8 @@ from brl_envs.domains import varibad_gridworld
 from brl_torchrl.cli import load_config, main
 from brl_recipes.varibad.varibad import run
 
-QUICK = ["env=gridworld3", "logger.backend=none", "progress=false", "plot=false", "num_envs=32"]
+QUICK = ["env=gridworld3", "logger.backend=none", "progress=false", "plot=false", "num_envs=32",
+         "eval.final_trials=200"]
 
 
 def _random_policy_return(size=3, horizon=8, episodes=2, n=4000):

@@ -2,7 +2,7 @@
 from .bonus import BONUS_KINDS, ExplorationBonus, exploration_bonus
 from .dirichlet import BELIEF_OUTPUTS, REWARD_MODELS, DirichletBelief, TransitionTying
 from .goal_posterior import GOAL_OBSERVATION_MODES, GoalPosterior, goal_prior_probs
-from .vae import RL2Inputs, VAEBelief
+from .vae import RL2Inputs, VAEBelief, VAEBeliefModule
 
 __all__ = [
     "DirichletBelief",
@@ -13,6 +13,7 @@ __all__ = [
     "exploration_bonus",
     "BONUS_KINDS",
     "VAEBelief",
+    "VAEBeliefModule",
     "GoalPosterior",
     "GOAL_OBSERVATION_MODES",
     "goal_prior_probs",

@@ -109,10 +109,9 @@ class TrajectoryEncoder(nn.Module):
         """``h_0 = 0`` of shape ``[*batch_shape, hidden_size]``."""
         return torch.zeros(*batch_shape, self.hidden_size, device=device or self.fc_mean.weight.device)
 
-    def _action_input(self, action: torch.Tensor) -> torch.Tensor:
-        if self.discrete_actions and (action.dtype in (torch.long, torch.int32, torch.int64, torch.uint8)):
-            if action.shape[-1:] == (self.action_dim,):  # already one-hot (integer dtype)
-                return action.float()
+    def _action_input(self, action: torch.Tensor, batch_ndim: int) -> torch.Tensor:
+        # Index actions have the batch's dims only; one-hot / vector actions have one more.
+        if self.discrete_actions and action.ndim == batch_ndim and not action.is_floating_point():
             return nn.functional.one_hot(action.long(), self.action_dim).float()
         return action.float()
 
@@ -120,7 +119,7 @@ class TrajectoryEncoder(nn.Module):
         """Transition embeddings ``e_t`` (``[*, E]``) from actions, rewards ``[*, 1]`` and next states."""
         parts = []
         if self.embed_action is not None:
-            parts.append(self.embed_action(self._action_input(action)))
+            parts.append(self.embed_action(self._action_input(action, reward.ndim - 1)))
         if self.embed_reward is not None:
             parts.append(self.embed_reward(reward.float()))
         if self.embed_state is not None:
@@ -236,7 +235,7 @@ class _TransitionDecoder(nn.Module):
         if self.input_state:
             parts.append(obs)
         if self.input_action:
-            if self.discrete_actions and action.dtype in (torch.long, torch.int32, torch.int64):
+            if self.discrete_actions and action.ndim == obs.ndim - 1 and not action.is_floating_point():
                 action = nn.functional.one_hot(action.long(), self.action_dim)
             parts.append(action)
         if self.input_next_state:

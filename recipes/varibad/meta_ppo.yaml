@@ -1,6 +1,7 @@
 # Shared config of the meta-RL PPO recipes (varibad, rl2). Defaults follow the reference
-# implementation's gridworld configuration (anchors.md), except the number of parallel sub-envs
-# (64 instead of 16: cheaper per frame on this machine).
+# implementation's gridworld configuration (anchors.md), with 32 parallel sub-envs instead of 16
+# (cheaper per frame on this machine) and 8 PPO minibatches instead of 4, so that minibatches keep
+# the reference's size (240 frames) and PPO takes as many steps per frame as the reference.
 defaults:
   - env: gridworld
   - _self_
@@ -8,14 +9,14 @@ agent: varibad            # varibad | rl2 | oracle | belief_oracle
 seed: 0
 device: cpu
 threads: 1                # torch intra-op threads (small nets: 1 is fastest)
-num_envs: 64              # parallel sub-envs; one trial each per update
+num_envs: 32              # parallel sub-envs; one trial each per update
 frames: 2.0e7             # training frame budget (reference: 2e7)
 time_limit_minutes: null  # stop training (and evaluate) after this wall time
 ppo:
   lr: 7.0e-4
   eps: 1.0e-8
   epochs: 2
-  minibatches: 4
+  minibatches: 8            # per epoch (reference: 4 of 16 envs x 60 steps = 240 frames each)
   clip: 0.05
   entropy: 0.01
   value_coeff: 0.5
@@ -50,12 +51,13 @@ rl2:
   reward_embedding: 8
   action_embedding: 0
 eval:
-  interval: 25                # iterations between evaluations
-  trials: 256
+  interval: 50                # iterations between evaluations
+  trials: 256                 # tasks per periodic evaluation
+  final_trials: 2000          # tasks of the final evaluation (the reported figures)
   extra_episodes: 2           # episodes beyond the trained k, to show generalisation
   exploration: deterministic  # deterministic (mode) | random (sampled actions)
 checkpoint:
-  interval: 100               # iterations between checkpoints (and one at the end)
+  interval: 500               # iterations between checkpoints (and one at the end)
 resume: null                  # path of a checkpoint to continue from
 progress: true
 plot: true

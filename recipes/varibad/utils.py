@@ -44,7 +44,7 @@ def check_config(cfg) -> None:
         raise ValueError(f"agent must be one of {AGENTS}, got {cfg.agent!r}")
     if cfg.env.name not in ENVS:
         raise ValueError(f"env.name must be one of {ENVS}, got {cfg.env.name!r}")
-    for name in ("num_envs", "eval.trials", "eval.interval", "checkpoint.interval"):
+    for name in ("num_envs", "eval.trials", "eval.final_trials", "eval.interval", "checkpoint.interval"):
         v = _get(cfg, name)
         if not isinstance(v, int) or isinstance(v, bool) or v < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
@@ -232,7 +232,8 @@ class _RL2Embedding(nn.Module):
         self.state = embed(obs_dim, state_embedding)
         self.reward = embed(1, reward_embedding)
         self.action = embed(num_actions, action_embedding)
-        self.out_dim = (state_embedding or obs_dim) + (reward_embedding or 1) + (action_embedding or num_actions) + 1
+        self.out_dim = ((state_embedding or obs_dim) + (reward_embedding or 1)
+                        + (action_embedding or num_actions) + 1)
 
     def forward(self, obs, prev_action, prev_reward, prev_done):
         parts = [self.state(obs) if self.state is not None else obs,

@@ -131,7 +131,8 @@ def evaluate(agent, eval_env, cfg) -> torch.Tensor:
 
 def _load_resume(cfg):
     ckpt = torch.load(str(cfg.resume), map_location="cpu", weights_only=False)
-    saved = OmegaConf.create(ckpt["config"])
+    # The checkpoint's options win; options added to the recipe since then take the current defaults.
+    saved = OmegaConf.merge(cfg, OmegaConf.create(ckpt["config"]))
     for key in RESUMABLE:
         saved[key] = cfg[key]
     return saved, ckpt
@@ -187,9 +188,10 @@ def run(cfg):
             for k, v in metrics.items():
                 logger.log_scalar(k, float(v), step=step)
 
-    def do_eval(iteration):
-        returns = evaluate(agent, eval_env, cfg)
-        row = {"iteration": iteration, "frames": frames, "wall_s": round(wall, 2)}
+    def do_eval(iteration, env_=None):
+        env_ = eval_env if env_ is None else env_
+        returns = evaluate(agent, env_, cfg)
+        row = {"iteration": iteration, "frames": frames, "wall_s": round(wall, 2), "trials": env_.batch_size[0]}
         row.update({f"episode_{e + 1}": round(float(r), 4) for e, r in enumerate(returns)})
         history.append(row)
         log_metrics({f"eval/episode_{e + 1}": r for e, r in enumerate(returns)}, frames)
@@ -227,9 +229,11 @@ def run(cfg):
         raise RuntimeError(f"{run_name}: {err}; checkpoint: {ckpt_path if ckpt_path.exists() else 'none yet'}") \
             from None
     bar.close()
-    if not history or history[-1]["iteration"] != it:
-        do_eval(it)
     checkpoint(it)
+    # The reported figures: a final evaluation on eval.final_trials fresh tasks (own seed).
+    final_env = agent.attach(make_env(cfg, cfg.eval.final_trials, eval_episodes, cfg.seed + 15485863,
+                                      device))
+    do_eval(it, final_env)
     final = history[-1]
     fps = frames / max(wall, 1e-9)
     lines = [f"{run_name}: {frames:.3g} frames in {wall:.0f} s ({fps:.0f} frames/s, whole loop)"]
@@ -240,8 +244,8 @@ def run(cfg):
                      f"{refs['posterior_sampling'][e]:7.3f}{tag}")
     print("\n".join(lines))
     out_dir.mkdir(parents=True, exist_ok=True)
-    header = list(history[0])
-    write_csv_atomic(out_dir / "eval.csv", header, [[row[h] for h in header] for row in history])
+    header = list(dict.fromkeys(k for row in history for k in row))
+    write_csv_atomic(out_dir / "eval.csv", header, [[row.get(h, "") for h in header] for row in history])
     if cfg.plot:
         curves = curves_figure(history, refs, cfg.env.episodes, title=run_name)
         curves.savefig(out_dir / "curves.png", dpi=110)

@@ -73,7 +73,8 @@ def belief_figure(agent, cfg, seed: int = 0, columns: int = 12):
         for i, (grid, name) in enumerate(((probs, "variBAD"), (exact, "exact"))):
             ax = axes[i][j]
             ax.imshow(grid[t].reshape(L, L).T, origin="lower", cmap="Blues", vmin=0, vmax=grid[t].max().item())
-            path = pos[: t + 1]
+            e0 = max(t - 1, 0) // cfg.env.horizon * cfg.env.horizon  # first step of t's inner episode
+            path = torch.cat([pos[:1], pos[e0 + 1: t + 1]]) if e0 else pos[: t + 1]
             ax.plot(path[:, 0], path[:, 1], "-", color="orange", lw=1)
             ax.plot(path[-1, 0], path[-1, 1], "o", color="red", ms=3)
             ax.plot(gx, gy, "*", color="gold", ms=7, mec="k", mew=0.4)

@@ -86,3 +86,42 @@ def test_latent_size_must_be_positive(bad):
 def test_at_least_one_input_is_fed():
     with pytest.raises(ValueError, match="at least one"):
         TrajectoryEncoder(2, 5, action_embedding=0, reward_embedding=0, state_embedding=0)
+
+
+def test_policy_side_module_gives_the_same_beliefs_as_the_transform():
+    from torchrl.envs import InitTracker
+
+    from brl_torchrl.beliefs import VAEBeliefModule
+
+    torch.manual_seed(0)
+    enc = TrajectoryEncoder(obs_dim=2, action_dim=5, latent_dim=3, hidden_size=16)
+    module = VAEBeliefModule(enc)
+
+    def make(transforms):
+        base = TabularBAMDPEnv(varibad_gridworld(), num_envs=5, episodes_per_trial=2, horizon=4,
+                               observation_mode="coords", seed=3)
+        return TransformedEnv(base, transforms)
+
+    env_t = make(VAEBelief(enc))
+    env_m = make(Compose(RL2Inputs(), InitTracker(), module.make_tensordict_primer()))
+    check_env_specs(env_m)
+    actions = torch.randint(5, (5, 8))
+
+    class Replay(torch.nn.Module):  # the same action sequence in both envs
+        def __init__(self, pre=None):
+            super().__init__()
+            self.t, self.pre = 0, pre
+
+        def forward(self, td):
+            if self.pre is not None:
+                self.pre(td)
+            td["action"] = actions[:, self.t % 8]
+            self.t += 1
+            return td
+
+    from tensordict.nn import TensorDictModule  # noqa: F401  (policies are plain callables here)
+
+    a = env_t.rollout(8, Replay(), break_when_any_done=False)
+    b = env_m.rollout(8, Replay(module), break_when_any_done=False)
+    assert torch.allclose(a["belief_mean"], b["belief_mean"], atol=1e-6)
+    assert torch.allclose(a["belief_logvar"], b["belief_logvar"], atol=1e-6)
