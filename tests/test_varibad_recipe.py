@@ -68,3 +68,25 @@ def test_bad_config_fails_at_start_up_and_writes_nothing(tmp_path, capsys, overr
 def test_unknown_env_config_group(capsys):
     assert main(["run", "varibad", "env=maze"]) == 2
     assert "env" in capsys.readouterr().err
+
+
+def test_a_non_finite_loss_stops_the_run_naming_the_term_and_keeps_the_last_checkpoint(tmp_path, monkeypatch):
+    from brl_torchrl.losses import VariBADLoss
+
+    original = VariBADLoss.forward
+    calls = {"n": 0}
+
+    def poisoned(self, td):
+        out = original(self, td)
+        calls["n"] += 1
+        if calls["n"] > 3:  # iteration 2's first VAE update (3 updates per iteration)
+            out["loss_reward"] = out["loss_reward"] * float("nan")
+        return out
+
+    monkeypatch.setattr(VariBADLoss, "forward", poisoned)
+    cfg = load_config("varibad", QUICK + ["frames=5000", "checkpoint.interval=1", "vae.batch_trials=8",
+                                          f"output_dir={tmp_path}"])
+    with pytest.raises(RuntimeError, match="VAE loss term 'loss_reward' is nan at iteration 1"):
+        run(cfg)
+    ckpt = torch.load(tmp_path / "varibad-gridworld3-seed0" / "checkpoint.pt", weights_only=False)
+    assert ckpt["iteration"] == 1

@@ -12,7 +12,6 @@ belief.png, checkpoint.pt) and to the logger.
 """
 from __future__ import annotations
 
-import logging
 import math
 import time
 from pathlib import Path
@@ -57,8 +56,6 @@ except ImportError:  # pragma: no cover
     )
     from visualise import belief_figure, curves_figure
 
-log = logging.getLogger(__name__)
-
 # Options of a run that a resumed run may change; everything else comes from the checkpoint.
 RESUMABLE = ("frames", "time_limit_minutes", "progress", "plot", "resume", "logger")
 
@@ -70,7 +67,7 @@ class NonFiniteLoss(RuntimeError):
 def _check_finite(losses: dict, where: str, iteration: int) -> None:
     for name, value in losses.items():
         if not torch.isfinite(value).all():
-            raise NonFiniteLoss(f"{where} loss term {name!r} is {float(value)} at iteration {iteration}; "
+            raise NonFiniteLoss(f"{where} loss term {name!r} is {float(value.detach())} at iteration {iteration}; "
                                 f"stopping (the last good checkpoint is kept)")
 
 
