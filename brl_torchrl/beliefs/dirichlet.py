@@ -7,8 +7,9 @@ from typing import Sequence
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Categorical, Composite, OneHot, Unbounded
-from torchrl.envs.transforms import Transform
 from torchrl.envs.transforms.utils import _get_reset
+
+from ._state import EnvCheckedTransform, add_state_specs
 
 __all__ = ["TransitionTying", "DirichletBelief", "REWARD_MODELS", "BELIEF_OUTPUTS", "discrete_size"]
 
@@ -145,7 +146,7 @@ class TransitionTying:
         return cls(group, succ), alpha.reshape(-1, K)
 
 
-class DirichletBelief(Transform):
+class DirichletBelief(EnvCheckedTransform):
     """Per-sub-env Dirichlet posterior over transitions, optionally with a reward posterior.
 
     Transitions: ``θ_g ~ Dirichlet(α_g + n_g)`` for each tied parameter group ``g`` (untied:
@@ -311,12 +312,6 @@ class DirichletBelief(Transform):
         self._built = True
 
     # --------------------------------------------------------------- env checks
-    def set_container(self, container) -> None:
-        super().set_container(container)
-        parent = self.parent
-        if parent is not None:
-            self._check_env(parent)
-
     def _check_env(self, parent) -> None:
         obs_spec = parent.full_observation_spec.get(self.observation_key, None)
         if obs_spec is None:
@@ -489,12 +484,7 @@ class DirichletBelief(Transform):
         parent = self.parent
         if parent is not None and not hasattr(self, "_obs_spec"):
             self._check_env(parent)
-        state_spec = input_spec["full_state_spec"]
-        if state_spec is None:
-            state_spec = Composite(shape=input_spec.shape, device=input_spec.device)
-        state_spec.update(self._new_specs(input_spec.shape, input_spec.device))
-        input_spec["full_state_spec"] = state_spec
-        return input_spec
+        return add_state_specs(input_spec, self._new_specs(input_spec.shape, input_spec.device))
 
     # --------------------------------------------------------------- TorchRL hooks
     def _write_outputs(self, td: TensorDictBase, counts, stats) -> None:

@@ -4,8 +4,9 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, OneHot
-from torchrl.envs.transforms import Transform
 from torchrl.envs.transforms.utils import _get_reset
+
+from ._state import EnvCheckedTransform, add_state_specs
 
 __all__ = ["GoalPosterior", "GOAL_OBSERVATION_MODES", "goal_prior_probs"]
 
@@ -51,7 +52,7 @@ def cells_from_observation(value: torch.Tensor, mode: str, coords: torch.Tensor 
     return (flat - coords.unsqueeze(0)).abs().sum(-1).argmin(-1).reshape(value.shape[:-1])
 
 
-class GoalPosterior(Transform):
+class GoalPosterior(EnvCheckedTransform):
     """Per-sub-env exact posterior over the goal cell of a goal-search domain.
 
     With ``b_0(g) = p(g)`` (uniform over ``prior.goal_cells``), reaching cell ``c`` with reward ``r``
@@ -117,12 +118,6 @@ class GoalPosterior(Transform):
         self._checked = False
 
     # --------------------------------------------------------------- env checks
-    def set_container(self, container) -> None:
-        super().set_container(container)
-        parent = self.parent
-        if parent is not None:
-            self._check_env(parent)
-
     def _check_env(self, parent) -> None:
         obs_specs = parent.full_observation_spec
         spec = obs_specs.get(self.observation_key, None)
@@ -187,12 +182,7 @@ class GoalPosterior(Transform):
         parent = self.parent
         if parent is not None and not self._checked:
             self._check_env(parent)
-        state_spec = input_spec["full_state_spec"]
-        if state_spec is None:
-            state_spec = Composite(shape=input_spec.shape, device=input_spec.device)
-        state_spec.update(self._spec(input_spec.shape, input_spec.device))
-        input_spec["full_state_spec"] = state_spec
-        return input_spec
+        return add_state_specs(input_spec, self._spec(input_spec.shape, input_spec.device))
 
     # --------------------------------------------------------------- TorchRL hooks
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:

@@ -12,6 +12,7 @@ from torchrl.envs.transforms import Transform
 from torchrl.envs.transforms.utils import _get_reset
 
 from ..modules.varibad import TrajectoryEncoder
+from ._state import EnvCheckedTransform, add_state_specs
 
 __all__ = ["VAEBelief", "VAEBeliefModule", "RL2Inputs", "action_size", "observation_size"]
 
@@ -43,7 +44,7 @@ def _keep_where(reset, old, new):
     return torch.where(keep, old, new)
 
 
-class VAEBelief(Transform):
+class VAEBelief(EnvCheckedTransform):
     """Appends variBAD's posterior ``q(m | τ:t) = N(μ_t, diag(exp(logvar_t)))`` to the observation.
 
     At each step the encoder reads ``(a_t, r_{t+1}, s_{t+1})`` (``s_{t+1}`` is ``final_observation``,
@@ -97,12 +98,6 @@ class VAEBelief(Transform):
         self._checked = False
 
     # ------------------------------------------------------------------ specs
-    def set_container(self, container) -> None:
-        super().set_container(container)
-        parent = self.parent
-        if parent is not None:
-            self._check_env(parent)
-
     def _check_env(self, parent) -> None:
         obs_specs = parent.full_observation_spec
         nk = self._next_obs_key_arg
@@ -148,12 +143,7 @@ class VAEBelief(Transform):
         return observation_spec
 
     def transform_input_spec(self, input_spec: Composite) -> Composite:
-        state_spec = input_spec["full_state_spec"]
-        if state_spec is None:
-            state_spec = Composite(shape=input_spec.shape, device=input_spec.device)
-        state_spec.update(self._new_specs(input_spec.shape, input_spec.device))
-        input_spec["full_state_spec"] = state_spec
-        return input_spec
+        return add_state_specs(input_spec, self._new_specs(input_spec.shape, input_spec.device))
 
     # ------------------------------------------------------------------ hooks
     def _write(self, td: TensorDictBase, hidden: torch.Tensor) -> None:
@@ -297,12 +287,7 @@ class RL2Inputs(Transform):
         return observation_spec
 
     def transform_input_spec(self, input_spec: Composite) -> Composite:
-        state_spec = input_spec["full_state_spec"]
-        if state_spec is None:
-            state_spec = Composite(shape=input_spec.shape, device=input_spec.device)
-        state_spec.update(self._new_specs(input_spec.shape, input_spec.device))
-        input_spec["full_state_spec"] = state_spec
-        return input_spec
+        return add_state_specs(input_spec, self._new_specs(input_spec.shape, input_spec.device))
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         batch, dev = tensordict_reset.batch_size, tensordict_reset.device
