@@ -194,6 +194,8 @@ def run(cfg):
         log_metrics({f"eval/episode_{e + 1}": r for e, r in enumerate(returns)}, frames)
         return returns
 
+    log_metrics({f"reference/{name}/episode_{e + 1}": v for name, vals in refs.items()
+                 for e, v in enumerate(vals)}, 0)
     limit_s = None if cfg.time_limit_minutes is None else 60.0 * float(cfg.time_limit_minutes)
     bar = tqdm(total=iterations, initial=start, disable=not cfg.progress, desc=run_name)
     losses = {}
