@@ -183,6 +183,18 @@ class TabularBAMDPEnv(EnvBase):
             self._std[rows] = task["reward_std"].to(dev, torch.float32).reshape(n * S * A, -1)
         self._params[slots] = task["params"].to(dev, torch.float32).reshape(n, -1)
 
+    def set_tasks(self, task: TensorDictBase, env_ids: torch.Tensor | None = None) -> None:
+        """Put the sub-envs ``env_ids`` (default: all) on the given tasks (``[n]`` TensorDict as
+        drawn by ``prior.sample``, e.g. ``GoalPrior.task_for_goals``) until their next trial starts;
+        call it after a reset, e.g. to evaluate on every goal exactly once. Needs ``tasks="prior"``."""
+        if self.fixed_task:
+            raise ValueError("set_tasks needs an env built with tasks='prior' (this one runs one fixed task)")
+        ids = torch.arange(self.batch_size[0], device=self.device) if env_ids is None \
+            else torch.as_tensor(env_ids, device=self.device).long().reshape(-1)
+        if task.batch_size != torch.Size([ids.numel()]):
+            raise ValueError(f"set_tasks: {ids.numel()} sub-envs but tasks of batch size {tuple(task.batch_size)}")
+        self._write_tasks(task, self._task_index[ids])
+
     def current_tasks(self) -> TensorDict:
         """The parameter vectors of the sub-envs' current tasks, ``[N, D]`` (privileged)."""
         return self._params[self._task_index]

@@ -116,12 +116,18 @@ def vae_update(agent, buffer, cfg, iteration: int) -> dict:
     return {f"vae/{k}": v / cfg.vae.updates for k, v in sums.items()}
 
 
-def evaluate(agent, eval_env, cfg) -> torch.Tensor:
-    """Mean undiscounted return of each episode ``1 … k + extra`` over ``eval.trials`` fresh tasks."""
+def evaluate(agent, eval_env, cfg, goals: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean undiscounted return of each episode ``1 … k + extra`` over the eval env's sub-envs: fresh
+    tasks from the prior, or the given ``goals`` (one per sub-env)."""
     episodes = cfg.env.episodes + cfg.eval.extra_episodes
     mode = ExplorationType.DETERMINISTIC if cfg.eval.exploration == "deterministic" else ExplorationType.RANDOM
     with torch.no_grad(), set_exploration_type(mode):
-        td = eval_env.rollout(episodes * cfg.env.horizon, agent.policy, auto_reset=True,
+        td = eval_env.reset()
+        if goals is not None:
+            base = eval_env.base_env
+            base.set_tasks(base.prior.task_for_goals(goals))
+            td["task"] = base.current_tasks()
+        td = eval_env.rollout(episodes * cfg.env.horizon, agent.policy, auto_reset=False, tensordict=td,
                               break_when_any_done=False)
     return per_episode_returns(td, episodes).mean(0).cpu()
 
@@ -185,9 +191,9 @@ def run(cfg):
             for k, v in metrics.items():
                 logger.log_scalar(k, float(v), step=step)
 
-    def do_eval(iteration, env_=None):
+    def do_eval(iteration, env_=None, goals=None):
         env_ = eval_env if env_ is None else env_
-        returns = evaluate(agent, env_, cfg)
+        returns = evaluate(agent, env_, cfg, goals)
         row = {"iteration": iteration, "frames": frames, "wall_s": round(wall, 2), "trials": env_.batch_size[0]}
         row.update({f"episode_{e + 1}": round(float(r), 4) for e, r in enumerate(returns)})
         history.append(row)
@@ -229,10 +235,11 @@ def run(cfg):
             from None
     bar.close()
     checkpoint(it)
-    # The reported figures: a final evaluation on eval.final_trials fresh tasks (own seed).
-    final_env = agent.attach(make_env(cfg, cfg.eval.final_trials, eval_episodes, cfg.seed + 15485863,
-                                      device))
-    do_eval(it, final_env)
+    # The reported figures: a final evaluation with every goal equally often (about eval.final_trials
+    # trials; with the deterministic policy and dynamics one trial per goal would already be exact).
+    goals = prior.goal_cells.repeat(max(1, round(cfg.eval.final_trials / len(prior.goal_cells)))).to(device)
+    final_env = agent.attach(make_env(cfg, len(goals), eval_episodes, cfg.seed + 15485863, device))
+    do_eval(it, final_env, goals)
     final = history[-1]
     fps = frames / max(wall, 1e-9)
     lines = [f"{run_name}: {frames:.3g} frames in {wall:.0f} s ({fps:.0f} frames/s, whole loop)"]

@@ -203,3 +203,27 @@ def test_bad_arguments_that_depend_on_the_domain():
         TabularBAMDPEnv(bernoulli_bandit(2), 2, tasks="true")
     with pytest.raises(TypeError, match="prior must be a TabularPrior"):
         TabularBAMDPEnv("chain", 2)
+
+
+def test_set_tasks_puts_sub_envs_on_given_goals_until_their_next_trial():
+    from brl_envs.domains import varibad_gridworld
+
+    prior = varibad_gridworld()
+    env = TabularBAMDPEnv(prior, num_envs=21, episodes_per_trial=1, horizon=15, expose_task=True, seed=0)
+    env.reset()
+    env.set_tasks(prior.task_for_goals(prior.goal_cells))
+    assert torch.equal(env.current_tasks()[:, 0].long(), prior.goal_cells)
+    # two steps up from (0, 0) reach cell (0, 2) = 2: only the sub-env whose goal is 2 is paid +1
+    td = env.reset()
+    env.set_tasks(prior.task_for_goals(prior.goal_cells))
+    for _ in range(2):
+        td["action"] = torch.ones(21, dtype=torch.long)
+        td = env.step(td)
+        reward = td["next", "reward"].squeeze(-1)
+        td = td["next"]
+    assert torch.equal(reward == 1.0, prior.goal_cells == 2)
+    with pytest.raises(ValueError, match="batch size"):
+        env.set_tasks(prior.task_for_goals(prior.goal_cells[:3]))
+    fixed = TabularBAMDPEnv(chain(), num_envs=2, tasks="true")
+    with pytest.raises(ValueError, match="tasks='prior'"):
+        fixed.set_tasks(chain().sample(2))
