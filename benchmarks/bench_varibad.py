@@ -26,10 +26,12 @@ REFERENCE_FPS = 200.0
 
 def main():
     parser = argparse.ArgumentParser()
-    parser.add_argument("--agents", nargs="+", default=["varibad", "rl2"])
+    parser.add_argument("--agents", nargs="*", default=["varibad", "rl2"])
     parser.add_argument("--num-envs", nargs="+", type=int, default=[16, 64, 128])
     parser.add_argument("--frames", type=float, default=3e5)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--breakdown", action="store_true",
+                        help="also time collection / PPO / VAE per iteration (variBAD, 32 envs)")
     args = parser.parse_args()
     print("command:", " ".join([os.path.basename(sys.executable), *sys.argv]))
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch "
@@ -45,6 +47,45 @@ def main():
                 res = run(cfg)
                 print(f"{agent:10s} {n:8d} {res['frames']:9.3g} {res['wall']:8.1f} {res['fps']:9.0f} "
                       f"{res['fps'] / REFERENCE_FPS:11.0f}")
+    if args.breakdown:
+        breakdown(args.threads)
+
+
+def breakdown(threads: int, iterations: int = 40) -> None:
+    """Milliseconds per iteration of each phase of the variBAD loop (after 5 warm-up iterations)."""
+    import time
+
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from brl_recipes.varibad.utils import make_agent, make_env, make_prior, make_vae_buffer, trials_of
+    from brl_recipes.varibad.varibad import ppo_update, vae_update
+
+    cfg = load_config("varibad", [f"threads={threads}"])
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    prior = make_prior(cfg)
+    agent = make_agent(cfg, prior, "cpu")
+    env = agent.attach(make_env(cfg, cfg.num_envs, cfg.env.episodes, 0, "cpu"))
+    buffer = make_vae_buffer(cfg, "cpu")
+    T = cfg.env.horizon * cfg.env.episodes
+    spent = {"collection": 0.0, "PPO": 0.0, "VAE": 0.0}
+    for it in range(iterations + 5):
+        t0 = time.perf_counter()
+        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+            batch = env.rollout(T, agent.policy, auto_reset=True, break_when_any_done=False)
+        buffer.extend(trials_of(batch))
+        t1 = time.perf_counter()
+        ppo_update(agent, batch, cfg, it)
+        t2 = time.perf_counter()
+        vae_update(agent, buffer, cfg, it)
+        t3 = time.perf_counter()
+        if it >= 5:
+            for k, dt in zip(spent, (t1 - t0, t2 - t1, t3 - t2), strict=True):
+                spent[k] += dt
+    total = sum(spent.values())
+    print(f"per iteration ({cfg.num_envs} envs x {T} steps, {cfg.ppo.epochs}x{cfg.ppo.minibatches} PPO steps, "
+          f"{cfg.vae.updates} VAE updates): " + ", ".join(
+              f"{k} {1e3 * v / iterations:.0f} ms ({100 * v / total:.0f}%)" for k, v in spent.items()))
 
 
 if __name__ == "__main__":
