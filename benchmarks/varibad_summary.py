@@ -26,7 +26,7 @@ from brl_recipes.varibad.references import reference_values  # noqa: E402
 
 def read(run_dir: Path):
     with open(run_dir / "eval.csv") as f:
-        rows = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+        rows = [{k: float(v) for k, v in row.items() if v != ""} for row in csv.DictReader(f)]
     m = re.match(r"(?P<agent>[a-z_0-9]+)-gridworld(?P<size>\d+)-seed(?P<seed>\d+)$", run_dir.name)
     if m is None:
         raise ValueError(f"{run_dir}: not a run folder name like varibad-gridworld5-seed0")
