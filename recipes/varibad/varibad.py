@@ -25,36 +25,21 @@ from tqdm import tqdm
 from brl_torchrl.loggers import check_logger_config, finish_logger, log_image, make_logger
 from brl_torchrl.results import write_csv_atomic
 
-try:  # as a package module (brl run) or as a script
-    from .references import reference_values
-    from .utils import (
-        check_config,
-        env_rng_state,
-        make_agent,
-        make_env,
-        make_prior,
-        make_vae_buffer,
-        per_episode_returns,
-        save_checkpoint,
-        set_env_rng_state,
-        trials_of,
-    )
-    from .visualise import belief_figure, curves_figure
-except ImportError:  # pragma: no cover
-    from references import reference_values
-    from utils import (
-        check_config,
-        env_rng_state,
-        make_agent,
-        make_env,
-        make_prior,
-        make_vae_buffer,
-        per_episode_returns,
-        save_checkpoint,
-        set_env_rng_state,
-        trials_of,
-    )
-    from visualise import belief_figure, curves_figure
+# Absolute imports: the recipe runs the same through `brl run varibad` and as a script.
+from brl_recipes.varibad.references import reference_values
+from brl_recipes.varibad.utils import (
+    check_config,
+    env_rng_state,
+    make_agent,
+    make_env,
+    make_prior,
+    make_vae_buffer,
+    per_episode_returns,
+    save_checkpoint,
+    set_env_rng_state,
+    trials_of,
+)
+from brl_recipes.varibad.visualise import belief_figure, curves_figure
 
 # Options of a run that a resumed run may change; everything else comes from the checkpoint.
 RESUMABLE = ("frames", "time_limit_minutes", "progress", "plot", "resume", "logger")

@@ -38,11 +38,8 @@ def belief_trajectory(agent, cfg, seed: int = 0):
     """One evaluation trial: positions ``[T+1, 2]``, variBAD's goal probabilities ``[T+1, S]`` (the
     reward decoder's per-cell success probabilities at the posterior mean, normalised over cells), the
     exact posterior ``[T+1, S]`` and the goal cell."""
+    from brl_recipes.varibad.utils import make_env
     from brl_torchrl.beliefs import GoalPosterior
-    try:
-        from .utils import make_env
-    except ImportError:  # pragma: no cover
-        from utils import make_env
 
     env = agent.attach(make_env(cfg, 1, cfg.env.episodes, seed + 104729, torch.device(cfg.device)))
     env.append_transform(GoalPosterior(agent.prior))
