@@ -90,7 +90,6 @@ def make_env(cfg, num_envs: int, episodes: int, seed: int, device) -> Transforme
 class Agent:
     """Everything a run trains: the modules, their losses and optimisers."""
 
-    policy: nn.Module
     actor: nn.Module
     critic: nn.Module
     ppo: ClipPPOLoss
@@ -104,6 +103,11 @@ class Agent:
     kind: str = "varibad"
     prior: object = None
     gru: GRUModule | None = None
+
+    @property
+    def policy(self) -> nn.Module:
+        """The acting policy (the PPO actor; its inputs come from the attached transforms)."""
+        return self.actor
 
     def attach(self, env: TransformedEnv) -> TransformedEnv:
         """Append the agent's input transforms (sharing its modules) to ``env``."""
@@ -216,7 +220,7 @@ def make_agent(cfg, prior, device) -> Agent:
                     shifted=recurrent)
     ppo_optim = torch.optim.Adam(ppo.parameters(), lr=p.lr, eps=p.eps)
     modules["actor"], modules["critic"] = actor, critic
-    return Agent(policy=actor, actor=actor, critic=critic, ppo=ppo, advantage=advantage, ppo_optim=ppo_optim,
+    return Agent(actor=actor, critic=critic, ppo=ppo, advantage=advantage, ppo_optim=ppo_optim,
                  encoder=encoder, vae_loss=vae_loss, vae_optim=vae_optim, recurrent=recurrent, modules=modules,
                  kind=cfg.agent, prior=prior, gru=gru)
 

@@ -125,3 +125,18 @@ def test_policy_side_module_gives_the_same_beliefs_as_the_transform():
     b = env_m.rollout(8, Replay(module), break_when_any_done=False)
     assert torch.allclose(a["belief_mean"], b["belief_mean"], atol=1e-6)
     assert torch.allclose(a["belief_logvar"], b["belief_logvar"], atol=1e-6)
+
+
+def test_a_collector_carries_the_belief_and_its_gru_state():
+    from torchrl.collectors import Collector
+    from torchrl.envs.utils import RandomPolicy
+
+    env, enc = _env(N=4, k=2, H=3)
+    collector = Collector(env, RandomPolicy(env.action_spec), frames_per_batch=4 * 6, total_frames=4 * 12,
+                          auto_register_policy_transforms=False)
+    for batch in collector:
+        assert batch["next", "belief_mean"].shape == (4, 6, 3)
+        # within a trial the next step starts from the hidden state the previous step wrote
+        assert torch.equal(batch["vae_hidden"][:, 1:], batch["next", "vae_hidden"][:, :-1])
+        assert torch.equal(batch["vae_hidden"][:, 0], enc.initial_hidden((4,)))  # trials start each batch
+    collector.shutdown()
