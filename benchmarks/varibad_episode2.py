@@ -1,0 +1,58 @@
+"""Where a trained variBAD / RL² policy loses return in episode 2 of the gridworld.
+
+    .venv/bin/python benchmarks/varibad_episode2.py RUN_DIR/checkpoint.pt [--trials 2000]
+
+Runs the checkpoint's policy (mode) on fresh tasks with the exact posterior (``GoalPosterior``)
+alongside, and splits episode 2's return by whether the goal was found in episode 1, next to the
+oracle's return on the same goals. The Bayes-optimal policy finds the goal in episode 1 with
+probability 14/21 and earns the oracle return in episode 2 either way.
+"""
+from __future__ import annotations
+
+import argparse
+
+import torch
+from omegaconf import OmegaConf
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from brl_recipes.varibad.utils import make_agent, make_env, make_prior, per_episode_returns
+from brl_torchrl.beliefs import GoalPosterior
+from brl_torchrl.planning import goal_oracle_returns
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("checkpoint")
+    parser.add_argument("--trials", type=int, default=2000)
+    parser.add_argument("--seed", type=int, default=999)
+    args = parser.parse_args()
+    ckpt = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
+    cfg = OmegaConf.create(ckpt["config"])
+    torch.set_num_threads(1)
+    prior = make_prior(cfg)
+    agent = make_agent(cfg, prior, "cpu")
+    agent.load_state_dict(ckpt["agent"])
+    env = agent.attach(make_env(cfg, args.trials, cfg.env.episodes, args.seed, "cpu"))
+    env.append_transform(GoalPosterior(prior))
+    H = cfg.env.horizon
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = env.rollout(H * cfg.env.episodes, agent.policy, auto_reset=True, break_when_any_done=False)
+    returns = per_episode_returns(td, cfg.env.episodes)
+    support = (td["next", "goal_posterior"][:, H - 1] > 0).sum(-1)
+    found = support == 1
+    goal = td["task"][:, 0, 0].long()
+    column = torch.full((prior.num_states,), -1, dtype=torch.long)
+    column[prior.goal_cells] = torch.arange(len(prior.goal_cells))
+    oracle = goal_oracle_returns(prior, H)[column[goal]]
+    print(f"{args.checkpoint}: {args.trials} trials, per-episode returns "
+          + " / ".join(f"{float(r):.3f}" for r in returns.mean(0)))
+    print(f"goal found in episode 1: {float(found.float().mean()):.3f} (Bayes-optimal {14 / 21:.3f}); "
+          f"candidates ruled out in episode 1 when not found: "
+          f"{float((len(prior.goal_cells) - support[~found]).float().mean()):.2f}")
+    print(f"episode 2 | found in ep 1: {float(returns[found, 1].mean()):.3f} (oracle on those goals "
+          f"{float(oracle[found].mean()):.3f}); | not found: {float(returns[~found, 1].mean()):.3f} "
+          f"(oracle {float(oracle[~found].mean()):.3f})")
+
+
+if __name__ == "__main__":
+    main()
