@@ -2,6 +2,7 @@
 keys it carries between steps in the env's state spec (as ``StepCounter`` does)."""
 from __future__ import annotations
 
+import torch
 from torchrl.data import Composite
 from torchrl.envs.transforms import Transform
 
@@ -28,3 +29,11 @@ class EnvCheckedTransform(Transform):
 
     def _check_env(self, parent) -> None:  # pragma: no cover - overridden
         pass
+
+
+def reset_where(reset: torch.Tensor, old: torch.Tensor, fresh: torch.Tensor) -> torch.Tensor:
+    """``fresh`` for the sub-envs flagged in ``reset`` (the ``[*B]`` mask of ``_get_reset``), ``old``
+    for the others: a per-sub-env reset of a carried statistic (TorchRL keeps the values of sub-envs
+    that were not reset)."""
+    keep = (~reset).reshape(*reset.shape, *([1] * (old.ndim - reset.ndim))).to(old.device)
+    return torch.where(keep, old, fresh.to(old.device))

@@ -7,6 +7,7 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms import Transform
 from torchrl.envs.transforms.utils import _get_reset
 
+from ._state import reset_where
 from .dirichlet import DirichletBelief, _as_index, discrete_size
 
 __all__ = ["BONUS_KINDS", "exploration_bonus", "ExplorationBonus"]
@@ -131,7 +132,7 @@ class ExplorationBonus(Transform):
                 new = torch.zeros(*batch, *self._sizes, device=tensordict_reset.device)
             else:
                 reset = _get_reset("_reset", tensordict)
-                new = torch.where((~reset).reshape(*reset.shape, 1, 1), old, torch.zeros(()))
+                new = reset_where(reset, old, torch.zeros(()))
             tensordict_reset.set(self.counts_key, new)
         return tensordict_reset
 

@@ -9,7 +9,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Categorical, Composite, OneHot, Unbounded
 from torchrl.envs.transforms.utils import _get_reset
 
-from ._state import EnvCheckedTransform, add_state_specs
+from ._state import EnvCheckedTransform, add_state_specs, reset_where
 
 __all__ = ["TransitionTying", "DirichletBelief", "REWARD_MODELS", "BELIEF_OUTPUTS", "discrete_size"]
 
@@ -512,8 +512,7 @@ class DirichletBelief(EnvCheckedTransform):
             if old is None or reset is None:
                 new = torch.zeros(*batch, *shape, device=device)
             else:
-                keep = (~reset).reshape(*reset.shape, *([1] * len(shape)))
-                new = torch.where(keep, old, torch.zeros((), device=old.device))
+                new = reset_where(reset, old, torch.zeros((), device=old.device))
             tensordict_reset.set(key, new)
             values[key] = new
         self._write_outputs(tensordict_reset, values[self.counts_key], values.get(self.reward_stats_key))

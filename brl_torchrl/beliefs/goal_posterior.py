@@ -6,7 +6,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, OneHot
 from torchrl.envs.transforms.utils import _get_reset
 
-from ._state import EnvCheckedTransform, add_state_specs
+from ._state import EnvCheckedTransform, add_state_specs, reset_where
 
 __all__ = ["GoalPosterior", "GOAL_OBSERVATION_MODES", "goal_prior_probs"]
 
@@ -194,8 +194,7 @@ class GoalPosterior(EnvCheckedTransform):
         if old is None or reset is None:
             new = fresh.clone()
         else:
-            keep = (~reset).reshape(*reset.shape, *([1] * (old.ndim - reset.ndim)))
-            new = torch.where(keep.to(old.device), old, fresh.to(old.device))
+            new = reset_where(reset, old, fresh)
         tensordict_reset.set(self.posterior_key, new)
         return tensordict_reset
 

@@ -12,7 +12,7 @@ from torchrl.envs.transforms import Transform
 from torchrl.envs.transforms.utils import _get_reset
 
 from ..modules.varibad import TrajectoryEncoder
-from ._state import EnvCheckedTransform, add_state_specs
+from ._state import EnvCheckedTransform, add_state_specs, reset_where
 
 __all__ = ["VAEBelief", "VAEBeliefModule", "RL2Inputs", "action_size", "observation_size"]
 
@@ -37,11 +37,6 @@ def action_size(spec) -> tuple[int, bool]:
     if isinstance(spec, (Bounded, Unbounded)) and len(spec.shape):
         return int(spec.shape[-1]), False
     raise ValueError(f"unsupported action spec {type(spec).__name__} with shape {tuple(spec.shape)}")
-
-
-def _keep_where(reset, old, new):
-    keep = (~reset).reshape(*reset.shape, *([1] * (old.ndim - reset.ndim)))
-    return torch.where(keep, old, new)
 
 
 class VAEBelief(EnvCheckedTransform):
@@ -159,7 +154,7 @@ class VAEBelief(EnvCheckedTransform):
         old = tensordict.get(self.hidden_key, None) if tensordict is not None else None
         reset = _get_reset("_reset", tensordict) if tensordict is not None else None
         if old is not None and reset is not None:
-            h0 = _keep_where(reset.reshape(batch), old, h0)
+            h0 = reset_where(reset.reshape(batch), old, h0)
         self._write(tensordict_reset, h0)
         return tensordict_reset
 
@@ -297,7 +292,7 @@ class RL2Inputs(Transform):
             new = torch.zeros(*batch, d, device=dev)
             old = tensordict.get(key, None) if tensordict is not None else None
             if old is not None and reset is not None:
-                new = _keep_where(reset.reshape(batch), old, new)
+                new = reset_where(reset.reshape(batch), old, new)
             tensordict_reset.set(key, new)
         return tensordict_reset
 
