@@ -33,6 +33,16 @@ def direct_utility_estimation(trajectories: TensorDictBase, num_states: int, gam
 
     Steps after the last episode end of a trajectory (an unfinished episode) are ignored. Returns
     ``(values [S], visits [S])``; unvisited states have value NaN.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> episode = TensorDict({  # one episode 0 -> 1 -> 2, reward 1 per step
+        ...     "observation": torch.tensor([[0, 1]]), "action": torch.tensor([[0, 0]]),
+        ...     "next": {"observation": torch.tensor([[1, 2]]), "reward": torch.ones(1, 2, 1),
+        ...              "done": torch.tensor([[[False], [True]]])}}, batch_size=[1, 2])
+        >>> values, visits = direct_utility_estimation(episode, num_states=3, gamma=0.5)
+        >>> values.tolist(), visits.tolist()  # V(0) = 1 + 0.5 * 1; state 2 is never left
+        ([1.5, 1.0, nan], [1.0, 1.0, 0.0])
     """
     if not 0 <= gamma <= 1:
         raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
@@ -62,8 +72,17 @@ class PassiveADP:
     ``terminal`` marks absorbing states (value 0), as in :class:`~brl_torchrl.planning.TabularMDP`.
 
     Example:
-        >>> adp = PassiveADP(num_states=11, num_actions=4, gamma=1.0)  # doctest: +SKIP
-        >>> adp.update(trajectories); adp.values(policy)               # doctest: +SKIP
+        >>> from tensordict import TensorDict
+        >>> episode = TensorDict({  # one episode 0 -> 1 -> 2 (absorbing), reward 1 per step
+        ...     "observation": torch.tensor([[0, 1]]), "action": torch.tensor([[0, 0]]),
+        ...     "next": {"observation": torch.tensor([[1, 2]]), "reward": torch.ones(1, 2, 1),
+        ...              "done": torch.tensor([[[False], [True]]])}}, batch_size=[1, 2])
+        >>> adp = PassiveADP(num_states=3, num_actions=1, terminal=torch.tensor([False, False, True]))
+        >>> adp.update(episode)
+        >>> adp.model().transitions[0, 0].tolist()  # the maximum-likelihood P(. | s=0, a=0)
+        [0.0, 1.0, 0.0]
+        >>> adp.values(torch.zeros(3, dtype=torch.long)).tolist()
+        [2.0, 1.0, 0.0]
     """
 
     def __init__(self, num_states: int, num_actions: int, gamma: float = 1.0,
@@ -76,6 +95,8 @@ class PassiveADP:
         self.terminal = terminal
 
     def update(self, trajectories: TensorDictBase) -> None:
+        """Add the transitions ``(s, a, s', r)`` of ``[B, T]`` trajectories to the counts and reward
+        sums (see the class example)."""
         s = trajectories.get("observation").long().reshape(-1)
         a = trajectories.get("action").long().reshape(-1)
         key = ("next", "final_observation") if ("next", "final_observation") in trajectories.keys(True) \

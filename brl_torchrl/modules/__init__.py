@@ -1,5 +1,5 @@
 """Networks and tables for agents."""
-from .bayesian_q import NormalGammaQTable
+from .bayesian_q import NormalGammaQTable, expected_excess, student_t_cdf
 from .tabular import BoltzmannActionSelector, TabularQFunction, TabularValueFunction
 from .varibad import (
     MultiHeadBernoulliRewardDecoder,
@@ -11,6 +11,9 @@ from .varibad import (
     mlp,
 )
 
-__all__ = ["NormalGammaQTable", "TabularQFunction", "TabularValueFunction", "BoltzmannActionSelector",
-           "TrajectoryEncoder", "MultiHeadBernoulliRewardDecoder", "RewardRegressionDecoder",
-           "StateTransitionDecoder", "TaskDecoder", "grid_cell_index", "mlp"]
+__all__ = [
+    "NormalGammaQTable", "student_t_cdf", "expected_excess",
+    "TabularQFunction", "TabularValueFunction", "BoltzmannActionSelector",
+    "TrajectoryEncoder", "MultiHeadBernoulliRewardDecoder", "RewardRegressionDecoder",
+    "StateTransitionDecoder", "TaskDecoder", "grid_cell_index", "mlp",
+]

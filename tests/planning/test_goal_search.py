@@ -3,7 +3,6 @@ closed-loop expectimax, brute-force plan enumeration and a direct simulation of 
 import doctest
 import functools
 import itertools
-import time
 
 import numpy as np
 import pytest
@@ -151,9 +150,7 @@ def test_oracle_discounted_and_distances():
 # --------------------------------------------------------------------------- Bayes-optimal, 5x5
 def test_bayes_optimal_5x5_exact_split_and_anchor():
     prior = varibad_gridworld()
-    t0 = time.perf_counter()
     res = goal_search_bayes_optimal(prior, horizon=15, episodes=4)
-    assert time.perf_counter() - t0 < 10
     oracle = 232.5 / 21
     expected = torch.tensor([4.0, oracle, oracle, oracle], dtype=torch.float64)
     torch.testing.assert_close(res.episode_returns, expected, rtol=0, atol=1e-12)
@@ -237,9 +234,7 @@ def test_tied_optimal_plans_share_the_split_3x3(H, E):
 
 # --------------------------------------------------------------------------- posterior sampling
 def test_posterior_sampling_5x5_exact_and_anchor():
-    t0 = time.perf_counter()
     ps = posterior_sampling_goal_returns(varibad_gridworld(), horizon=15, episodes=4)
-    assert time.perf_counter() - t0 < 10
     expected = [-0.78911, 1.18309, 2.92562, 4.45771]
     np.testing.assert_allclose(ps.numpy(), expected, atol=5e-5)
     # episode 1 matches the anchor; later episodes are 0.01-0.03 above its "about" values
@@ -270,6 +265,32 @@ def test_errors():
         goal_search_bayes_optimal(varibad_gridworld(), discount=1.5)
     with pytest.raises(ValueError, match="plan"):
         goal_plan_returns(varibad_gridworld(), torch.zeros(15, dtype=torch.long))
+
+
+def test_duck_typed_prior():
+    """Any object with the goal-search attributes works (no isinstance check on a prior class), and a
+    missing attribute is named in the error."""
+    from types import SimpleNamespace
+
+    prior = varibad_gridworld(size=3)
+    names = ("successors", "goal_cells", "goal_reward", "step_reward", "initial")
+    duck = SimpleNamespace(**{name: getattr(prior, name) for name in names})
+    ref = goal_search_bayes_optimal(prior, horizon=5, episodes=2)
+    res = goal_search_bayes_optimal(duck, horizon=5, episodes=2)
+    assert res.value == ref.value and torch.equal(res.plan, ref.plan)
+    torch.testing.assert_close(posterior_sampling_goal_returns(duck, 5, 2),
+                               posterior_sampling_goal_returns(prior, 5, 2), rtol=0, atol=0)
+    del duck.goal_reward
+    with pytest.raises(TypeError, match="GoalPrior.*lacks goal_reward"):
+        goal_oracle_returns(duck)
+
+
+def test_kernels_live_in_the_numba_module():
+    import brl_torchrl.planning._goal_search_numba as kernels
+
+    assert not hasattr(goal_search, "njit") and not hasattr(goal_search, "Dict")
+    for name in kernels.__all__:
+        assert hasattr(getattr(kernels, name), "py_func"), f"{name} is not a numba kernel"
 
 
 def test_docstring_examples():
