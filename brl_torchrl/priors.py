@@ -1,4 +1,5 @@
-"""Task distributions ``p(M)`` over tabular MDPs.
+"""Task distributions ``p(M)`` over tabular MDPs (the types shared by ``brl_envs``, which ships the
+domains, and the agents here, which build posteriors and reference values from them).
 
 Every prior here shares one *successor structure* across its tasks: ``successors[s, a, k]`` is the
 ``k``-th possible next state of ``(s, a)``. A task is a TensorDict with
@@ -21,7 +22,8 @@ from typing import Iterable, Sequence
 import torch
 from tensordict import TensorDict
 
-from brl_torchrl.planning import SparseTabularMDP
+from brl_torchrl.planning.mdp import SparseTabularMDP
+from brl_torchrl.posteriors.sampling import sample_beta, sample_dirichlet, sample_gamma
 
 __all__ = [
     "TabularPrior",
@@ -40,23 +42,6 @@ def _as_batch(batch_size) -> tuple[int, ...]:
     if any((not isinstance(b, int)) or b < 0 for b in batch_size):
         raise ValueError(f"batch_size must be non-negative integers, got {batch_size}")
     return batch_size
-
-
-def sample_gamma(concentration: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
-    """Gamma(α, 1) samples; ``α = 0`` gives exactly 0 (a structurally impossible outcome)."""
-    conc = concentration.to(torch.float64)
-    positive = conc > 0
-    out = torch._standard_gamma(torch.where(positive, conc, torch.ones_like(conc)),
-                                generator=generator)
-    return torch.where(positive, out, torch.zeros_like(out))
-
-
-def sample_dirichlet(concentration: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
-    g = sample_gamma(concentration, generator)
-    total = g.sum(-1, keepdim=True)
-    # Tiny concentrations can underflow every component to 0: fall back to the largest-α outcome.
-    fallback = torch.nn.functional.one_hot(concentration.argmax(-1), concentration.shape[-1]).to(g)
-    return torch.where(total > 0, g / total.clamp_min(1e-300), fallback)
 
 
 class TabularPrior:
@@ -141,9 +126,8 @@ class BetaRewards:
             raise ValueError("BetaRewards: alpha and beta must be > 0")
 
     def sample(self, batch, generator):
-        a = sample_gamma(self.alpha.expand(*batch, *self.alpha.shape), generator)
-        b = sample_gamma(self.beta.expand(*batch, *self.beta.shape), generator)
-        mean = a / (a + b)
+        mean = sample_beta(self.alpha.expand(*batch, *self.alpha.shape),
+                           self.beta.expand(*batch, *self.beta.shape), generator)
         return mean, None
 
 

@@ -7,8 +7,10 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms import Transform
 from torchrl.envs.transforms.utils import _get_reset
 
+from brl_torchrl.encoding import discrete_size, to_index
+
 from ._state import reset_where
-from .dirichlet import DirichletBelief, _as_index, discrete_size
+from .dirichlet import DirichletBelief
 
 __all__ = ["BONUS_KINDS", "exploration_bonus", "ExplorationBonus"]
 
@@ -137,8 +139,8 @@ class ExplorationBonus(Transform):
         return tensordict_reset
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        s = _as_index(tensordict.get(self.observation_key), self._obs_spec).reshape(-1)
-        a = _as_index(tensordict.get(self.action_key), self._act_spec).reshape(-1)
+        s = to_index(tensordict.get(self.observation_key), self._obs_spec).reshape(-1)
+        a = to_index(tensordict.get(self.action_key), self._act_spec).reshape(-1)
         rows = torch.arange(s.numel(), device=s.device)
         belief = self.belief[0]
         if belief is None:
@@ -149,7 +151,7 @@ class ExplorationBonus(Transform):
             n = flat[rows, s * self._sizes[1] + a]
             next_tensordict.set(self.counts_key, flat.reshape(*batch, *self._sizes))
         else:
-            totals = belief.group_totals(next_tensordict.get(belief.counts_key))
+            totals = belief.posterior.group_totals(next_tensordict.get(belief.counts_key))
             n = totals.reshape(s.numel(), -1)[rows, s * belief.num_actions + a]
         reward = next_tensordict.get(self.reward_key)
         bonus = exploration_bonus(n, self.beta, self.kind).reshape(reward.shape).to(reward.dtype)

@@ -1,10 +1,12 @@
-"""Exact posterior over the goal cell of a goal-search domain (:class:`~brl_envs.GoalPrior`)."""
+"""Exact posterior over the goal cell of a goal-search domain (:class:`~brl_torchrl.priors.GoalPrior`)."""
 from __future__ import annotations
 
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, OneHot
 from torchrl.envs.transforms.utils import _get_reset
+
+from brl_torchrl.priors import GoalPrior
 
 from ._state import EnvCheckedTransform, add_state_specs, reset_where
 
@@ -14,12 +16,10 @@ GOAL_OBSERVATION_MODES = ("index", "one_hot", "coords")
 
 
 def goal_prior_probs(prior, what: str = "prior") -> torch.Tensor:
-    """The goal distribution of a :class:`~brl_envs.GoalPrior` over all ``S`` cells, float32 ``[S]``
+    """The goal distribution of a :class:`~brl_torchrl.priors.GoalPrior` over all ``S`` cells, float32 ``[S]``
     (``goal_cells`` drawn uniformly, zero elsewhere), or a clear error for any other prior."""
-    from brl_envs.priors import GoalPrior  # lazily: brl_envs imports brl_torchrl
-
     if not isinstance(prior, GoalPrior):
-        raise TypeError(f"{what} must be a brl_envs GoalPrior (a goal-search domain such as "
+        raise TypeError(f"{what} must be a GoalPrior (a goal-search domain such as "
                         f"brl_envs.domains.varibad_gridworld()), got {type(prior).__name__}")
     counts = torch.bincount(prior.goal_cells, minlength=prior.num_states).to(torch.float32)
     return counts / counts.sum()

@@ -17,52 +17,52 @@ import functools
 
 import torch
 
-from brl_torchrl.beliefs.dirichlet import DirichletBelief
+from brl_torchrl.posteriors import DirichletPosterior
 
 __all__ = ["ExactBayesAdaptivePlanner"]
 
 
 class ExactBayesAdaptivePlanner:
-    """Bayes-optimal finite-horizon values and actions over a :class:`DirichletBelief`'s model.
+    """Bayes-optimal finite-horizon values and actions over a :class:`DirichletPosterior`.
 
     Args:
-        belief: the belief (its tying structure and pseudo-counts, and its reward model:
-            ``"none"`` with ``rewards`` given, or ``"beta"`` for Bernoulli rewards).
-        rewards: known mean rewards ``[S, A, K]`` on ``belief.successors`` (``"none"`` reward model).
+        posterior: the posterior model (its tying structure and pseudo-counts, and its reward
+            model: ``"none"`` with ``rewards`` given, or ``"beta"`` for Bernoulli rewards).
+        rewards: known mean rewards ``[S, A, K]`` on ``posterior.successors`` (``"none"`` reward model).
         discount: γ (1 = total reward).
 
     Example:
         >>> from brl_envs.domains import bernoulli_bandit
-        >>> belief = DirichletBelief.from_prior(bernoulli_bandit(2))
-        >>> round(ExactBayesAdaptivePlanner(belief).value(0, horizon=10), 6)
+        >>> posterior = DirichletPosterior.from_prior(bernoulli_bandit(2))
+        >>> round(ExactBayesAdaptivePlanner(posterior).value(0, horizon=10), 6)
         6.021786
     """
 
-    def __init__(self, belief: DirichletBelief, rewards: torch.Tensor | None = None,
+    def __init__(self, posterior: DirichletPosterior, rewards: torch.Tensor | None = None,
                  discount: float = 1.0):
-        if not isinstance(belief, DirichletBelief) or not belief._built:
-            raise ValueError("belief must be a built DirichletBelief (give it num_states/num_actions "
-                             "or attach it to an env)")
-        if belief.reward_model not in ("none", "beta"):
+        if not isinstance(posterior, DirichletPosterior):
+            raise TypeError(f"posterior must be a DirichletPosterior (a DirichletBelief's .posterior), "
+                            f"got {type(posterior).__name__}")
+        if posterior.reward_model not in ("none", "beta"):
             raise ValueError("exact planning supports known rewards or Bernoulli (beta) rewards, "
-                             f"got reward_model={belief.reward_model!r}")
-        if belief.reward_model == "none" and rewards is None:
+                             f"got reward_model={posterior.reward_model!r}")
+        if posterior.reward_model == "none" and rewards is None:
             raise ValueError("rewards are needed with reward_model='none'")
         if not 0 <= discount <= 1:
             raise ValueError(f"discount must lie in [0, 1], got {discount}")
-        self.belief = belief
+        self.posterior = posterior
         self.discount = float(discount)
-        S, A, K = belief.successors.shape
+        S, A, K = posterior.successors.shape
         self.S, self.A, self.K = S, A, K
-        self.alpha = belief.prior_alpha.double().tolist()
-        self.group = belief._group.tolist()
-        self.succ = belief.successors.tolist()
-        self.valid = belief._valid.tolist()
+        self.alpha = posterior.prior_alpha.double().tolist()
+        self.group = posterior.group.tolist()
+        self.succ = posterior.successors.tolist()
+        self.valid = posterior.valid.tolist()
         if rewards is not None:
-            self.rewards = belief.reward_table(rewards).tolist()
+            self.rewards = posterior.reward_table(rewards).tolist()
         else:
             self.rewards = None
-        self.reward_prior = belief.reward_prior
+        self.reward_prior = posterior.reward_prior
         self._value = functools.lru_cache(maxsize=None)(self._value_uncached)
 
     # counts are tuples of tuples (hashable); reward counts: tuple over (s, a) of (wins, losses)
@@ -118,7 +118,7 @@ class ExactBayesAdaptivePlanner:
 
     def q_values(self, state: int, horizon: int, counts=None, reward_stats=None) -> torch.Tensor:
         """Bayes-optimal action values ``[A]`` at ``state`` with ``horizon`` steps to go, from the
-        belief's prior plus the observed ``counts [G, K]`` (and ``reward_stats [S, A, 2]``)."""
+        posterior's prior plus the observed ``counts [G, K]`` (and ``reward_stats [S, A, 2]``)."""
         if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon <= 0:
             raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
         if not 0 <= int(state) < self.S:

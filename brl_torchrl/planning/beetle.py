@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import torch
 
-from brl_torchrl.beliefs.dirichlet import DirichletBelief
+from brl_torchrl.posteriors import DirichletPosterior, sample_dirichlet
 
 __all__ = ["BeetleSolver", "monomial_basis", "dirichlet_moments"]
 
@@ -56,11 +56,11 @@ class _Alpha:
 
 
 class BeetleSolver:
-    """Point-based value iteration over polynomial α-functions on a :class:`DirichletBelief`'s model.
+    """Point-based value iteration over polynomial α-functions on a :class:`DirichletPosterior`.
 
     Args:
-        belief: the belief (tying structure and prior pseudo-counts); rewards are known.
-        rewards: ``[S, A, K]`` on ``belief.successors``.
+        posterior: the posterior model (tying structure and prior pseudo-counts); rewards are known.
+        rewards: ``[S, A, K]`` on ``posterior.successors``.
         discount: γ < 1.
         max_degree: the projection basis: all monomials of total degree ``≤ max_degree`` per group.
         num_points: belief points (count vectors), collected by simulating a random policy on MDPs
@@ -73,18 +73,19 @@ class BeetleSolver:
     Example:
         >>> from brl_envs.domains import chain
         >>> from brl_torchrl.policies import known_rewards
-        >>> prior = chain(prior="tied"); belief = DirichletBelief.from_prior(prior)
-        >>> solver = BeetleSolver(belief, known_rewards(prior, belief), discount=0.95, max_degree=6,
+        >>> prior = chain(prior="tied"); posterior = DirichletPosterior.from_prior(prior)
+        >>> solver = BeetleSolver(posterior, posterior.known_rewards(prior), discount=0.95, max_degree=6,
         ...                       num_points=30, num_iterations=5, seed=0)
         >>> solver.solve()  # doctest: +ELLIPSIS
         <...BeetleSolver object at ...>
     """
 
-    def __init__(self, belief: DirichletBelief, rewards: torch.Tensor, *, discount: float = 0.95,
+    def __init__(self, posterior: DirichletPosterior, rewards: torch.Tensor, *, discount: float = 0.95,
                  max_degree: int = 10, num_points: int = 200, points_horizon: int = 10,
                  num_iterations: int = 60, projection_samples: int = 256, seed: int | None = None):
-        if not isinstance(belief, DirichletBelief) or not belief._built:
-            raise ValueError("belief must be a built DirichletBelief")
+        if not isinstance(posterior, DirichletPosterior):
+            raise TypeError(f"posterior must be a DirichletPosterior (a DirichletBelief's .posterior), "
+                            f"got {type(posterior).__name__}")
         if not 0 < discount < 1:
             raise ValueError(f"discount must lie in (0, 1), got {discount}")
         for name, v in (("max_degree", max_degree), ("num_points", num_points),
@@ -92,15 +93,15 @@ class BeetleSolver:
                         ("projection_samples", projection_samples)):
             if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
-        self.b = belief
-        S, A, K = belief.successors.shape
-        rewards = belief.reward_table(rewards)
-        G = belief.num_groups
+        self.posterior = posterior
+        S, A, K = posterior.successors.shape
+        rewards = posterior.reward_table(rewards)
+        G = posterior.num_groups
         if G > 4:
             raise ValueError(f"BEETLE's polynomial basis grows exponentially with the number of "
                              f"parameter groups; {G} groups is too many (use a tied prior)")
         self.rewards, self.discount = rewards, float(discount)
-        self.alpha0 = belief.prior_alpha.to(torch.float64)
+        self.alpha0 = posterior.prior_alpha.to(torch.float64)
         # on the simplex θ_last = 1 − Σ θ_others, so monomials in all K_g outcomes are linearly
         # dependent: the basis uses the first K_g − 1 possible outcomes of each group only
         order = [torch.nonzero(self.alpha0[g] > 0).squeeze(-1).tolist()[:-1] for g in range(G)]
@@ -119,7 +120,7 @@ class BeetleSolver:
         if seed is not None:
             self.generator.manual_seed(seed)
         self.solved = False
-        r_min = float(rewards[belief._valid].min())
+        r_min = float(rewards[posterior.valid].min())
         self.gamma_sets: list[list[_Alpha]] = [
             [_Alpha(self._constant(r_min / (1 - self.discount)), 0)] for _ in range(S)]
 
@@ -158,11 +159,10 @@ class BeetleSolver:
     # ------------------------------------------------------------------ point-based backups
     def _sample_theta(self, counts: torch.Tensor, n: int) -> torch.Tensor:
         a = (self.alpha0 + counts).expand(n, *self.alpha0.shape)
-        g = torch._standard_gamma(a.clamp_min(1e-30), generator=self.generator) * (a > 0)
-        return g / g.sum(-1, keepdim=True)
+        return sample_dirichlet(a, self.generator)
 
     def _backup(self, s: int, counts: torch.Tensor) -> _Alpha:
-        b, L = self.b, self.projection_samples
+        b, L = self.posterior, self.projection_samples
         # α-functions are global functions of θ (they compete at every belief), so the projection
         # is fitted on draws from the prior's support (Dirichlet(1) on the possible outcomes) mixed
         # with draws from the point's posterior, where its accuracy matters most
@@ -173,10 +173,10 @@ class BeetleSolver:
         best, best_val = None, -float("inf")
         moments = dirichlet_moments(self.alpha0 + counts, self.basis)
         for a in range(b.num_actions):
-            g = int(b._group[s, a])
+            g = int(b.group[s, a])
             target = torch.zeros(L, dtype=torch.float64)
             for k in range(b.num_outcomes):
-                if not bool(b._valid[s, a, k]) or self.alpha0[g, k] <= 0:
+                if not bool(b.valid[s, a, k]) or self.alpha0[g, k] <= 0:
                     continue
                 s2 = int(b.successors[s, a, k])
                 n2 = counts.clone()
@@ -201,7 +201,7 @@ class BeetleSolver:
 
     def collect_points(self) -> list[tuple[int, torch.Tensor]]:
         """Belief points from a random policy on MDPs drawn from the prior."""
-        b = self.b
+        b = self.posterior
         pts = []
         S = b.num_states
         while len(pts) < self.num_points:
@@ -210,8 +210,8 @@ class BeetleSolver:
             for _ in range(self.points_horizon):
                 pts.append((s, counts.clone()))
                 a = int(torch.randint(b.num_actions, (1,), generator=self.generator))
-                g = int(b._group[s, a])
-                p = theta[g] * b._valid[s, a]
+                g = int(b.group[s, a])
+                p = theta[g] * b.valid[s, a]
                 k = int(torch.multinomial(p / p.sum(), 1, generator=self.generator))
                 counts[g, k] += 1
                 s = int(b.successors[s, a, k]) % S
@@ -225,7 +225,7 @@ class BeetleSolver:
         and a state without points would keep the initial lower bound)."""
         if points is None:
             beliefs = [c for _, c in self.collect_points()]
-            points = [(s, c) for c in beliefs for s in range(self.b.num_states)]
+            points = [(s, c) for c in beliefs for s in range(self.posterior.num_states)]
         for _ in range(self.num_iterations):
             new_sets = [[] for _ in self.gamma_sets]
             for s, counts in points:

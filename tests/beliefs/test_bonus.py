@@ -40,7 +40,7 @@ def test_bonus_reads_the_belief_counts():
     env = TransformedEnv(TabularBAMDPEnv(prior, 3, seed=0), Compose(belief, ExplorationBonus(1.0, belief=belief)))
     check_env_specs(env, seed=0)
     td = env.rollout(12)
-    n = belief.group_totals(td["next", "transition_counts"])  # [3, T, S, A]
+    n = belief.posterior.group_totals(td["next", "transition_counts"])  # [3, T, S, A]
     s, a = td["observation"], td["action"]
     n_sa = n.gather(-1, a[..., None, None].expand(*a.shape, 5, 1)).squeeze(-1)
     n_sa = n_sa.gather(-1, s.unsqueeze(-1)).squeeze(-1)

@@ -50,33 +50,33 @@ def test_posterior_equals_the_closed_form(variant):
             expected[g, k] += 1
         torch.testing.assert_close(counts[i], expected)
     # posterior-mean model: (α + n) / Σ(α + n) over each (s, a)'s group, scattered to next states
-    alpha = belief.prior_alpha + counts
+    alpha = belief.posterior.prior_alpha + counts
     mean = td["next", "transition_mean"][:, -1]
     for i in range(3):
         for s_, a_ in [(0, 0), (3, 1), (4, 0)]:
-            g = belief._group[s_, a_]
+            g = belief.posterior.group[s_, a_]
             row = torch.zeros(5)
-            for k in range(belief.num_outcomes):
-                if belief._valid[s_, a_, k]:
-                    row[belief.successors[s_, a_, k]] += alpha[i, g, k]
+            for k in range(belief.posterior.num_outcomes):
+                if belief.posterior.valid[s_, a_, k]:
+                    row[belief.posterior.successors[s_, a_, k]] += alpha[i, g, k]
             torch.testing.assert_close(mean[i, s_, a_], row / row.sum())
 
 
 def test_tied_prior_shares_one_parameter():
     prior = chain(prior="tied")
     belief = DirichletBelief.from_prior(prior)
-    assert (belief.num_groups, belief.num_outcomes) == (1, 2)
-    assert belief.tying.num_groups == 1
+    assert (belief.posterior.num_groups, belief.posterior.num_outcomes) == (1, 2)
+    assert belief.posterior.tying.num_groups == 1
     semi = DirichletBelief.from_prior(chain(prior="semi"))
-    assert semi.num_groups == 2
+    assert semi.posterior.num_groups == 2
     full = DirichletBelief.from_prior(chain(prior="full"))
-    assert (full.num_groups, full.num_outcomes) == (10, 5)
+    assert (full.posterior.num_groups, full.posterior.num_outcomes) == (10, 5)
 
 
 def test_beta_reward_posterior():
     prior = bernoulli_bandit(2, alpha=2.0, beta=3.0)
     belief = DirichletBelief.from_prior(prior, outputs=("counts", "features"))
-    assert belief.reward_model == "beta" and belief.reward_prior == (2.0, 3.0)
+    assert belief.reward_model == "beta" and belief.posterior.reward_prior == (2.0, 3.0)
     env = TransformedEnv(TabularBAMDPEnv(prior, 5, horizon=20, seed=0), belief)
     td = _step_sequence(env, [0, 1, 1, 0, 1, 1, 1])
     r = td["next", "reward"].squeeze(-1)
@@ -85,7 +85,7 @@ def test_beta_reward_posterior():
         wins = r[:, pulls].sum(-1)
         torch.testing.assert_close(stats[:, arm, 0], wins)
         torch.testing.assert_close(stats[:, arm, 1], len(pulls) - wins)
-        mean = belief.reward_mean(td["next", "reward_stats"][:, -1])[:, 0, arm]
+        mean = belief.posterior.reward_mean(td["next", "reward_stats"][:, -1])[:, 0, arm]
         torch.testing.assert_close(mean, (2 + wins) / (5 + len(pulls)))
 
 
@@ -97,13 +97,14 @@ def test_normal_gamma_reward_posterior_mean():
     td = _step_sequence(env, [3] * 10)
     stats = td["next", "reward_stats"][:, -1]
     s, r = td["observation"], td["next", "reward"].squeeze(-1)
-    mu0, lam0, _, _ = belief.reward_prior
+    mu0, lam0, _, _ = belief.posterior.reward_prior
     for i in range(2):
         st0 = int(s[i, 0])
         sel = s[i] == st0
         n, total = sel.sum(), r[i][sel].sum()
         assert stats[i, st0, 3, 0] == n
-        torch.testing.assert_close(belief.reward_mean(stats)[i, st0, 3], (lam0 * mu0 + total) / (lam0 + n))
+        torch.testing.assert_close(belief.posterior.reward_mean(stats)[i, st0, 3],
+                                   (lam0 * mu0 + total) / (lam0 + n))
 
 
 def test_specs_with_k_inner_episodes_and_bonus():
@@ -117,7 +118,7 @@ def test_specs_with_k_inner_episodes_and_bonus():
     # counts grow by one per step within a trial of 12 steps (3 inner episodes) and restart after it
     expected = torch.tensor([(t % 12) + 1 for t in range(30)], dtype=torch.float32)
     assert (total == expected).all()
-    assert td["next", "belief"].shape == (6, 30, belief.feature_dim)
+    assert td["next", "belief"].shape == (6, 30, belief.posterior.feature_dim())
 
 
 def _counts_state(td, belief):
@@ -216,7 +217,7 @@ def test_taxi_navigation_factoring():
     vp = value_iteration(plain.true_mdp(), stop="sup", epsilon=1e-9)
     torch.testing.assert_close(vf.values, vp.values)
     belief = DirichletBelief.from_prior(factored)
-    assert belief.num_groups == 100 + 2 * 500  # 100 navigation groups, pick-up/drop-off per (s, a)
+    assert belief.posterior.num_groups == 100 + 2 * 500  # 100 navigation groups, pick-up/drop-off per (s, a)
     env = TransformedEnv(TabularBAMDPEnv(factored, 8, horizon=200, seed=0), belief)
     td = env.rollout(50)
     nav = td["next", "transition_counts"][:, -1, :100].sum()

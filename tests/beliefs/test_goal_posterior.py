@@ -132,7 +132,7 @@ def test_rollout_keeps_posterior_across_inner_episodes():
 
 def test_errors():
     prior = varibad_gridworld()
-    with pytest.raises(TypeError, match="prior must be a brl_envs GoalPrior"):
+    with pytest.raises(TypeError, match="prior must be a GoalPrior"):
         GoalPosterior(chain())
     with pytest.raises(ValueError, match="observation_mode must be one of"):
         GoalPosterior(prior, observation_mode="pixels")

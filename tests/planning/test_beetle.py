@@ -28,11 +28,11 @@ def test_dirichlet_moments_closed_form():
 
 def test_point_based_backups_with_every_reachable_belief_are_exact():
     _, belief, rewards = _tied()
-    exact = ExactBayesAdaptivePlanner(belief, rewards, discount=0.95)
+    exact = ExactBayesAdaptivePlanner(belief.posterior, rewards, discount=0.95)
     H = 4
     points = [(s, torch.tensor([[float(i), float(j)]])) for i in range(H + 1) for j in range(H + 1 - i)
               for s in range(5)]
-    solver = BeetleSolver(belief, rewards, discount=0.95, max_degree=8, num_iterations=1, seed=0)
+    solver = BeetleSolver(belief.posterior, rewards, discount=0.95, max_degree=8, num_iterations=1, seed=0)
     for h in range(1, H + 1):
         solver.solve(points)  # one synchronous sweep: the h-step values
         assert solver.value(0, torch.zeros(1, 2))[0] == pytest.approx(exact.value(0, h), abs=1e-4)
@@ -40,19 +40,20 @@ def test_point_based_backups_with_every_reachable_belief_are_exact():
 
 def test_sampled_belief_points_reach_the_exact_value_on_the_tied_chain():
     _, belief, rewards = _tied()
-    solver = BeetleSolver(belief, rewards, discount=0.95, num_points=60, num_iterations=20, seed=0).solve()
-    exact = ExactBayesAdaptivePlanner(belief, rewards, discount=0.95).value(0, 20)
+    solver = BeetleSolver(belief.posterior, rewards, discount=0.95, num_points=60, num_iterations=20,
+                          seed=0).solve()
+    exact = ExactBayesAdaptivePlanner(belief.posterior, rewards, discount=0.95).value(0, 20)
     assert solver.value(0, torch.zeros(1, 2))[0] == pytest.approx(exact, rel=1e-3)
 
 
 def test_beetle_policy_acts_in_a_batched_env_and_validates():
     prior, belief, rewards = _tied()
     env = TransformedEnv(TabularBAMDPEnv(prior, 4, seed=0), belief)
-    solver = BeetleSolver(belief, rewards, num_points=20, num_iterations=5, seed=0)
-    td = env.rollout(10, BeetlePolicy(solver))  # solved at the first step
+    solver = BeetleSolver(belief.posterior, rewards, num_points=20, num_iterations=5, seed=0)
+    td = env.rollout(10, BeetlePolicy(solver, belief))  # solved at the first step
     assert solver.solved and td["action"].shape == (4, 10)
     with pytest.raises(ValueError, match="max_degree must be a positive integer"):
-        BeetleSolver(belief, rewards, max_degree=0)
+        BeetleSolver(belief.posterior, rewards, max_degree=0)
     full = DirichletBelief.from_prior(chain(prior="full"))
     with pytest.raises(ValueError, match="too many"):
-        BeetleSolver(full, known_rewards(chain(prior="full"), full))
+        BeetleSolver(full.posterior, known_rewards(chain(prior="full"), full))

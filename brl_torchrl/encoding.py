@@ -1,0 +1,48 @@
+"""Discrete values as TorchRL specs encode them: one rule, driven by the spec, for every module that
+reads a tabular state or action (``Categorical`` indices of any integer dtype, ``OneHot`` vectors of
+any dtype -- ``GymEnv`` gives int64 one-hot observations and actions by default)."""
+from __future__ import annotations
+
+import torch
+from torchrl.data import Categorical, OneHot
+
+__all__ = ["discrete_size", "to_index", "from_index", "is_one_hot"]
+
+
+def discrete_size(spec, what: str, key) -> int:
+    """Number of values of a discrete (Categorical / OneHot) spec, or a clear error naming ``what``."""
+    if isinstance(spec, (Categorical, OneHot)):
+        return int(spec.space.n)
+    raise ValueError(
+        f"{what}: the {key!r} spec must be discrete (Categorical or OneHot) with a known number "
+        f"of values, got {type(spec).__name__} (dtype {getattr(spec, 'dtype', None)}, shape "
+        f"{tuple(getattr(spec, 'shape', ()))}); continuous {what.split(':')[0]} inputs cannot be "
+        f"counted -- discretise them first"
+    )
+
+
+def is_one_hot(spec) -> bool:
+    return isinstance(spec, OneHot)
+
+
+def to_index(value: torch.Tensor, spec) -> torch.Tensor:
+    """Indices of values encoded by ``spec``: the argmax of a one-hot ``[*B, n]`` (any dtype), the
+    value itself (as int64) for Categorical indices.
+
+    Example:
+        >>> to_index(torch.tensor([[0, 0, 1], [1, 0, 0]]), OneHot(3))
+        tensor([2, 0])
+    """
+    if isinstance(spec, OneHot):
+        return value.argmax(-1)
+    return value.long()
+
+
+def from_index(index: torch.Tensor, spec, batch: torch.Size, device=None) -> torch.Tensor:
+    """Indices ``[n]`` written back in ``spec``'s encoding (one-hot of the spec's dtype, or indices)
+    for a tensordict of batch size ``batch``."""
+    if isinstance(spec, OneHot):
+        out = torch.nn.functional.one_hot(index, int(spec.space.n)).to(spec.dtype).reshape(*batch, -1)
+    else:
+        out = index.reshape(batch)
+    return out.to(device) if device is not None else out
