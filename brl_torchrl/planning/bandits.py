@@ -13,7 +13,7 @@ from typing import Sequence
 
 import torch
 
-__all__ = ["TwoArmBanditDP", "bernoulli_bandit_dp", "bayes_optimal_bandit_value", "gittins_index"]
+__all__ = ["TwoArmBanditDP", "bernoulli_bandit_dp", "bayes_optimal_bandit_value", "gittins_index", "gittins_table"]
 
 
 def _check_beta_prior(prior, name="prior"):

@@ -1,4 +1,5 @@
 """Policies over beliefs: model-based planners, bandit policies and tabular action selectors."""
+from ._base import BeliefReader, StatefulPolicy, random_argmax
 from .bayesian_q import MyopicVPIPolicy, QValueSamplingPolicy, myopic_vpi
 from .bamcp import BAMCPPolicy, depth_bound
 from .beetle import BeetlePolicy
@@ -18,6 +19,9 @@ from .model_based import (
 )
 
 __all__ = [
+    "StatefulPolicy",
+    "BeliefReader",
+    "random_argmax",
     "BeliefPlanningPolicy",
     "ExploitPolicy",
     "BEBPolicy",

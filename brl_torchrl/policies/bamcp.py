@@ -18,11 +18,11 @@ import math
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 
 from brl_torchrl.beliefs.dirichlet import DirichletBelief
+from brl_torchrl.posteriors import sample_dirichlet
 
-from .model_based import random_argmax
+from ._base import BeliefReader, StatefulPolicy, positive_int, random_argmax
 
 __all__ = ["BAMCPPolicy", "depth_bound"]
 
@@ -37,11 +37,9 @@ def depth_bound(discount: float, epsilon: float) -> int:
 
 
 def _numba_available() -> bool:
-    try:
-        import numba  # noqa: F401
-    except ImportError:
-        return False
-    return True
+    import importlib.util
+
+    return importlib.util.find_spec("numba") is not None
 
 
 def _argmax_with_noise(q: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
@@ -51,13 +49,7 @@ def _argmax_with_noise(q: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
     return torch.where(q >= floor, noise + 1, noise).argmax(-1)
 
 
-def _positive_int(name, v):
-    if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
-        raise ValueError(f"{name} must be a positive integer, got {v!r}")
-    return v
-
-
-class BAMCPPolicy(TensorDictModuleBase):
+class BAMCPPolicy(StatefulPolicy):
     """BAMCP over a :class:`DirichletBelief` (tabular transitions, known rewards).
 
     Args:
@@ -79,15 +71,21 @@ class BAMCPPolicy(TensorDictModuleBase):
             ``"auto"``.
         seed: seed of the policy's generator.
 
+    State in the tensordict (per sub-env, fresh at trial start): the rollout policy's Q-function
+    ``bamcp_rollout_q [S, A]`` and the previous ``(s, a)`` ``bamcp_prev [2]``. Simulations stop in
+    the posterior's terminal states.
+
     Example:
         >>> from torchrl.envs import TransformedEnv
         >>> from brl_envs import TabularBAMDPEnv
         >>> from brl_envs.domains import chain
+        >>> from torchrl.modules.utils import get_env_transforms_from_module
         >>> from brl_torchrl.policies import known_rewards
         >>> prior = chain(prior="tied")
         >>> belief = DirichletBelief.from_prior(prior)
         >>> env = TransformedEnv(TabularBAMDPEnv(prior, 4, seed=0), belief)
         >>> policy = BAMCPPolicy(belief, rewards=known_rewards(prior, belief), num_simulations=50, seed=0)
+        >>> env = env.append_transform(get_env_transforms_from_module(policy))
         >>> env.rollout(3, policy)["action"].shape
         torch.Size([4, 3])
     """
@@ -98,26 +96,25 @@ class BAMCPPolicy(TensorDictModuleBase):
                  lazy_sampling: bool = True, parallel_simulations: int = 1, backend: str = "auto",
                  seed: int | None = None, action_key="action"):
         super().__init__()
-        if not isinstance(belief, DirichletBelief) or not belief._built:
-            raise ValueError("belief must be a DirichletBelief attached to an env (or built with sizes)")
-        if belief.reward_model != "none" and rewards is None:
+        self.reader = BeliefReader(belief, "BAMCPPolicy")
+        self.posterior = self.reader.posterior
+        if rewards is None:
             raise ValueError("BAMCP plans with known rewards: pass rewards=known_rewards(prior, belief)")
-        rewards = belief.reward_table(rewards)
-        self.num_simulations = _positive_int("num_simulations", num_simulations)
+        rewards = self.posterior.reward_table(rewards)
+        self.num_simulations = positive_int("num_simulations", num_simulations)
         if max_depth is None:
             max_depth = depth_bound(discount, depth_epsilon)
-        self.max_depth = _positive_int("max_depth", max_depth)
+        self.max_depth = positive_int("max_depth", max_depth)
         if not 0 < discount <= 1:
             raise ValueError(f"discount must lie in (0, 1], got {discount}")
         if not exploration >= 0:
             raise ValueError(f"exploration must be >= 0, got {exploration}")
         if not 0 <= rollout_epsilon <= 1:
             raise ValueError(f"rollout_epsilon must lie in [0, 1], got {rollout_epsilon}")
-        self.belief = [belief]
         self.discount, self.c = float(discount), float(exploration)
         self.rollout_epsilon, self.rollout_lr = float(rollout_epsilon), float(rollout_lr)
         self.lazy = bool(lazy_sampling)
-        self.parallel = _positive_int("parallel_simulations", parallel_simulations)
+        self.parallel = positive_int("parallel_simulations", parallel_simulations)
         if backend not in ("auto", "numba", "torch"):
             raise ValueError(f"backend must be 'auto', 'numba' or 'torch', got {backend!r}")
         if backend == "auto":
@@ -132,68 +129,67 @@ class BAMCPPolicy(TensorDictModuleBase):
         self.generator = torch.Generator()
         if seed is not None:
             self.generator.manual_seed(seed)
-        self.in_keys = [belief.observation_key, belief.counts_key]
-        self.out_keys = [action_key]
         self.action_key = action_key
-        self._q_rollout = None
-        self._prev = None
+        self.next_observation_key = "final_observation"
+        self.in_keys = [self.reader.observation_key, self.reader.counts_key, self.next_observation_key,
+                        *self.state_spec(), self.init_key]
+        self.out_keys = [action_key] + [("next", k) for k in self.state_spec()]
         self.simulations_run = 0
 
-    # ------------------------------------------------------------------ rollout policy
-    def _learn_rollout(self, td, s_now, batch_n):
-        b = self.belief[0]
-        S, A = b.num_states, b.num_actions
-        if self._q_rollout is None or self._q_rollout.shape[0] != batch_n:
-            self._q_rollout = torch.zeros(batch_n, S, A, dtype=torch.float64)
-            self._prev = None
-        if self._prev is None:
-            return
-        s, a = self._prev
-        key = "final_observation" if "final_observation" in td.keys() else b.observation_key
-        s2 = b.state_index(td.get(key)).reshape(-1)
-        k = b._outcome[s, a, s2].clamp_min(0)
-        r = self._rewards[s, a, k]
-        runs = torch.arange(batch_n)
-        target = r + self.discount * self._q_rollout[runs, s_now].max(-1).values
-        q = self._q_rollout[runs, s, a]
-        self._q_rollout[runs, s, a] = q + self.rollout_lr * (target - q)
+    def state_spec(self) -> dict:
+        S, A = self.posterior.num_states, self.posterior.num_actions
+        return {"bamcp_rollout_q": ((S, A), torch.float64), "bamcp_prev": ((2,), torch.long)}
 
-    def _terminal(self, S):
-        """Absorbing states of the env (simulations stop there), if the env declares them."""
-        parent = self.belief[0].parent
-        base = getattr(parent, "base_env", None)
-        term = getattr(base, "_terminal", None)
-        return term.cpu() if term is not None else torch.zeros(S, dtype=torch.bool)
+    # ------------------------------------------------------------------ rollout policy
+    def learn_rollout(self, q_rollout, prev, init, s_now, s_reached):
+        """One Q-learning step of the rollout policy on the real transition ``(s, a) → s_reached``
+        of every sub-env not at a trial start; returns the new ``Q [B, S, A]``."""
+        q_rollout = torch.where(init.view(-1, 1, 1), torch.zeros((), dtype=q_rollout.dtype), q_rollout)
+        learn = ~init
+        if not bool(learn.any()):
+            return q_rollout
+        runs = learn.nonzero().squeeze(-1)
+        s, a = prev[runs, 0], prev[runs, 1]
+        k = self.posterior.outcome_index[s, a, s_reached[runs]].clamp_min(0)
+        r = self._rewards[s, a, k]
+        target = r + self.discount * q_rollout[runs, s_now[runs]].max(-1).values
+        q = q_rollout[runs, s, a]
+        q_rollout = q_rollout.clone()
+        q_rollout[runs, s, a] = q + self.rollout_lr * (target - q)
+        return q_rollout
 
     # ------------------------------------------------------------------ search
     @torch.no_grad()
-    def search(self, root: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
-        """Root action values ``[B, A]`` (mean simulated returns) after the simulation budget."""
+    def search(self, root: torch.Tensor, counts: torch.Tensor,
+               q_rollout: torch.Tensor | None = None) -> torch.Tensor:
+        """Root action values ``[B, A]`` (mean simulated returns) after the simulation budget, with
+        the rollout policy's ``q_rollout [B, S, A]`` (default: zeros)."""
+        if q_rollout is None:
+            S, A = self.posterior.num_states, self.posterior.num_actions
+            q_rollout = torch.zeros(root.shape[0], S, A, dtype=torch.float64)
+        q_rollout = q_rollout.to(torch.float64).contiguous()
         if self.backend == "numba":
-            return self._search_numba(root, counts)
-        return self._search_torch(root, counts)
+            return self._search_numba(root, counts, q_rollout)
+        return self._search_torch(root, counts, q_rollout)
 
-    def _search_numba(self, root, counts):
-        from ._bamcp_numba import bamcp_search
+    def _search_numba(self, root, counts, q_rollout):
+        from ._bamcp_numba import bamcp_search  # numba is imported only by this backend
 
-        b = self.belief[0]
+        b = self.posterior
         B = root.shape[0]
-        S, A, _ = b.successors.shape
-        if self._q_rollout is None or self._q_rollout.shape[0] != B:
-            self._q_rollout, self._prev = torch.zeros(B, S, A, dtype=torch.float64), None
         alpha = b.posterior_alpha(counts.to(torch.float64)).numpy()
         seeds = torch.randint(0, 2**62, (B,), generator=self.generator).numpy()
         q = bamcp_search(
-            root.numpy().astype("int64"), alpha, b._group.numpy(), b.successors.numpy(),
-            b._valid.numpy(), self._rewards.numpy(), self._terminal(S).numpy(),
-            self._q_rollout.numpy(), self.num_simulations, self.max_depth, self.discount, self.c,
+            root.numpy().astype("int64"), alpha, b.group.numpy(), b.successors.numpy(),
+            b.valid.numpy(), self._rewards.numpy(), b.terminal.numpy(),
+            q_rollout.numpy(), self.num_simulations, self.max_depth, self.discount, self.c,
             self.rollout_epsilon, seeds,
         )
         self.simulations_run += self.num_simulations * B
         return torch.from_numpy(q)
 
-    def _search_torch(self, root: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
-        b = self.belief[0]
+    def _search_torch(self, root: torch.Tensor, counts: torch.Tensor, q_rollout: torch.Tensor) -> torch.Tensor:
+        b = self.posterior
         B = root.shape[0]
         S, A, K = b.successors.shape
         G = b.num_groups
@@ -204,16 +200,14 @@ class BAMCPPolicy(TensorDictModuleBase):
         E = B * P  # simulation slots: P per run, sharing the run's tree
         runs = torch.arange(B).repeat_interleave(P)
         alpha = b.posterior_alpha(counts.to(torch.float64))[runs]  # [E, G, K], 0 = impossible
-        group, succ, valid = b._group, b.successors, b._valid
-        terminal = self._terminal(S)
+        group, succ, valid = b.group, b.successors, b.valid
+        terminal = b.terminal
         children = torch.full((B, M, A, S), -1, dtype=torch.long)
         visits = torch.zeros(B, M)
         n_sa = torch.zeros(B, M, A)
         q_sum = torch.zeros(B, M, A)
         n_nodes = torch.ones(B, dtype=torch.long)
-        if self._q_rollout is None or self._q_rollout.shape[0] != B:
-            self._q_rollout, self._prev = torch.zeros(B, S, A, dtype=torch.float64), None
-        q_ro = self._q_rollout[runs]
+        q_ro = q_rollout[runs]
         zero = torch.zeros((), dtype=torch.float64)
         inf = torch.full((), math.inf)
         minus_one = torch.full((E,), -1, dtype=torch.long)
@@ -231,8 +225,7 @@ class BAMCPPolicy(TensorDictModuleBase):
                 theta = torch.zeros(E, G, K, dtype=torch.float64)
                 sampled = torch.zeros(E, G, dtype=torch.bool)
             else:
-                g_all = torch._standard_gamma(alpha.clamp_min(1e-30), generator=gen) * (alpha > 0)
-                theta = (g_all / g_all.sum(-1, keepdim=True)).contiguous()
+                theta = sample_dirichlet(alpha, gen).contiguous()
             node = torch.zeros(E, dtype=torch.long)  # -1: below the tree (rollout)
             s = root[runs].clone()
             alive = torch.ones(E, dtype=torch.bool)
@@ -265,8 +258,7 @@ class BAMCPPolicy(TensorDictModuleBase):
                     need = ~sampled.view(-1).take(base_g + g)
                     if bool(need.any()):
                         row = alpha.view(E * G, K).index_select(0, base_g + g)
-                        draw = torch._standard_gamma(row.clamp_min(1e-30), generator=gen) * (row > 0)
-                        draw = draw / draw.sum(-1, keepdim=True)
+                        draw = sample_dirichlet(row, gen)
                         cur = theta.view(E * G, K).index_select(0, base_g + g)
                         theta.view(E * G, K).index_copy_(0, base_g + g, torch.where(need.unsqueeze(-1), draw, cur))
                         sampled.view(-1).index_fill_(0, base_g + g, True)
@@ -312,14 +304,19 @@ class BAMCPPolicy(TensorDictModuleBase):
         return torch.where(n_sa[:, 0] > 0, q_root, torch.full((), -math.inf, dtype=q_root.dtype))
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        b = self.belief[0]
-        batch = tensordict.batch_size
-        s = b.state_index(tensordict.get(b.observation_key)).reshape(-1).cpu()
+        r = self.reader
+        s = r.states(tensordict).cpu()
         n = s.numel()
-        counts = tensordict.get(b.counts_key).reshape(n, b.num_groups, b.num_outcomes).cpu()
-        self._learn_rollout(tensordict, s, n)
-        q = self.search(s, counts)
+        counts = r.counts(tensordict, n).cpu()
+        state, init = self.read_state(tensordict, n)
+        # the state reached by the previous action (before an in-step reset, when the env has one)
+        reached = tensordict.get(self.next_observation_key, None)
+        s_reached = s if reached is None else r.state_index(reached).cpu()
+        q_ro = self.learn_rollout(state["bamcp_rollout_q"].cpu(), state["bamcp_prev"].cpu(), init.cpu(), s,
+                                  s_reached)
+        q = self.search(s, counts, q_ro)
         action = random_argmax(q, self.generator)
-        self._prev = (s, action)
-        tensordict.set(self.action_key, b.encode_action(action, batch, tensordict.device))
+        r.write_action(tensordict, action, self.action_key)
+        self.write_state(tensordict, {"bamcp_rollout_q": q_ro.to(tensordict.device),
+                                      "bamcp_prev": torch.stack([s, action], -1).to(tensordict.device)})
         return tensordict

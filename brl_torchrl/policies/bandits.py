@@ -9,9 +9,10 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from brl_torchrl.beliefs.dirichlet import DirichletBelief
-from brl_torchrl.planning.bandits import bernoulli_bandit_dp, gittins_table
+from brl_torchrl.planning import bernoulli_bandit_dp, gittins_table
+from brl_torchrl.posteriors import sample_beta
 
-from .model_based import random_argmax
+from ._base import BeliefReader, random_argmax
 
 __all__ = ["ThompsonSamplingPolicy", "UCB1Policy", "BayesOptimalBanditPolicy", "GittinsPolicy"]
 
@@ -19,13 +20,13 @@ __all__ = ["ThompsonSamplingPolicy", "UCB1Policy", "BayesOptimalBanditPolicy", "
 class _BanditPolicy(TensorDictModuleBase):
     def __init__(self, belief: DirichletBelief, *, seed: int | None = None, action_key="action"):
         super().__init__()
-        if not isinstance(belief, DirichletBelief):
-            raise TypeError(f"belief must be a DirichletBelief, got {type(belief).__name__}")
+        self.reader = BeliefReader(belief, type(self).__name__)
+        self.posterior = self.reader.posterior
         if belief.reward_model != "beta" or belief.num_states != 1:
             raise ValueError("bandit policies need a one-state env and a DirichletBelief with "
                              f"reward_model='beta' (got {belief.num_states} states, "
                              f"reward_model={belief.reward_model!r})")
-        self.belief = [belief]
+        self.reward_prior = self.posterior.reward_prior
         self.generator = torch.Generator()
         if seed is not None:
             self.generator.manual_seed(seed)
@@ -35,12 +36,10 @@ class _BanditPolicy(TensorDictModuleBase):
         raise NotImplementedError
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        b = self.belief[0]
-        stats = tensordict.get(b.reward_stats_key).to(torch.float64)
-        batch = tensordict.batch_size
-        stats = stats.reshape(-1, b.num_actions, 2)
+        stats = tensordict.get(self.reader.reward_stats_key).to(torch.float64)
+        stats = stats.reshape(-1, self.posterior.num_actions, 2)
         action = random_argmax(self.scores(stats[..., 0], stats[..., 1]), self.generator)
-        tensordict.set(self.out_keys[0], b.encode_action(action, batch, tensordict.device))
+        self.reader.write_action(tensordict, action, self.out_keys[0])
         return tensordict
 
 
@@ -48,10 +47,8 @@ class ThompsonSamplingPolicy(_BanditPolicy):
     """Thompson sampling (Thompson 1933): pull ``argmax_a θ̃_a`` with ``θ̃_a ~ Beta(a0+s_a, b0+f_a)``."""
 
     def scores(self, successes, failures):
-        a0, b0 = self.belief[0].reward_prior
-        x = torch._standard_gamma(a0 + successes, generator=self.generator)
-        y = torch._standard_gamma(b0 + failures, generator=self.generator)
-        return x / (x + y)
+        a0, b0 = self.reward_prior
+        return sample_beta(a0 + successes, b0 + failures, self.generator)
 
 
 class UCB1Policy(_BanditPolicy):
@@ -66,14 +63,14 @@ class UCB1Policy(_BanditPolicy):
 
 class BayesOptimalBanditPolicy(_BanditPolicy):
     """The Bayes-optimal policy of a two-armed Bernoulli bandit over ``horizon`` pulls, by exact
-    belief-space DP (:func:`~brl_torchrl.planning.bandits.bernoulli_bandit_dp`) from the belief's
+    belief-space DP (:func:`~brl_torchrl.planning.bernoulli_bandit_dp`) from the belief's
     Beta prior; the pull index is the number of rewards observed so far."""
 
     def __init__(self, belief, horizon: int, **kwargs):
         super().__init__(belief, **kwargs)
         if belief.num_actions != 2:
             raise ValueError("BayesOptimalBanditPolicy is the two-armed DP")
-        self.dp = bernoulli_bandit_dp(horizon, [belief.reward_prior, belief.reward_prior])
+        self.dp = bernoulli_bandit_dp(horizon, [self.reward_prior, self.reward_prior])
         self.horizon = horizon
 
     def scores(self, successes, failures):
@@ -92,7 +89,7 @@ class GittinsPolicy(_BanditPolicy):
 
     def __init__(self, belief, gamma: float, max_pulls: int, **kwargs):
         super().__init__(belief, **kwargs)
-        a0, b0 = belief.reward_prior
+        a0, b0 = self.reward_prior
         self.table = gittins_table(a0, b0, gamma, max_pulls)
         self.max_pulls = max_pulls
 

@@ -4,7 +4,10 @@ from __future__ import annotations
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from brl_torchrl.planning.beetle import BeetleSolver
+from brl_torchrl.beliefs.dirichlet import DirichletBelief
+from brl_torchrl.planning import BeetleSolver
+
+from ._base import BeliefReader
 
 __all__ = ["BeetlePolicy"]
 
@@ -19,31 +22,32 @@ class BeetlePolicy(TensorDictModuleBase):
         >>> from brl_envs import TabularBAMDPEnv
         >>> from brl_envs.domains import chain
         >>> from brl_torchrl.beliefs import DirichletBelief
+        >>> from brl_torchrl.planning import BeetleSolver
         >>> from brl_torchrl.policies import known_rewards
         >>> prior = chain(prior="tied"); belief = DirichletBelief.from_prior(prior)
         >>> env = TransformedEnv(TabularBAMDPEnv(prior, 2, seed=0), belief)
-        >>> solver = BeetleSolver(belief, known_rewards(prior, belief), num_points=20,
+        >>> solver = BeetleSolver(belief.posterior, known_rewards(prior, belief), num_points=20,
         ...                       num_iterations=5, seed=0).solve()
-        >>> env.rollout(3, BeetlePolicy(solver))["action"].shape
+        >>> env.rollout(3, BeetlePolicy(solver, belief))["action"].shape
         torch.Size([2, 3])
     """
 
-    def __init__(self, solver: BeetleSolver, action_key="action"):
+    def __init__(self, solver: BeetleSolver, belief: DirichletBelief, action_key="action"):
         super().__init__()
         if not isinstance(solver, BeetleSolver):
             raise TypeError(f"solver must be a BeetleSolver, got {type(solver).__name__}")
         self.solver = solver
-        b = solver.b
-        self.in_keys, self.out_keys = [b.observation_key, b.counts_key], [action_key]
+        self.reader = BeliefReader(belief, "BeetlePolicy")
+        if self.reader.posterior is not solver.posterior:
+            raise ValueError("BeetlePolicy: the solver was built on another posterior than the belief's "
+                             "(build it with BeetleSolver(belief.posterior, ...))")
+        self.in_keys, self.out_keys = [self.reader.observation_key, self.reader.counts_key], [action_key]
         self.action_key = action_key
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         if not self.solver.solved:
             self.solver.solve()
-        b = self.solver.b
-        batch = tensordict.batch_size
-        s = b.state_index(tensordict.get(b.observation_key)).reshape(-1).cpu()
-        counts = tensordict.get(b.counts_key).reshape(s.numel(), b.num_groups, b.num_outcomes).cpu()
-        action = self.solver.act(s, counts)
-        tensordict.set(self.action_key, b.encode_action(action, batch, tensordict.device))
+        r = self.reader
+        s = r.states(tensordict).cpu()
+        r.write_action(tensordict, self.solver.act(s, r.counts(tensordict, s.numel()).cpu()), self.action_key)
         return tensordict

@@ -7,8 +7,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from brl_torchrl.beliefs.dirichlet import DirichletBelief
 
-from .bamcp import _positive_int
-from .model_based import random_argmax
+from ._base import BeliefReader, positive_int, random_argmax
 
 __all__ = ["BFS3Policy"]
 
@@ -47,48 +46,44 @@ class BFS3Policy(TensorDictModuleBase):
                  depth: int = 10, branching: int = 5, budget: int = 100, seed: int | None = None,
                  action_key="action"):
         super().__init__()
-        if not isinstance(belief, DirichletBelief) or not belief._built:
-            raise ValueError("belief must be a DirichletBelief attached to an env (or built with sizes)")
-        rewards = belief.reward_table(rewards)
+        self.reader = BeliefReader(belief, "BFS3Policy")
+        self.posterior = self.reader.posterior
+        rewards = self.posterior.reward_table(rewards)
         if not 0 < discount <= 1:
             raise ValueError(f"discount must lie in (0, 1], got {discount}")
-        self.depth = _positive_int("depth", depth)
-        self.branching = _positive_int("branching", branching)
-        self.budget = _positive_int("budget", budget)
-        self.belief = [belief]
+        self.depth = positive_int("depth", depth)
+        self.branching = positive_int("branching", branching)
+        self.budget = positive_int("budget", budget)
         self.discount = float(discount)
         self.register_buffer("_rewards", rewards.contiguous())
         self.generator = torch.Generator()
         if seed is not None:
             self.generator.manual_seed(seed)
-        self.in_keys = [belief.observation_key, belief.counts_key]
+        self.in_keys = [self.reader.observation_key, self.reader.counts_key]
         self.out_keys = [action_key]
         self.action_key = action_key
 
     @torch.no_grad()
     def bounds(self, root: torch.Tensor, counts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Lower and upper bounds ``[B, A]`` on the root action values after ``budget`` trials."""
-        from ._bfs3_numba import bfs3_search
+        from ._bfs3_numba import bfs3_search  # numba is imported only when searching
 
-        b = self.belief[0]
+        b = self.posterior
         B = root.shape[0]
         seeds = torch.randint(0, 2**62, (B,), generator=self.generator).numpy()
-        r = self._rewards[b._valid]
+        r = self._rewards[b.valid]
         out = bfs3_search(
             root.numpy().astype("int64"), counts.to(torch.float64).numpy(),
-            b.prior_alpha.to(torch.float64).numpy(), b._group.numpy(), b.successors.numpy(),
-            b._valid.numpy(), self._rewards.numpy(), self.branching, self.depth, self.budget,
+            b.prior_alpha.to(torch.float64).numpy(), b.group.numpy(), b.successors.numpy(),
+            b.valid.numpy(), self._rewards.numpy(), self.branching, self.depth, self.budget,
             self.discount, float(r.min()), float(r.max()), seeds,
         )
         out = torch.from_numpy(out)
         return out[:, 0], out[:, 1]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        b = self.belief[0]
-        batch = tensordict.batch_size
-        s = b.state_index(tensordict.get(b.observation_key)).reshape(-1).cpu()
-        counts = tensordict.get(b.counts_key).reshape(s.numel(), b.num_groups, b.num_outcomes).cpu()
-        lower, _ = self.bounds(s, counts)
-        action = random_argmax(lower, self.generator)
-        tensordict.set(self.action_key, b.encode_action(action, batch, tensordict.device))
+        r = self.reader
+        s = r.states(tensordict).cpu()
+        lower, _ = self.bounds(s, r.counts(tensordict, s.numel()).cpu())
+        r.write_action(tensordict, random_argmax(lower, self.generator), self.action_key)
         return tensordict

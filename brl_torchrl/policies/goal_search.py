@@ -23,6 +23,8 @@ from tensordict.nn import TensorDictModuleBase
 from brl_torchrl.beliefs.goal_posterior import GOAL_OBSERVATION_MODES, cells_from_observation, goal_prior_probs
 from brl_torchrl.planning.goal_search import GoalSearchResult, goal_distances, goal_search_bayes_optimal
 
+from ._base import StatefulPolicy
+
 __all__ = ["GoalOraclePolicy", "PosteriorSamplingGoalPolicy", "BayesOptimalGoalPolicy"]
 
 _ACTION_ENCODINGS = ("categorical", "one_hot")
@@ -128,26 +130,29 @@ class GoalOraclePolicy(_GoalPolicy):
         return self.write_action(tensordict, self.move_to(cell, target))
 
 
-class PosteriorSamplingGoalPolicy(_GoalPolicy):
+class PosteriorSamplingGoalPolicy(StatefulPolicy, _GoalPolicy):
     """Posterior sampling (Strens 2000; Osband, Russo & Van Roy 2013) on the goal posterior: at the
     start of every inner episode draw ``ĝ ~ b(g)`` from ``goal_posterior`` and go to ``ĝ``. With
     ``commit=True`` (pure posterior sampling) the agent keeps going to ``ĝ`` when it passes the goal
     on the way; ``commit=False`` stops on the goal once it is found. The exact per-episode values are
     :func:`~brl_torchrl.planning.goal_search.posterior_sampling_goal_returns`.
 
-    The sample is per-sub-env state of the policy: it is redrawn when the env's ``episode`` index
-    changes, when the posterior's support grows (a new trial: the belief was reset) and when the
-    batch size changes.
+    The sample is per-sub-env state carried in the tensordict (``ps_goal``, with the episode it was
+    drawn in, ``ps_episode``): it is redrawn at a trial start (``is_init``) and when the env's
+    ``episode`` index changes. The env needs ``InitTracker()`` and :meth:`make_tensordict_primer`
+    (or a ``Collector`` with ``auto_register_policy_transforms=True``).
 
     Example:
-        >>> from torchrl.envs import TransformedEnv
+        >>> from torchrl.envs import Compose, InitTracker, TransformedEnv
         >>> from brl_envs import TabularBAMDPEnv
         >>> from brl_envs.domains import varibad_gridworld
-        >>> from brl_torchrl.beliefs.goal_posterior import GoalPosterior
+        >>> from brl_torchrl.beliefs import GoalPosterior
         >>> prior = varibad_gridworld()
-        >>> env = TransformedEnv(TabularBAMDPEnv(prior, 4, episodes_per_trial=4, horizon=15,
-        ...                                      tasks="prior", seed=0), GoalPosterior(prior))
-        >>> env.rollout(60, PosteriorSamplingGoalPolicy(prior, seed=0))["next", "reward"].shape
+        >>> policy = PosteriorSamplingGoalPolicy(prior, seed=0)
+        >>> env = TransformedEnv(TabularBAMDPEnv(prior, 4, episodes_per_trial=4, horizon=15, tasks="prior",
+        ...                      seed=0),
+        ...                      Compose(GoalPosterior(prior), InitTracker(), policy.make_tensordict_primer()))
+        >>> env.rollout(60, policy)["next", "reward"].shape
         torch.Size([4, 60, 1])
     """
 
@@ -156,8 +161,11 @@ class PosteriorSamplingGoalPolicy(_GoalPolicy):
         super().__init__(prior, **kwargs)
         self.commit = bool(commit)
         self.posterior_key, self.episode_key = posterior_key, episode_key
-        self.in_keys = [self.observation_key, posterior_key, episode_key]
-        self._target = self._episode = self._support = None
+        self.in_keys = [self.observation_key, posterior_key, episode_key, *self.state_spec(), self.init_key]
+        self.out_keys = self.out_keys + [("next", k) for k in self.state_spec()]
+
+    def state_spec(self) -> dict:
+        return {"ps_goal": ((), torch.long), "ps_episode": ((), torch.long)}
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         post = tensordict.get(self.posterior_key, None)
@@ -167,22 +175,18 @@ class PosteriorSamplingGoalPolicy(_GoalPolicy):
         cell = self.cells(tensordict)
         n = cell.shape[0]
         post = post.reshape(n, -1).to(cell.device)
-        episode = tensordict.get(self.episode_key).reshape(n).to(cell.device)
-        support = (post > 0).sum(-1)
-        if self._target is None or self._target.shape[0] != n:
-            due = torch.ones(n, dtype=torch.bool, device=cell.device)
-            self._target = torch.zeros(n, dtype=torch.long, device=cell.device)
-        else:
-            due = (episode != self._episode.to(cell.device)) | (support > self._support.to(cell.device))
-        self._target = self._target.to(cell.device)
+        episode = tensordict.get(self.episode_key).reshape(n).to(cell.device).long()
+        state, init = self.read_state(tensordict, n)
+        target = state["ps_goal"].to(cell.device).clone()
+        due = init.to(cell.device) | (episode != state["ps_episode"].to(cell.device))
         rows = due.nonzero().squeeze(-1)
         if rows.numel():
             draw = torch.multinomial(post[rows].double().cpu(), 1, generator=self.generator).squeeze(-1)
-            self._target[rows] = draw.to(cell.device)
+            target[rows] = draw.to(cell.device)
         if not self.commit:
-            self._target = torch.where(support == 1, post.argmax(-1), self._target)
-        self._episode, self._support = episode.clone(), support
-        return self.write_action(tensordict, self.move_to(cell, self._target))
+            target = torch.where((post > 0).sum(-1) == 1, post.argmax(-1), target)
+        self.write_state(tensordict, {"ps_goal": target, "ps_episode": episode})
+        return self.write_action(tensordict, self.move_to(cell, target))
 
 
 class BayesOptimalGoalPolicy(_GoalPolicy):

@@ -2,8 +2,10 @@
 
 Each is a ``TensorDictModuleBase`` policy: it reads the current state and the belief statistics
 from the tensordict, plans one batched solve over all sub-envs (float64 value iteration from
-:mod:`brl_torchrl.planning`, warm-started from the previous step), and writes the greedy action
-(ties broken at random) in the env's action encoding.
+:mod:`brl_torchrl.planning`, warm-started from the previous step's values), and writes the greedy
+action (ties broken at random) in the env's action encoding. What a policy carries from step to step
+(warm-start values, PSRL's sampled MDP, UCRL2's episode counts) lives in the tensordict; see
+:class:`~brl_torchrl.policies.StatefulPolicy`.
 
 * :class:`ExploitPolicy` -- certainty equivalence: plan on the posterior mean.
 * :class:`BEBPolicy` -- posterior mean plus ``β/(1+n(s,a))`` (Kolter & Ng 2009).
@@ -18,11 +20,17 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 
 from brl_torchrl.beliefs.bonus import check_beta, exploration_bonus
 from brl_torchrl.beliefs.dirichlet import DirichletBelief
-from brl_torchrl.planning import SparseTabularMDP, value_iteration
+from brl_torchrl.planning import (
+    SparseTabularMDP,
+    exploration_value_iteration,
+    extended_value_iteration,
+    value_iteration,
+)
+
+from ._base import BeliefReader, StatefulPolicy, random_argmax
 
 __all__ = [
     "BeliefPlanningPolicy",
@@ -37,32 +45,28 @@ __all__ = [
 ]
 
 PSRL_SCHEDULES = ("episode", "steps", "doubling")
+F64 = torch.float64
 
 
 def known_rewards(prior, belief: DirichletBelief) -> torch.Tensor:
-    """The prior's known reward table ``r(s, a, s')`` laid out on ``belief.successors``,
+    """The prior's known reward table ``r(s, a, s')`` laid out on the belief's successors,
     ``[S, A, K]`` (for agents that are told the rewards and learn the transitions)."""
-    S, A = prior.num_states, prior.num_actions
-    dense = torch.zeros(S, A, S, dtype=torch.float64)
-    dense.scatter_(-1, prior.successors, prior.rewards.to(torch.float64))
-    return dense.gather(-1, belief.successors.cpu())
+    if not isinstance(belief, DirichletBelief) or not belief.built:
+        raise ValueError("known_rewards needs a DirichletBelief with its posterior built (attached to an env "
+                         "or given sizes)")
+    return belief.posterior.known_rewards(prior)
 
 
-def random_argmax(q: torch.Tensor, generator: torch.Generator | None, atol: float = 1e-9) -> torch.Tensor:
-    """argmax over the last dim with ties broken uniformly at random."""
-    best = q.max(-1, keepdim=True).values
-    floor = torch.where(torch.isinf(best), best, best - atol * (1 + best.abs()))
-    ties = q >= floor
-    noise = torch.rand(q.shape, generator=generator, dtype=torch.float32, device=q.device)
-    return torch.where(ties, noise + 1, noise.new_zeros(())).argmax(-1)
-
-
-class BeliefPlanningPolicy(TensorDictModuleBase):
+class BeliefPlanningPolicy(StatefulPolicy):
     """Base class: plan on ``(probs, rewards)`` from the belief and act greedily.
 
+    State in the tensordict: ``planner_values [*B, S]`` (the last solve's values, the warm start of
+    the next one; zero at trial start).
+
     Args:
-        belief: the :class:`DirichletBelief` transform of the env (its structure and statistics).
-        rewards: known mean rewards ``[S, A, K]`` on ``belief.successors`` (see
+        belief: the :class:`DirichletBelief` transform of the env (its posterior and keys are read
+            once; the policy never touches the transform again).
+        rewards: known mean rewards ``[S, A, K]`` on the posterior's successors (see
             :func:`known_rewards`) or ``[S, A]``; ``None`` uses the belief's reward posterior.
         discount: γ of the planning problem (must be < 1).
         epsilon: value-iteration tolerance (span rule).
@@ -70,83 +74,68 @@ class BeliefPlanningPolicy(TensorDictModuleBase):
         seed: seed of the policy's generator (tie breaking, posterior samples).
     """
 
+    values_key = "planner_values"
+
     def __init__(self, belief: DirichletBelief, *, rewards: torch.Tensor | None = None,
                  discount: float = 0.95, epsilon: float = 1e-3, max_iterations: int = 5000,
                  seed: int | None = None, action_key="action"):
         super().__init__()
-        if not isinstance(belief, DirichletBelief):
-            raise TypeError(f"belief must be a DirichletBelief, got {type(belief).__name__}")
-        if not getattr(belief, "_built", False):
-            raise ValueError("the belief transform must be attached to an env (or be given "
-                             "num_states and num_actions) before building a policy on it")
+        self.reader = BeliefReader(belief, type(self).__name__)
+        self.posterior = self.reader.posterior
         if not 0 < discount < 1:
             raise ValueError(f"discount must lie in (0, 1), got {discount}")
         if not epsilon > 0:
             raise ValueError(f"epsilon must be > 0, got {epsilon}")
-        if rewards is None and belief.reward_model == "none":
+        if rewards is None and self.posterior.reward_model == "none":
             raise ValueError("rewards are unknown to the agent: pass rewards= (e.g. known_rewards(prior, "
                              "belief)) or give the DirichletBelief a reward_model")
         if rewards is not None:
-            rewards = torch.as_tensor(rewards, dtype=torch.float64)
-            S, A, K = belief.successors.shape
+            rewards = torch.as_tensor(rewards, dtype=F64)
+            S, A, K = self.posterior.successors.shape
             if rewards.shape not in ((S, A), (S, A, K)):
                 raise ValueError(f"rewards must be [S, A] or [S, A, K] = [{S}, {A}, {K}], got "
                                  f"{tuple(rewards.shape)}")
-        self.belief = [belief]  # not a sub-module: the transform belongs to the env
         self.register_buffer("_rewards", rewards if rewards is not None else torch.zeros(0))
         self.discount, self.epsilon, self.max_iterations = discount, epsilon, max_iterations
         self.generator = torch.Generator()
         if seed is not None:
             self.generator.manual_seed(seed)
         self.action_key = action_key
-        self.in_keys = [belief.observation_key, belief.counts_key] + (
-            [belief.reward_stats_key] if belief.reward_model != "none" else [])
-        self.out_keys = [action_key]
-        self._values = None
+        self.in_keys = self.reader.in_keys + list(self.state_spec()) + [self.init_key]
+        self.out_keys = [action_key] + [("next", k) for k in self.state_spec()]
+
+    def state_spec(self) -> dict:
+        return {self.values_key: ((self.posterior.num_states,), F64)}
 
     # -- pieces subclasses combine
-    @property
-    def b(self) -> DirichletBelief:
-        return self.belief[0]
-
     def mean_rewards(self, stats: torch.Tensor | None, n: int) -> torch.Tensor:
         if self._rewards.numel():
             return self._rewards.expand(n, *self._rewards.shape)
-        return self.b.reward_mean(stats.to(torch.float64))
+        return self.posterior.reward_mean(stats.to(F64))
 
-    def solve(self, probs: torch.Tensor, rewards: torch.Tensor, rows: torch.Tensor | None = None
-              ) -> torch.Tensor:
-        """Batched VI on ``(probs, rewards)``, warm-started; returns ``Q [m, S, A]``."""
-        mdp = SparseTabularMDP(self.b.successors.to(probs.device), probs, rewards,
+    def solve(self, probs: torch.Tensor, rewards: torch.Tensor,
+              values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Batched VI on ``(probs, rewards)`` warm-started from ``values``; returns ``(Q [m, S, A], V [m, S])``."""
+        mdp = SparseTabularMDP(self.posterior.successors.to(probs.device), probs, rewards,
                                discount=self.discount, validate=False)
-        init = None
-        if self._values is not None:
-            init = self._values if rows is None else self._values[rows]
         res = value_iteration(mdp, epsilon=self.epsilon, max_iterations=self.max_iterations,
-                              initial_values=init)
-        if rows is None:
-            self._values = res.values
-        elif self._values is not None:
-            self._values[rows] = res.values
-        return res.q_values
+                              initial_values=values)
+        return res.q_values, res.values
 
-    def plan(self, counts: torch.Tensor, stats: torch.Tensor | None, td: TensorDictBase) -> torch.Tensor:
+    def plan(self, counts: torch.Tensor, stats: torch.Tensor | None, td: TensorDictBase, state: dict,
+             init: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        """``(Q [n, S, A], next state)`` from the statistics and this step's state."""
         raise NotImplementedError
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        b = self.b
-        batch = tensordict.batch_size
-        s = b.state_index(tensordict.get(b.observation_key)).reshape(-1)
+        r = self.reader
+        s = r.states(tensordict)
         n = s.numel()
-        counts = tensordict.get(b.counts_key).reshape(n, b.num_groups, b.num_outcomes).to(torch.float64)
-        stats = tensordict.get(b.reward_stats_key).reshape(n, b.num_states, b.num_actions, -1) \
-            if b.reward_model != "none" else None
-        if self._values is not None and self._values.shape[0] != n:
-            self._values = None
-        q = self.plan(counts, stats, tensordict)
+        state, init = self.read_state(tensordict, n)
+        q, state = self.plan(r.counts(tensordict, n), r.reward_stats(tensordict, n), tensordict, state, init)
         q_s = q[torch.arange(n, device=q.device), s]
-        action = random_argmax(q_s, self.generator)
-        tensordict.set(self.action_key, b.encode_action(action, batch, tensordict.device))
+        r.write_action(tensordict, random_argmax(q_s, self.generator), self.action_key)
+        self.write_state(tensordict, state)
         return tensordict
 
 
@@ -156,6 +145,7 @@ class ExploitPolicy(BeliefPlanningPolicy):
 
     Example:
         >>> from torchrl.envs import TransformedEnv
+        >>> from torchrl.modules.utils import get_env_transforms_from_module
         >>> from brl_envs import TabularBAMDPEnv
         >>> from brl_envs.domains import chain
         >>> from brl_torchrl.beliefs import DirichletBelief
@@ -164,12 +154,15 @@ class ExploitPolicy(BeliefPlanningPolicy):
         >>> belief = DirichletBelief.from_prior(prior)
         >>> env = TransformedEnv(TabularBAMDPEnv(prior, 8, seed=0), belief)
         >>> policy = ExploitPolicy(belief, rewards=known_rewards(prior, belief), seed=0)
+        >>> env = env.append_transform(get_env_transforms_from_module(policy))  # its state's primer
         >>> env.rollout(20, policy)["next", "reward"].shape
         torch.Size([8, 20, 1])
     """
 
-    def plan(self, counts, stats, td):
-        return self.solve(self.b.mean_probs(counts), self.mean_rewards(stats, counts.shape[0]))
+    def plan(self, counts, stats, td, state, init):
+        q, v = self.solve(self.posterior.mean_probs(counts), self.mean_rewards(stats, counts.shape[0]),
+                          state[self.values_key])
+        return q, {self.values_key: v}
 
 
 class _BonusPolicy(BeliefPlanningPolicy):
@@ -179,12 +172,13 @@ class _BonusPolicy(BeliefPlanningPolicy):
         super().__init__(belief, **kwargs)
         self.beta = check_beta(beta)
 
-    def plan(self, counts, stats, td):
-        probs = self.b.mean_probs(counts)
+    def plan(self, counts, stats, td, state, init):
+        probs = self.posterior.mean_probs(counts)
         r = self.mean_rewards(stats, counts.shape[0])
-        bonus = exploration_bonus(self.b.group_totals(counts), self.beta, self.kind)
+        bonus = exploration_bonus(self.posterior.group_totals(counts), self.beta, self.kind)
         r = r + (bonus.unsqueeze(-1) if r.ndim == 4 else bonus)
-        return self.solve(probs, r)
+        q, v = self.solve(probs, r, state[self.values_key])
+        return q, {self.values_key: v}
 
 
 class BEBPolicy(_BonusPolicy):
@@ -201,15 +195,64 @@ class MBIEEBPolicy(_BonusPolicy):
     kind = "mbie_eb"
 
 
-class PSRLPolicy(BeliefPlanningPolicy):
+class _EpisodicPolicy(BeliefPlanningPolicy):
+    """A policy that commits to a plan ``Q`` until a per-sub-env condition asks for a new one.
+    State: the committed ``Q``, the counts per ``(s, a)`` and in total when it was made."""
+
+    prefix = "episodic"
+
+    @property
+    def q_key(self):
+        return f"{self.prefix}_q"
+
+    @property
+    def sa_key(self):
+        return f"{self.prefix}_sa_at"
+
+    @property
+    def total_key(self):
+        return f"{self.prefix}_total_at"
+
+    def state_spec(self) -> dict:
+        S, A = self.posterior.num_states, self.posterior.num_actions
+        return {**super().state_spec(), self.q_key: ((S, A), F64), self.sa_key: ((S, A), F64),
+                self.total_key: ((), F64)}
+
+    def due(self, totals, sa, td, state) -> torch.Tensor:
+        raise NotImplementedError
+
+    def new_plans(self, counts, stats, rows, state) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(Q, V)`` of the sub-envs ``rows`` that are due for a new plan."""
+        raise NotImplementedError
+
+    def plan(self, counts, stats, td, state, init):
+        totals = counts.sum((-1, -2))
+        sa = self.posterior.group_totals(counts)
+        due = init | self.due(totals, sa, td, state)
+        rows = due.nonzero().squeeze(-1)
+        state = {k: v.clone() for k, v in state.items()}
+        if rows.numel():
+            q, v = self.new_plans(counts, stats, rows, state)
+            state[self.q_key][rows] = q
+            state[self.values_key][rows] = v
+            state[self.sa_key][rows] = sa[rows]
+            state[self.total_key][rows] = totals[rows]
+        return state[self.q_key], state
+
+
+class PSRLPolicy(_EpisodicPolicy):
     """Posterior sampling for RL (Strens 2000; Osband, Russo & Van Roy 2013).
 
     Draws ``M ~ p(M | h)`` (transitions, and rewards when they are modelled), acts greedily for
     ``M`` and resamples per ``schedule``: ``"episode"`` (at trial start and after every inner
     episode), ``"steps"`` (every ``every`` steps) or ``"doubling"`` (when the visits of some
     ``(s, a)`` since the last sample reach its count at that sample, as in UCRL2's episodes).
-    Only the sub-envs due for a new sample are re-planned.
+    Only the sub-envs due for a new sample are re-planned. The sample's ``Q`` and the counts at the
+    sample are per-sub-env state in the tensordict (``psrl_q``, ``psrl_sa_at``, ``psrl_total_at``),
+    drawn afresh where ``is_init`` marks a trial start.
     """
+
+    prefix = "psrl"
 
     def __init__(self, belief, *, schedule: str = "episode", every: int = 20, **kwargs):
         super().__init__(belief, **kwargs)
@@ -218,57 +261,41 @@ class PSRLPolicy(BeliefPlanningPolicy):
         if isinstance(every, bool) or not isinstance(every, int) or every <= 0:
             raise ValueError(f"every must be a positive integer, got {every!r}")
         self.schedule, self.every = schedule, every
-        self._q = self._total_at = self._sa_at = None
+        if schedule == "episode":
+            self.in_keys = self.in_keys + ["inner_done"]
 
-    def _due(self, counts, td):
-        n = counts.shape[0]
-        totals = counts.sum((-1, -2))
-        sa = self.b.group_totals(counts)
-        if self._q is None or self._q.shape[0] != n:
-            self._q, self._values = None, None
-            return torch.ones(n, dtype=torch.bool), totals, sa
-        due = totals < self._total_at  # a new trial: the belief was reset
-        due |= totals == 0
+    def due(self, totals, sa, td, state):
         if self.schedule == "episode":
             inner = td.get("inner_done", None)
-            if inner is not None:
-                due |= inner.reshape(-1).to(due.device)
-        elif self.schedule == "steps":
-            due |= (totals - self._total_at) >= self.every
+            if inner is None:
+                return torch.zeros_like(totals, dtype=torch.bool)
+            return inner.reshape(-1).to(totals.device)
+        if self.schedule == "steps":
+            return (totals - state[self.total_key]) >= self.every
+        at = state[self.sa_key]
+        return ((sa - at) >= at.clamp_min(1)).flatten(1).any(-1)
+
+    def new_plans(self, counts, stats, rows, state):
+        probs = self.posterior.sample_probs(counts[rows], self.generator)
+        if self._rewards.numel():
+            r = self._rewards.expand(rows.numel(), *self._rewards.shape)
         else:
-            due |= ((sa - self._sa_at) >= self._sa_at.clamp_min(1)).flatten(1).any(-1)
-        return due, totals, sa
-
-    def plan(self, counts, stats, td):
-        due, totals, sa = self._due(counts, td)
-        rows = due.nonzero().squeeze(-1)
-        if rows.numel():
-            probs = self.b.sample_probs(counts[rows], self.generator)
-            if self._rewards.numel():
-                r = self._rewards.expand(rows.numel(), *self._rewards.shape)
-            else:
-                r = self.b.sample_rewards(stats[rows], self.generator)
-            first = self._q is None
-            q = self.solve(probs, r, None if first else rows)
-            if first:
-                self._q, self._total_at, self._sa_at = q, totals.clone(), sa.clone()
-            else:
-                self._q[rows] = q
-                self._sa_at[rows] = sa[rows]
-        # the count at the last sample (lowered when a new trial resets the belief)
-        self._total_at = torch.where(due, totals, torch.minimum(self._total_at, totals))
-        return self._q
+            r = self.posterior.sample_rewards(stats[rows], self.generator)
+        return self.solve(probs, r, state[self.values_key][rows])
 
 
-class UCRL2Policy(BeliefPlanningPolicy):
+class UCRL2Policy(_EpisodicPolicy):
     """UCRL2 (Jaksch, Ortner & Auer 2010): extended value iteration over all MDPs whose transition
     rows lie within ``‖p - p̂‖₁ ≤ √(14 S log(2 A t/δ) / max(1, n))`` of the empirical model and whose
     rewards lie within ``√(7 log(2 S A t/δ) / (2 max(1, n)))`` of the empirical means (known rewards:
     no reward slack). A new optimistic policy is computed when the visits of some ``(s, a)`` in the
     current episode reach its count at the episode's start. Undiscounted: EVI stops when
     ``sp(V' − V) < 1/√t``. Counts ignore the belief's prior (the empirical model); the support of
-    each row is the belief's successor structure.
+    each row is the belief's successor structure. State: ``ucrl2_q``, ``ucrl2_sa_at``,
+    ``ucrl2_total_at``.
     """
+
+    prefix = "ucrl2"
 
     def __init__(self, belief, *, delta: float = 0.05, **kwargs):
         kwargs.setdefault("discount", 0.999)
@@ -276,82 +303,30 @@ class UCRL2Policy(BeliefPlanningPolicy):
         if not 0 < delta < 1:
             raise ValueError(f"delta must lie in (0, 1), got {delta}")
         self.delta = delta
-        self._q = self._sa_at = self._total_at = None
 
-    def _evi(self, p_hat, r_opt, radius, t):
-        """Extended value iteration; returns optimistic ``Q [m, S, A]``."""
-        succ = self.b.successors.to(p_hat.device)
-        valid = self.b._valid.to(p_hat.device)
-        m, S, A, K = p_hat.shape
-        v = torch.zeros(m, S, dtype=torch.float64, device=p_hat.device)
-        threshold = (1.0 / torch.sqrt(t.clamp_min(1))).to(torch.float64)
-        done = torch.zeros(m, dtype=torch.bool, device=p_hat.device)
-        flat_succ = succ.reshape(-1)
-        q = None
-        for _ in range(self.max_iterations):
-            vals = v[:, flat_succ].reshape(m, S, A, K)
-            vals = torch.where(valid, vals, torch.full((), -1e30, dtype=vals.dtype))
-            order = vals.argsort(-1, descending=True)
-            p_sorted = p_hat.gather(-1, order)
-            top = (p_sorted[..., :1] + radius.unsqueeze(-1) / 2).clamp_max(1.0)
-            rest = p_sorted[..., 1:]
-            excess = top.squeeze(-1) + rest.sum(-1) - 1.0
-            # remove the excess from the lowest-valued successors first
-            tail = rest.flip(-1).cumsum(-1).flip(-1) - rest  # mass strictly below each entry
-            take = (excess.unsqueeze(-1) - tail).clamp_min(0)
-            rest = (rest - take).clamp_min(0)
-            p_opt = torch.cat([top, rest], -1)
-            ev = (p_opt * vals.gather(-1, order).clamp_min(-1e29)).sum(-1)
-            q = r_opt + ev
-            v_new = q.max(-1).values
-            diff = v_new - v
-            span = diff.max(-1).values - diff.min(-1).values
-            v_new = v_new - v_new.min(-1, keepdim=True).values  # keep the values bounded
-            v = torch.where(done.unsqueeze(-1), v, v_new)
-            done |= span < threshold
-            if bool(done.all()):
-                break
-        return q
+    def due(self, totals, sa, td, state):
+        at = state[self.sa_key]
+        return ((sa - at) >= at.clamp_min(1)).flatten(1).any(-1)
 
-    def plan(self, counts, stats, td):
-        b = self.b
-        n = counts.shape[0]
-        sa = b.group_totals(counts)
-        totals = counts.sum((-1, -2))
-        if self._q is None or self._q.shape[0] != n:
-            due = torch.ones(n, dtype=torch.bool)
+    def new_plans(self, counts, stats, rows, state):
+        post = self.posterior
+        p_hat, n_sa = post.empirical_probs(counts[rows])
+        t = counts[rows].sum((-1, -2)).clamp_min(1)
+        S, A = post.num_states, post.num_actions
+        log_term = torch.log(2 * A * t / self.delta).view(-1, 1, 1)
+        radius = torch.sqrt(14 * S * log_term / n_sa.clamp_min(1))
+        if self._rewards.numel():
+            r = self._rewards.expand(rows.numel(), *self._rewards.shape)
+            r_opt = (p_hat * r).sum(-1) if r.ndim == 4 else r
         else:
-            due = (totals < self._total_at) | ((sa - self._sa_at) >= self._sa_at.clamp_min(1)).flatten(1).any(-1)
-        rows = due.nonzero().squeeze(-1)
-        if rows.numel():
-            c = counts[rows]
-            per_sa = c[:, b._group, :] * b._valid
-            n_sa = per_sa.sum(-1)
-            uniform = b._valid / b._valid.sum(-1, keepdim=True)
-            p_hat = torch.where(n_sa.unsqueeze(-1) > 0, per_sa / n_sa.clamp_min(1).unsqueeze(-1), uniform)
-            t = totals[rows].clamp_min(1)
-            S, A = b.num_states, b.num_actions
-            log_term = torch.log(2 * A * t / self.delta).view(-1, 1, 1)
-            radius = torch.sqrt(14 * S * log_term / n_sa.clamp_min(1))
-            if self._rewards.numel():
-                r = self._rewards.expand(rows.numel(), *self._rewards.shape)
-                r_opt = (p_hat * r).sum(-1) if r.ndim == 4 else r
-            else:
-                st = stats[rows].to(torch.float64)
-                nr = b.reward_counts(st)
-                if b.reward_model == "beta":
-                    mean = st[..., 0] / nr.clamp_min(1)
-                else:
-                    mean = st[..., 1] / nr.clamp_min(1)
-                r_opt = mean + torch.sqrt(7 * torch.log(2 * S * A * t / self.delta).view(-1, 1, 1)
-                                          / (2 * nr.clamp_min(1)))
-            q = self._evi(p_hat, r_opt, radius, t)
-            if self._q is None or self._q.shape[0] != n:
-                self._q, self._sa_at, self._total_at = q, sa.clone(), totals.clone()
-            else:
-                self._q[rows], self._sa_at[rows] = q, sa[rows]
-        self._total_at = torch.where(due, totals, torch.minimum(self._total_at, totals))
-        return self._q
+            st = stats[rows].to(F64)
+            nr = post.reward_counts(st)
+            r_opt = post.empirical_rewards(st) + torch.sqrt(
+                7 * torch.log(2 * S * A * t / self.delta).view(-1, 1, 1) / (2 * nr.clamp_min(1)))
+        succ, valid = post.successors.to(p_hat.device), post.valid.to(p_hat.device)
+        q = extended_value_iteration(succ, valid, p_hat, r_opt, radius, 1.0 / torch.sqrt(t),
+                                     self.max_iterations)
+        return q, q.max(-1).values
 
 
 class OptimisticADPPolicy(BeliefPlanningPolicy):
@@ -365,22 +340,12 @@ class OptimisticADPPolicy(BeliefPlanningPolicy):
             raise ValueError(f"n_e must be a positive integer, got {n_e!r}")
         self.r_plus, self.n_e = float(r_plus), n_e
 
-    def plan(self, counts, stats, td):
-        probs = self.b.mean_probs(counts)
+    def plan(self, counts, stats, td, state, init):
+        probs = self.posterior.mean_probs(counts)
         r = self.mean_rewards(stats, counts.shape[0])
-        mdp = SparseTabularMDP(self.b.successors.to(probs.device), probs, r, discount=self.discount,
+        mdp = SparseTabularMDP(self.posterior.successors.to(probs.device), probs, r, discount=self.discount,
                                validate=False)
-        optimistic = self.b.group_totals(counts) < self.n_e
-        top = self.r_plus / (1 - self.discount)
-        r_bar = mdp.expected_rewards()
-        v = self._values if self._values is not None else torch.zeros(probs.shape[:2], dtype=probs.dtype)
-        threshold = self.epsilon * (1 - self.discount) / self.discount
-        for _ in range(self.max_iterations):
-            q = torch.where(optimistic, top, r_bar + self.discount * mdp.expected_next(v))
-            v_new = q.max(-1).values
-            diff = v_new - v
-            v = v_new
-            if bool(((diff.max(-1).values - diff.min(-1).values) < threshold).all()):
-                break
-        self._values = v
-        return q
+        q, v = exploration_value_iteration(mdp, self.posterior.group_totals(counts) < self.n_e,
+                                           self.r_plus / (1 - self.discount), self.epsilon,
+                                           self.max_iterations, state[self.values_key])
+        return q, {self.values_key: v}

@@ -2,12 +2,18 @@
 import pytest
 import torch
 from torchrl.envs import TransformedEnv
+from torchrl.modules.utils import get_env_transforms_from_module
 
 from brl_envs import TabularBAMDPEnv
 from brl_envs.domains import chain
 from brl_torchrl.beliefs import DirichletBelief
 from brl_torchrl.planning.bayes_adaptive import ExactBayesAdaptivePlanner
 from brl_torchrl.policies import BAMCPPolicy, depth_bound, known_rewards
+
+
+def _attach(env, policy):
+    """The env with the InitTracker and the state primer that the policy needs."""
+    return env.append_transform(get_env_transforms_from_module(policy))
 
 
 def _setup():
@@ -21,7 +27,7 @@ def _setup():
 def test_bamcp_root_value_converges_to_the_exact_bayes_adaptive_value(backend, sims):
     belief, rewards = _setup()
     horizon, gamma = 4, 0.95
-    exact = ExactBayesAdaptivePlanner(belief, rewards, discount=gamma)
+    exact = ExactBayesAdaptivePlanner(belief.posterior, rewards, discount=gamma)
     counts = torch.tensor([[[3.0, 1.0]]])  # some evidence: 3 intended moves, 1 slip
     target = exact.value(2, horizon, counts=counts[0])
     # rewards reach 10 per step: the UCT constant must be of the value scale to explore enough
@@ -58,6 +64,6 @@ def test_numba_search_is_reproducible_and_plays_in_a_batched_env():
     runs = []
     for _ in range(2):
         policy = BAMCPPolicy(belief, rewards=rewards, num_simulations=200, backend="numba", seed=3)
-        runs.append(env.rollout(15, policy)["action"])
+        runs.append(_attach(env, policy).rollout(15, policy)["action"])
         env.set_seed(0)
     assert (runs[0] == runs[1]).all()

@@ -20,7 +20,7 @@ def _setup():
 def test_bounds_close_on_the_sparse_sampling_estimate_of_the_exact_value():
     _, belief, rewards = _setup()
     counts = torch.tensor([[[3.0, 1.0]]])
-    exact = ExactBayesAdaptivePlanner(belief, rewards, discount=0.95).q_values(2, 4, counts=counts[0])
+    exact = ExactBayesAdaptivePlanner(belief.posterior, rewards, discount=0.95).q_values(2, 4, counts=counts[0])
     policy = BFS3Policy(belief, rewards=rewards, depth=4, branching=400, budget=2000, seed=0)
     lower, upper = policy.bounds(torch.tensor([2]), counts)
     assert (lower <= upper + 1e-9).all()

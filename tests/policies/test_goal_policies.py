@@ -5,6 +5,7 @@ import doctest
 import pytest
 import torch
 from torchrl.envs import TransformedEnv
+from torchrl.modules.utils import get_env_transforms_from_module
 
 import brl_torchrl.policies.goal_search as goal_policies
 from brl_envs import TabularBAMDPEnv
@@ -16,6 +17,12 @@ from brl_torchrl.planning.goal_search import (
     posterior_sampling_goal_returns,
 )
 from brl_torchrl.policies.goal_search import BayesOptimalGoalPolicy, GoalOraclePolicy, PosteriorSamplingGoalPolicy
+
+
+def _attach(env, policy):
+    """The env with the InitTracker and the state primer that the policy needs."""
+    return env.append_transform(get_env_transforms_from_module(policy))
+
 
 N = 2000
 PRIOR = varibad_gridworld()
@@ -29,7 +36,7 @@ def _env(n=N, mode="index", seed=0, episodes=4, horizon=15, prior=PRIOR, **kwarg
 
 def _episode_returns(policy, n=N, seed=0, **kwargs):
     env = _env(n, seed=seed, **kwargs)
-    td = env.rollout(60, policy, break_when_any_done=False)
+    td = _attach(env, policy).rollout(60, policy, break_when_any_done=False)
     assert bool(td["next", "done"][:, -1].all())
     r = td["next", "reward"][..., 0].reshape(n, 4, 15).sum(-1).double()
     return r.mean(0), r.std(0) / n ** 0.5
@@ -68,7 +75,7 @@ def test_observation_modes_and_one_hot_actions(mode):
                    GoalOraclePolicy(PRIOR, action_encoding="one_hot", seed=0),
                    PosteriorSamplingGoalPolicy(PRIOR, action_encoding="one_hot", seed=0)):
         env = _env(64, mode=mode, seed=4, action_encoding="one_hot")
-        td = env.rollout(60, policy, break_when_any_done=False)
+        td = _attach(env, policy).rollout(60, policy, break_when_any_done=False)
         assert td["action"].shape == (64, 60, 5)
         if isinstance(policy, BayesOptimalGoalPolicy):  # deterministic before the goal is found
             r = td["next", "reward"][..., 0].reshape(64, 4, 15).sum(-1)
@@ -100,7 +107,7 @@ def test_bayes_optimal_follows_plan_under_partial_resets():
 
 def test_posterior_sampling_resamples_per_episode_and_at_trial_start():
     policy = PosteriorSamplingGoalPolicy(PRIOR, seed=0)
-    env = _env(32, seed=6, horizon=5)
+    env = _attach(_env(32, seed=6, horizon=5), policy)
     td = env.reset()
     targets = []
     for step in range(12):
@@ -109,7 +116,7 @@ def test_posterior_sampling_resamples_per_episode_and_at_trial_start():
             td["_reset"] = mask.unsqueeze(-1)
             td = env.reset(td)
         td = policy(td)
-        targets.append(policy._target.clone())
+        targets.append(td["next", "ps_goal"].clone())
         td = env.step_mdp(env.step(td))
     within = torch.stack(targets[0:5])  # episode 1: one target throughout
     assert bool((within == within[0]).all())
@@ -122,8 +129,8 @@ def test_posterior_sampling_resamples_per_episode_and_at_trial_start():
 def test_seeded_policies_are_reproducible():
     outs = []
     for _ in range(2):
-        env = _env(16, seed=7)
-        td = env.rollout(30, PosteriorSamplingGoalPolicy(PRIOR, seed=11), break_when_any_done=False)
+        policy = PosteriorSamplingGoalPolicy(PRIOR, seed=11)
+        td = _attach(_env(16, seed=7), policy).rollout(30, policy, break_when_any_done=False)
         outs.append(td["action"])
     assert torch.equal(outs[0], outs[1])
 

@@ -2,6 +2,7 @@
 `classical` recipe). Reference numbers: shared/anchors.md."""
 import torch
 from torchrl.envs import TransformedEnv
+from torchrl.modules.utils import get_env_transforms_from_module
 
 from brl_envs import TabularBAMDPEnv
 from brl_envs.domains import bernoulli_bandit, chain, double_loop, riverswim
@@ -19,12 +20,18 @@ from brl_torchrl.policies import (
     known_rewards,
 )
 
+
+def _attach(env, policy):
+    """The env with the InitTracker and the state primer that the policy needs."""
+    return env.append_transform(get_env_transforms_from_module(policy))
+
+
 CHAIN_OPTIMUM = 3665.83  # 1000-step optimum from s0
 
 
 def _total_reward(prior, belief, policy, runs, steps, seed=0):
     env = TransformedEnv(TabularBAMDPEnv(prior, runs, seed=seed), belief)
-    td = env.rollout(steps, policy, break_when_any_done=False)
+    td = _attach(env, policy).rollout(steps, policy, break_when_any_done=False)
     return td["next", "reward"].sum((1, 2))
 
 
@@ -63,7 +70,7 @@ def test_chain_psrl_and_beb_approach_the_optimum_exploit_and_q_learning_fall_sho
         ("beb", BEBPolicy(belief, 20.0, rewards=r, seed=0)),
         ("exploit", ExploitPolicy(belief, rewards=r, seed=0)),
     ]:
-        td = env.rollout(steps, policy, break_when_any_done=False)
+        td = _attach(env, policy).rollout(steps, policy, break_when_any_done=False)
         results[name] = td["next", "reward"].sum((1, 2)).mean().item()
     results["q_learning"] = _q_learning_total(runs, steps).mean().item()
     assert results["beb"] > 0.9 * CHAIN_OPTIMUM, results
@@ -83,7 +90,8 @@ def test_psrl_regret_on_riverswim_is_far_below_ucrl2():
         r = known_rewards(prior, belief)
         policy = (PSRLPolicy(belief, schedule="steps", every=20, rewards=r, seed=0) if name == "psrl"
                   else UCRL2Policy(belief, rewards=r, seed=0))
-        total = env.rollout(steps, policy, break_when_any_done=False)["next", "reward"].sum((1, 2))
+        td = _attach(env, policy).rollout(steps, policy, break_when_any_done=False)
+        total = td["next", "reward"].sum((1, 2))
         regrets[name] = steps * gain - total.mean().item()
     assert regrets["psrl"] < 150, regrets
     assert regrets["ucrl2"] > 4 * regrets["psrl"], regrets
