@@ -7,6 +7,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.data import OneHot
 
 from brl_torchrl.modules.bayesian_q import NormalGammaQTable, expected_excess
+from brl_torchrl.posteriors import sample_gamma
 
 from .model_based import random_argmax
 
@@ -67,6 +68,6 @@ class QValueSamplingPolicy(_BQLPolicy):
     """Q-value sampling: draw ``μ_Q(s, a)`` from each marginal and pick the largest."""
 
     def scores(self, mu, lam, alpha, beta):
-        tau = torch._standard_gamma(alpha, generator=self.generator) / beta
+        tau = sample_gamma(alpha, self.generator) / beta
         z = torch.randn(mu.shape, generator=self.generator, dtype=mu.dtype)
         return mu + z / torch.sqrt(lam * tau)

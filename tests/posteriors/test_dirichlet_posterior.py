@@ -1,0 +1,91 @@
+"""The pure posterior object: closed forms, the one sampler, validation, and its use by planners."""
+import pytest
+import torch
+
+from brl_envs.domains import bernoulli_bandit, chain
+from brl_torchrl.beliefs import DirichletBelief
+from brl_torchrl.planning import BeetleSolver, ExactBayesAdaptivePlanner
+from brl_torchrl.posteriors import DirichletPosterior, TransitionTying, sample_dirichlet, sample_gamma
+from brl_torchrl.priors import DirichletMDPPrior
+
+
+def test_chain_tied_posterior_mean_and_counts():
+    post = DirichletPosterior.from_prior(chain(prior="tied"))
+    assert (post.num_groups, post.num_outcomes) == (1, 2)
+    counts = torch.zeros(1, 2)
+    # (s=0, a=0) -> s'=1 is the "no slip" outcome of the one shared group; three of them, one slip
+    for s2 in (1, 1, 1, 0):
+        counts = post.update_counts(counts, torch.tensor([0]), torch.tensor([0]), torch.tensor([s2]))
+    alpha = post.posterior_alpha(counts)
+    mean = post.mean_probs(counts)
+    # Dirichlet(1, 1) prior: posterior mean (1 + n_k) / (2 + n)
+    k_fwd = int(post.outcome_index[0, 0, 1])
+    assert alpha.sum() == pytest.approx(6.0)
+    assert mean[0, 0, k_fwd] == pytest.approx(4 / 6)
+    # the tied parameter is shared by every (s, a): the same belief about slipping everywhere
+    assert mean[3, 1, int(post.outcome_index[3, 1, 0])] == pytest.approx(4 / 6)
+    assert post.group_totals(counts).unique().tolist() == [4.0]
+
+
+def test_samples_average_to_the_posterior_mean():
+    post = DirichletPosterior.from_prior(chain(prior="full"))
+    counts = torch.zeros(post.num_groups, post.num_outcomes)
+    counts[0, 0] = 7
+    draws = post.sample_probs(counts.expand(20000, *counts.shape), torch.Generator().manual_seed(0))
+    torch.testing.assert_close(draws.mean(0), post.mean_probs(counts).to(torch.float64), atol=6e-3, rtol=0)
+    assert torch.allclose(draws.sum(-1), torch.ones((), dtype=torch.float64))
+
+
+def test_beta_reward_posterior_samples_and_means():
+    post = DirichletPosterior.from_prior(bernoulli_bandit(2))
+    assert post.reward_model == "beta"
+    stats = torch.zeros(1, 2, 2)
+    stats = post.update_reward_stats(stats, torch.tensor([0]), torch.tensor([1]), torch.tensor([1.0]))
+    a0, b0 = post.reward_prior
+    assert post.reward_mean(stats)[0, 1] == pytest.approx((a0 + 1) / (a0 + b0 + 1))
+    draws = post.sample_rewards(stats.expand(40000, 1, 2, 2), torch.Generator().manual_seed(1))
+    assert draws[:, 0, 1].mean() == pytest.approx((a0 + 1) / (a0 + b0 + 1), abs=5e-3)
+
+
+def test_the_one_sampler_gives_zero_for_impossible_outcomes():
+    g = torch.Generator().manual_seed(0)
+    assert sample_gamma(torch.tensor([0.0, 1.0, 0.0]), g)[[0, 2]].tolist() == [0.0, 0.0]
+    theta = sample_dirichlet(torch.tensor([[0.0, 2.0, 3.0]]).expand(1000, 3), g)
+    assert (theta[:, 0] == 0).all() and torch.allclose(theta.sum(-1), torch.ones((), dtype=torch.float64))
+    assert theta[:, 1].mean() == pytest.approx(0.4, abs=0.03)
+
+
+def test_impossible_transitions_and_bad_structures_are_refused():
+    post = DirichletPosterior.from_prior(chain(prior="tied"))
+    with pytest.raises(ValueError, match=r"\(s=0, a=0, s'=3\) is impossible"):
+        post.update_counts(torch.zeros(1, 2), torch.tensor([0]), torch.tensor([0]), torch.tensor([3]))
+    with pytest.raises(ValueError, match="needs a tying map or num_states"):
+        DirichletPosterior()
+    with pytest.raises(ValueError, match=r"prior_counts must be a float or a \[G, K\]"):
+        DirichletPosterior(TransitionTying.full(2, 2), torch.ones(3, 3))
+    with pytest.raises(ValueError, match="reward_model must be one of"):
+        DirichletPosterior(num_states=2, num_actions=2, reward_model="gauss")
+    with pytest.raises(ValueError, match="rewards must be"):
+        post.reward_table(torch.zeros(3))
+
+
+def test_a_stochastic_known_pair_cannot_become_a_dirichlet_group():
+    succ = torch.tensor([[[0, 1]], [[1, 0]]])
+    known = torch.tensor([[[0.5, 0.5]], [[1.0, 0.0]]], dtype=torch.float64)
+    prior = DirichletMDPPrior(succ, torch.full((2, 1), -1), torch.zeros(0, 2), torch.zeros(2, 1, 2),
+                              known_probs=known, name="coin")
+    with pytest.raises(ValueError, match=r"known pair \(s=0, a=0\) has 2 possible next states"):
+        DirichletPosterior.from_prior(prior)
+
+
+def test_the_belief_holds_the_posterior_and_planners_take_only_posteriors():
+    prior = chain(prior="tied")
+    post = DirichletPosterior.from_prior(prior)
+    belief = DirichletBelief(posterior=post)
+    assert belief.posterior is post and belief.built
+    assert torch.equal(DirichletBelief.from_prior(prior).posterior.prior_alpha, post.prior_alpha)
+    with pytest.raises(TypeError, match="must be a DirichletPosterior"):
+        ExactBayesAdaptivePlanner(belief, post.known_rewards(prior))
+    with pytest.raises(TypeError, match="must be a DirichletPosterior"):
+        BeetleSolver(belief, post.known_rewards(prior))
+    assert ExactBayesAdaptivePlanner(post, post.known_rewards(prior), discount=0.95).value(0, 3) > 0
