@@ -58,7 +58,8 @@ def _psrl_env(n=4):
 def test_policy_state_is_declared_for_check_env_specs():
     env, _ = _psrl_env()
     check_env_specs(env)
-    assert {"psrl_q", "psrl_sa_at", "psrl_total_at", "planner_values", "is_init"} <= set(env.observation_spec.keys())
+    keys = {"psrl_q", "psrl_sa_at", "psrl_total_at", "planner_values", "is_init"}
+    assert keys <= set(env.observation_spec.keys())
 
 
 def test_a_partial_reset_redraws_only_that_sub_envs_psrl_sample():
