@@ -13,6 +13,7 @@ import sys
 import time
 
 from torchrl.envs import TransformedEnv
+from torchrl.modules.utils import get_env_transforms_from_module
 
 from brl_envs import TabularBAMDPEnv
 from brl_envs.domains import double_loop
@@ -37,6 +38,7 @@ def main():
     policy = BAMCPPolicy(belief, rewards=known_rewards(prior, belief), num_simulations=args.simulations,
                          exploration=args.exploration, rollout_epsilon=args.rollout_epsilon, seed=0)
     t0 = time.perf_counter()
+    env = env.append_transform(get_env_transforms_from_module(policy))  # the policy's state
     td = env.rollout(args.steps, policy, break_when_any_done=False)
     totals = td["next", "reward"].sum((1, 2))
     mean, ci = mean_ci95(totals)

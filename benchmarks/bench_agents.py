@@ -18,6 +18,7 @@ import time
 
 import torch
 from torchrl.envs import TransformedEnv
+from torchrl.modules.utils import get_env_transforms_from_module
 
 from brl_envs import TabularBAMDPEnv
 from brl_envs.domains import chain
@@ -47,6 +48,7 @@ def main():
         belief = DirichletBelief.from_prior(prior)
         env = TransformedEnv(TabularBAMDPEnv(prior, args.runs, seed=0), belief)
         policy = make(belief, known_rewards(prior, belief))
+        env = env.append_transform(get_env_transforms_from_module(policy))  # the policy's state
         t0 = time.perf_counter()
         td = env.rollout(args.steps, policy, break_when_any_done=False)
         wall = time.perf_counter() - t0

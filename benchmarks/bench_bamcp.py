@@ -17,6 +17,7 @@ import time
 
 import torch
 from torchrl.envs import TransformedEnv
+from torchrl.modules.utils import get_env_transforms_from_module
 
 from brl_envs import TabularBAMDPEnv
 from brl_envs.domains import double_loop
@@ -44,6 +45,7 @@ def main():
         env = TransformedEnv(TabularBAMDPEnv(prior, runs, seed=0), belief)
         policy = BAMCPPolicy(belief, rewards=known_rewards(prior, belief), num_simulations=args.simulations,
                              parallel_simulations=parallel, lazy_sampling=lazy, backend=backend, seed=0)
+        env = env.append_transform(get_env_transforms_from_module(policy))  # the policy's state
         if backend == "numba":  # compile outside the timing
             policy(env.reset())
         steps = args.steps if runs > 1 else 1

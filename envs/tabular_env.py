@@ -199,6 +199,18 @@ class TabularBAMDPEnv(EnvBase):
         """The parameter vectors of the sub-envs' current tasks, ``[N, D]`` (privileged)."""
         return self._params[self._task_index]
 
+    def rng_state(self) -> dict:
+        """The states of the env's random generators (transitions, task draws), for exact resumes."""
+        return {"gen": self._gen.get_state(), "cpu_gen": self._cpu_gen.get_state()}
+
+    def set_rng_state(self, state: dict) -> None:
+        """Restore generator states saved by :meth:`rng_state`."""
+        missing = {"gen", "cpu_gen"} - set(state)
+        if missing:
+            raise ValueError(f"rng state lacks {sorted(missing)}; expected the dict of TabularBAMDPEnv.rng_state()")
+        self._gen.set_state(state["gen"])
+        self._cpu_gen.set_state(state["cpu_gen"])
+
     def task_mdp(self, discount: float | None = None) -> SparseTabularMDP:
         """The MDPs of the sub-envs' current tasks as one ``[N]``-batched
         :class:`~brl_torchrl.planning.SparseTabularMDP` (float64). Privileged: for oracles, exact
