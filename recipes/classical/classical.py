@@ -21,21 +21,22 @@ from tqdm import tqdm
 from brl_torchrl.loggers import check_logger_config, finish_logger, make_logger, metric_key
 from brl_torchrl.results import format_table, mean_ci95, write_csv_atomic
 
-try:  # as a package module (brl run) or as a script (python recipes/classical/classical.py)
-    from .utils import check_experiment, make_agent, make_env, optimum
-except ImportError:  # pragma: no cover
-    from utils import check_experiment, make_agent, make_env, optimum
+# Absolute imports: the recipe runs the same through `brl run classical` and as a script.
+from brl_recipes.classical.utils import check_experiment, make_agent, make_env, optimum
 
 PRESETS = ("classical", "poupart2006", "guez2012", "osband2013", "bbrl", "bandit")
 
 
 def run_agent(exp, spec, runs, seed, device):
     """Run one agent on ``runs`` sub-envs; returns (score per run [N], curve [T], optimum [N], secs)."""
+    # TorchRL's EGreedyModule draws from torch's global generator: seed it, so every row repeats
+    torch.manual_seed(seed)
     env, belief, rewards, _ = make_env(exp, runs, seed, device)
     agent = make_agent(spec, env, belief, rewards, exp, seed)
     steps = exp["steps"]
+    # the collector adds the InitTracker and state primer of the planners that carry per-run state
     collector = Collector(env, agent.policy, frames_per_batch=runs, total_frames=runs * steps,
-                          auto_register_policy_transforms=False, device=device, trust_policy=True)
+                          auto_register_policy_transforms=True, device=device, trust_policy=True)
     best = optimum(env, exp)  # the tasks drawn by the collector's first reset
     t0 = time.perf_counter()
     rewards_t = []

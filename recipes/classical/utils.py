@@ -1,11 +1,13 @@
 """Builders of the classical comparison recipe: envs, beliefs, agents, criteria."""
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import torch
 from tensordict.nn import TensorDictSequential
 from torchrl.envs import TransformedEnv
+from torchrl.envs.utils import RandomPolicy
 from torchrl.modules import EGreedyModule, QValueActor
 
 from brl_envs import TabularBAMDPEnv
@@ -14,7 +16,7 @@ from brl_torchrl.beliefs import DirichletBelief, TransitionTying
 from brl_torchrl.losses import BayesianQLearningLoss, QLearningLoss
 from brl_torchrl.modules import BoltzmannActionSelector, NormalGammaQTable, TabularQFunction
 from brl_torchrl.planning import average_reward, finite_horizon
-from brl_torchrl.planning.beetle import BeetleSolver
+from brl_torchrl.planning import BeetleSolver
 from brl_torchrl.policies import (
     BAMCPPolicy,
     BayesOptimalBanditPolicy,
@@ -48,18 +50,82 @@ class Agent:
     extra: dict = field(default_factory=dict)
 
 
-def _kw(spec, allowed, agent):
-    extra = set(spec) - set(allowed) - {"name", "label"}
-    if extra:
-        raise ValueError(f"agent {agent!r}: unknown parameter(s) {sorted(extra)}; allowed: {sorted(allowed)}")
-    return {k: spec[k] for k in allowed if k in spec}
+# ---------------------------------------------------------------------------------------------- agents
+@dataclass(frozen=True)
+class Setting:
+    """What an agent builder may use: the batched env of the runs, its belief, the known rewards (or
+    ``None``), the experiment and the seed."""
+
+    env: TransformedEnv
+    belief: DirichletBelief
+    rewards: torch.Tensor | None
+    exp: dict
+    seed: int
+
+    @property
+    def common(self) -> dict:
+        """The keyword arguments every belief planner takes."""
+        return {"rewards": self.rewards, "seed": self.seed, "discount": self.exp["discount"]}
 
 
-def _q_learning(spec, env, seed):
-    kw = _kw(spec, ("epsilon", "temperature", "lr", "gamma", "init"), "q_learning")
+@dataclass(frozen=True)
+class AgentBuilder:
+    """``build(setting, **params)`` returns ``(policy, learn)``; ``params``: the parameter names an
+    experiment may give the agent (besides ``name`` and ``label``)."""
+
+    build: Callable
+    params: tuple[str, ...] = ()
+
+
+AGENTS: dict[str, AgentBuilder] = {}
+
+
+def agent(name: str, params: tuple[str, ...] = ()):
+    """Register the decorated builder as agent ``name`` with the allowed ``params``."""
+
+    def register(build):
+        AGENTS[name] = AgentBuilder(build, tuple(params))
+        return build
+
+    return register
+
+
+@agent("exploit")
+def _exploit(s):
+    return ExploitPolicy(s.belief, **s.common), None
+
+
+@agent("beb", params=("beta",))
+def _beb(s, **kw):
+    return BEBPolicy(s.belief, **kw, **s.common), None
+
+
+@agent("mbie_eb", params=("beta",))
+def _mbie_eb(s, **kw):
+    return MBIEEBPolicy(s.belief, **kw, **s.common), None
+
+
+@agent("psrl", params=("schedule", "every"))
+def _psrl(s, **kw):
+    return PSRLPolicy(s.belief, **kw, **s.common), None
+
+
+@agent("ucrl2", params=("delta",))
+def _ucrl2(s, **kw):  # undiscounted: no discount argument
+    return UCRL2Policy(s.belief, **kw, rewards=s.rewards, seed=s.seed), None
+
+
+@agent("adp", params=("r_plus", "n_e"))
+def _adp(s, **kw):
+    return OptimisticADPPolicy(s.belief, **kw, **s.common), None
+
+
+@agent("q_learning", params=("epsilon", "temperature", "lr", "gamma", "init"))
+def _q_learning(s, **kw):
+    env = s.env
     runs = env.batch_size[0]
     S, A = env.base_env.num_states, env.base_env.num_actions
-    gen = torch.Generator().manual_seed(seed)
+    gen = torch.Generator().manual_seed(s.seed)
     q = TabularQFunction(S, A, kw.get("init", 0.0), num_tables=runs, tie_noise=1e-3, generator=gen)
     actor = QValueActor(q, in_keys=["observation"], spec=env.action_spec_unbatched)
     if "temperature" in kw:
@@ -79,80 +145,89 @@ def _q_learning(spec, env, seed):
     return policy, learn
 
 
-def _bql(spec, env, seed):
-    kw = _kw(spec, ("selection", "mu0", "lam0", "alpha0", "beta0", "gamma"), "bql")
-    runs = env.batch_size[0]
-    S, A = env.base_env.num_states, env.base_env.num_actions
+@agent("bql", params=("selection", "mu0", "lam0", "alpha0", "beta0", "gamma"))
+def _bql(s, **kw):
+    runs = s.env.batch_size[0]
+    S, A = s.env.base_env.num_states, s.env.base_env.num_actions
     table = NormalGammaQTable(S, A, num_tables=runs, **{k: kw[k] for k in ("mu0", "lam0", "alpha0", "beta0")
                                                         if k in kw})
     selection = kw.get("selection", "vpi")
     if selection not in ("vpi", "sampling"):
         raise ValueError(f"agent 'bql': selection must be 'vpi' or 'sampling', got {selection!r}")
     cls = MyopicVPIPolicy if selection == "vpi" else QValueSamplingPolicy
-    policy = cls(table, env.action_spec, seed=seed)
+    policy = cls(table, s.env.action_spec, seed=s.seed)
     loss = BayesianQLearningLoss(table, gamma=kw.get("gamma", 0.95))
     return policy, lambda batch: loss(batch)
 
 
+@agent("bamcp", params=("num_simulations", "exploration", "max_depth", "rollout_epsilon", "backend"))
+def _bamcp(s, **kw):
+    return BAMCPPolicy(s.belief, **kw, **s.common), None
+
+
+@agent("bfs3", params=("depth", "branching", "budget"))
+def _bfs3(s, **kw):
+    return BFS3Policy(s.belief, **kw, **s.common), None
+
+
+@agent("beetle", params=("max_degree", "num_points", "points_horizon", "num_iterations"))
+def _beetle(s, **kw):
+    solver = BeetleSolver(s.belief.posterior, s.rewards, discount=s.exp["discount"], seed=s.seed, **kw)
+    return BeetlePolicy(solver, s.belief), None  # solved offline at its first step
+
+
+@agent("random")
+def _random(s):
+    return RandomPolicy(s.env.action_spec), None
+
+
+@agent("bayes_optimal")
+def _bayes_optimal(s):
+    return BayesOptimalBanditPolicy(s.belief, s.exp["steps"], seed=s.seed), None
+
+
+@agent("gittins", params=("gamma",))
+def _gittins(s, **kw):
+    return GittinsPolicy(s.belief, max_pulls=s.exp["steps"], seed=s.seed, **kw), None
+
+
+@agent("thompson")
+def _thompson(s):
+    return ThompsonSamplingPolicy(s.belief, seed=s.seed), None
+
+
+@agent("ucb1")
+def _ucb1(s):
+    return UCB1Policy(s.belief, seed=s.seed), None
+
+
 def agent_names() -> tuple[str, ...]:
-    return ("exploit", "beb", "mbie_eb", "psrl", "ucrl2", "adp", "q_learning", "bql", "bamcp", "bfs3",
-            "beetle", "random", "bayes_optimal", "gittins", "thompson", "ucb1")
+    return tuple(AGENTS)
+
+
+def parse_agent(spec) -> tuple[str, AgentBuilder, str, dict]:
+    """``spec``: an agent name or a mapping ``{name: ..., label: ..., param: value}`` → its name, its
+    registry entry, its label and its parameters; unknown names and parameters raise ``ValueError``."""
+    if not isinstance(spec, str | Mapping):
+        raise ValueError(f"an agent is a name or a mapping with a name, got {spec!r}")
+    spec = {"name": spec} if isinstance(spec, str) else dict(spec)
+    name = spec.pop("name", None)
+    label = spec.pop("label", None) or name
+    if name not in AGENTS:
+        raise ValueError(f"unknown agent {name!r}; choose one of {agent_names()}")
+    builder = AGENTS[name]
+    unknown = set(spec) - set(builder.params)
+    if unknown:
+        raise ValueError(f"agent {name!r}: unknown parameter(s) {sorted(unknown)}; "
+                         f"allowed: {sorted(builder.params)}")
+    return name, builder, label, spec
 
 
 def make_agent(spec, env, belief, rewards, exp, seed) -> Agent:
-    """``spec``: an agent name or a mapping ``{name: ..., param: value}``."""
-    spec = {"name": spec} if isinstance(spec, str) else dict(spec)
-    name = spec.get("name")
-    label = spec.get("label") or name
-    common = {"rewards": rewards, "seed": seed, "discount": exp["discount"]}
-    if name == "exploit":
-        _kw(spec, (), name)
-        return Agent(label, ExploitPolicy(belief, **common))
-    if name == "beb":
-        return Agent(label, BEBPolicy(belief, **_kw(spec, ("beta",), name), **common))
-    if name == "mbie_eb":
-        return Agent(label, MBIEEBPolicy(belief, **_kw(spec, ("beta",), name), **common))
-    if name == "psrl":
-        return Agent(label, PSRLPolicy(belief, **_kw(spec, ("schedule", "every"), name), **common))
-    if name == "ucrl2":
-        common.pop("discount")
-        return Agent(label, UCRL2Policy(belief, **_kw(spec, ("delta",), name), **common))
-    if name == "adp":
-        return Agent(label, OptimisticADPPolicy(belief, **_kw(spec, ("r_plus", "n_e"), name), **common))
-    if name == "q_learning":
-        policy, learn = _q_learning(spec, env, seed)
-        return Agent(label, policy, learn)
-    if name == "bql":
-        policy, learn = _bql(spec, env, seed)
-        return Agent(label, policy, learn)
-    if name == "beetle":
-        kw = _kw(spec, ("max_degree", "num_points", "points_horizon", "num_iterations"), name)
-        solver = BeetleSolver(belief, rewards, discount=exp["discount"], seed=seed, **kw)
-        return Agent(label, BeetlePolicy(solver))  # solved offline at its first step
-    if name == "bfs3":
-        kw = _kw(spec, ("depth", "branching", "budget"), name)
-        return Agent(label, BFS3Policy(belief, **kw, **common))
-    if name == "bamcp":
-        kw = _kw(spec, ("num_simulations", "exploration", "max_depth", "rollout_epsilon", "backend"), name)
-        return Agent(label, BAMCPPolicy(belief, **kw, **common))
-    if name == "random":
-        _kw(spec, (), name)
-        from torchrl.envs.utils import RandomPolicy
-
-        return Agent(label, RandomPolicy(env.action_spec))
-    if name == "bayes_optimal":
-        _kw(spec, (), name)
-        return Agent(label, BayesOptimalBanditPolicy(belief, exp["steps"], seed=seed))
-    if name == "gittins":
-        kw = _kw(spec, ("gamma",), name)
-        return Agent(label, GittinsPolicy(belief, max_pulls=exp["steps"], seed=seed, **kw))
-    if name == "thompson":
-        _kw(spec, (), name)
-        return Agent(label, ThompsonSamplingPolicy(belief, seed=seed))
-    if name == "ucb1":
-        _kw(spec, (), name)
-        return Agent(label, UCB1Policy(belief, seed=seed))
-    raise ValueError(f"unknown agent {name!r}; choose one of {agent_names()}")
+    """``spec``: an agent name or a mapping ``{name: ..., param: value}`` (see ``AGENTS``)."""
+    _, builder, label, params = parse_agent(spec)
+    policy, learn = builder.build(Setting(env, belief, rewards, exp, seed), **params)
+    return Agent(label, policy, learn)
 
 
 def check_experiment(exp) -> None:
@@ -172,12 +247,13 @@ def check_experiment(exp) -> None:
         raise ValueError(f"{where}: episode_length must be a positive integer dividing steps, got {ep!r}")
     if not 0 < exp.get("discount", 0.95) < 1:
         raise ValueError(f"{where}: discount must lie in (0, 1)")
-    for spec in exp.get("agents", []):
-        name = spec if isinstance(spec, str) else spec.get("name")
-        if name not in agent_names():
-            raise ValueError(f"{where}: unknown agent {name!r}; choose one of {agent_names()}")
     if not exp.get("agents"):
         raise ValueError(f"{where}: agents must be a non-empty list")
+    for spec in exp["agents"]:
+        try:
+            parse_agent(spec)
+        except ValueError as err:
+            raise ValueError(f"{where}: {err}") from None
 
 
 def make_env(exp, runs, seed, device="cpu"):
@@ -191,7 +267,7 @@ def make_env(exp, runs, seed, device="cpu"):
     if exp.get("belief", "prior") == "full":
         alpha = exp.get("belief_alpha") or 1.0
         belief = DirichletBelief(tying=TransitionTying.full(prior.num_states, prior.num_actions),
-                                 prior_counts=float(alpha))
+                                 prior_counts=float(alpha), terminal=prior.terminal)
     else:
         belief = DirichletBelief.from_prior(prior)
     env = TransformedEnv(base, belief)

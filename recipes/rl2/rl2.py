@@ -8,8 +8,20 @@ checkpoints as ``brl run varibad`` (see that recipe), with no decoder and no KL.
 """
 from __future__ import annotations
 
-from brl_recipes.varibad.varibad import run as _run
+import hydra
+
+from brl_recipes.varibad import varibad
 
 
 def run(cfg):
-    return _run(cfg)
+    """The variBAD recipe's run; this recipe's config sets ``agent: rl2``."""
+    return varibad.run(cfg)
+
+
+@hydra.main(config_path=".", config_name="config", version_base=None)
+def main(cfg) -> None:
+    run(cfg)
+
+
+if __name__ == "__main__":
+    main()

@@ -12,13 +12,15 @@ from torch import nn
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers.samplers import RandomSampler
 from torchrl.envs import Compose, InitTracker, TransformedEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import GRUModule, ProbabilisticActor, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from brl_envs import TabularBAMDPEnv
 from brl_envs.domains import varibad_gridworld
-from brl_torchrl.beliefs import RL2Inputs, VAEBelief
+from brl_torchrl.beliefs import GoalPosterior, VAEBelief
+from brl_torchrl.transforms import RL2Inputs
 from brl_torchrl.losses import KL_TARGETS, VariBADLoss
 from brl_torchrl.modules import (
     MultiHeadBernoulliRewardDecoder,
@@ -78,12 +80,15 @@ def make_prior(cfg):
     return varibad_gridworld(size=cfg.env.size)
 
 
-def make_env(cfg, num_envs: int, episodes: int, seed: int, device) -> TransformedEnv:
-    """The batched gridworld with the agent's belief / input transforms."""
+def make_env(cfg, num_envs: int, episodes: int, seed: int, device, agent: Agent | None = None) -> TransformedEnv:
+    """The batched gridworld: ``num_envs`` sub-envs, trials of ``episodes`` episodes, tasks from the prior;
+    with ``agent``, its belief / input transforms appended (``Agent.attach``). The one builder of the
+    training, evaluation and picture envs."""
     prior = make_prior(cfg)
     base = TabularBAMDPEnv(prior, num_envs=num_envs, episodes_per_trial=episodes, horizon=cfg.env.horizon,
                            tasks="prior", observation_mode="coords", expose_task=True, device=device, seed=seed)
-    return TransformedEnv(base)
+    env = TransformedEnv(base)
+    return env if agent is None else agent.attach(env)
 
 
 @dataclass
@@ -114,8 +119,6 @@ class Agent:
         if self.kind == "varibad":
             env.append_transform(VAEBelief(self.encoder))
         elif self.kind == "belief_oracle":
-            from brl_torchrl.beliefs import GoalPosterior
-
             env.append_transform(GoalPosterior(self.prior))
         elif self.kind == "rl2":
             env.append_transform(Compose(RL2Inputs(), InitTracker(), self.gru.make_tensordict_primer()))
@@ -262,7 +265,26 @@ def trials_of(batch: TensorDict) -> TensorDict:
     return batch.select(*VAE_KEYS)
 
 
-# ---------------------------------------------------------------------------------------------- evaluation
+# ---------------------------------------------------------------------------------------------- rollouts
+def eval_exploration(cfg) -> ExplorationType:
+    """The exploration type of evaluation (``eval.exploration``)."""
+    return ExplorationType.DETERMINISTIC if cfg.eval.exploration == "deterministic" else ExplorationType.RANDOM
+
+
+@torch.no_grad()
+def rollout_trial(env: TransformedEnv, policy, steps: int, exploration: ExplorationType,
+                  goals: torch.Tensor | None = None) -> TensorDict:
+    """One trial (``steps`` steps, ``[N, steps]``) in every sub-env, ``policy`` acting under
+    ``exploration``, without gradients: on fresh tasks from the prior, or on ``goals`` (one per sub-env)."""
+    with set_exploration_type(exploration):
+        td = env.reset()
+        if goals is not None:
+            base = env.base_env
+            base.set_tasks(base.prior.task_for_goals(goals))
+            td["task"] = base.current_tasks()
+        return env.rollout(steps, policy, auto_reset=False, tensordict=td, break_when_any_done=False)
+
+
 def per_episode_returns(td: TensorDict, episodes: int) -> torch.Tensor:
     """Undiscounted return of each inner episode ``[N, episodes]`` of a ``[N, T]`` rollout."""
     ep = td["episode"]
@@ -281,11 +303,8 @@ def save_checkpoint(path: Path, state: dict) -> None:
 
 
 def env_rng_state(env: TransformedEnv) -> dict:
-    base = env.base_env
-    return {"gen": base._gen.get_state(), "cpu_gen": base._cpu_gen.get_state()}
+    return env.base_env.rng_state()
 
 
 def set_env_rng_state(env: TransformedEnv, state: dict) -> None:
-    base = env.base_env
-    base._gen.set_state(state["gen"])
-    base._cpu_gen.set_state(state["cpu_gen"])
+    env.base_env.set_rng_state(state)

@@ -14,12 +14,16 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
+import hydra
 import torch
-from omegaconf import OmegaConf
+from omegaconf import DictConfig, OmegaConf
+from torchrl.data import ReplayBuffer
+from torchrl.envs import TransformedEnv
+from torchrl.envs.utils import ExplorationType
 from torchrl.modules import set_recurrent_mode
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm import tqdm
 
 from brl_torchrl.loggers import check_logger_config, finish_logger, log_image, make_logger
@@ -28,13 +32,16 @@ from brl_torchrl.results import write_csv_atomic
 # Absolute imports: the recipe runs the same through `brl run varibad` and as a script.
 from brl_recipes.varibad.references import reference_values
 from brl_recipes.varibad.utils import (
+    Agent,
     check_config,
     env_rng_state,
+    eval_exploration,
     make_agent,
     make_env,
     make_prior,
     make_vae_buffer,
     per_episode_returns,
+    rollout_trial,
     save_checkpoint,
     set_env_rng_state,
     trials_of,
@@ -43,8 +50,106 @@ from brl_recipes.varibad.visualise import belief_figure, curves_figure
 
 # Options of a run that a resumed run may change; everything else comes from the checkpoint.
 RESUMABLE = ("frames", "time_limit_minutes", "progress", "plot", "resume", "logger")
+# Seeds of the evaluation envs, offset from the training env's ``seed`` (distinct streams of tasks).
+EVAL_SEED_OFFSET, FINAL_EVAL_SEED_OFFSET = 7919, 15485863
 
 
+# ---------------------------------------------------------------------------------------------- what a run holds
+@dataclass
+class Setup:
+    """What a run builds from its config; fixed for the whole run."""
+
+    cfg: DictConfig  # the effective config (the checkpoint's on resume, see ``start``)
+    device: torch.device
+    prior: object
+    agent: Agent
+    env: TransformedEnv  # training: one trial of k episodes per sub-env and iteration
+    eval_env: TransformedEnv  # periodic evaluation: k + eval.extra_episodes episodes
+    buffer: ReplayBuffer | None  # whole trials for the ELBO (variBAD only)
+    refs: dict  # exact per-episode reference values
+    name: str
+    out_dir: Path
+
+    @property
+    def ckpt_path(self) -> Path:
+        return self.out_dir / "checkpoint.pt"
+
+    @property
+    def trial_steps(self) -> int:
+        return self.cfg.env.horizon * self.cfg.env.episodes
+
+    @property
+    def eval_episodes(self) -> int:
+        return self.cfg.env.episodes + self.cfg.eval.extra_episodes
+
+    @property
+    def iterations(self) -> int:
+        return max(1, math.ceil(float(self.cfg.frames) / (self.cfg.num_envs * self.trial_steps)))
+
+
+@dataclass
+class Progress:
+    """What a run has done so far: saved in every checkpoint, restored on resume."""
+
+    iteration: int = 0
+    frames: int = 0
+    wall: float = 0.0  # seconds in the training loop
+    history: list = field(default_factory=list)  # one row per evaluation
+
+
+def build(cfg) -> Setup:
+    """Seed torch, then build the agent, the envs, the buffer and the references."""
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.threads)
+    device = torch.device(cfg.device)
+    prior = make_prior(cfg)
+    agent = make_agent(cfg, prior, device)
+    eval_episodes = cfg.env.episodes + cfg.eval.extra_episodes
+    env = make_env(cfg, cfg.num_envs, cfg.env.episodes, cfg.seed, device, agent)
+    eval_env = make_env(cfg, cfg.eval.trials, eval_episodes, cfg.seed + EVAL_SEED_OFFSET, device, agent)
+    buffer = make_vae_buffer(cfg, device) if agent.vae_loss is not None else None
+    refs = reference_values(prior, cfg.env.horizon, cfg.env.episodes, eval_episodes)
+    name = f"{cfg.agent}-{cfg.env.name}{cfg.env.size}-seed{cfg.seed}"
+    return Setup(cfg, device, prior, agent, env, eval_env, buffer, refs, name, Path(cfg.output_dir) / name)
+
+
+# ---------------------------------------------------------------------------------------------- resume
+def start(cfg) -> tuple[Setup, Progress]:
+    """Check ``cfg`` and build the run: fresh, or, with ``resume=PATH``, restored from that checkpoint
+    (whose options win, except the ``RESUMABLE`` ones) exactly where it stopped."""
+    check_config(cfg)
+    check_logger_config(cfg.logger)
+    if cfg.resume is None:
+        return build(cfg), Progress()
+    ckpt = torch.load(str(cfg.resume), map_location="cpu", weights_only=False)
+    # The checkpoint's options win; options added to the recipe since then take the current defaults.
+    saved = OmegaConf.merge(cfg, OmegaConf.create(ckpt["config"]))
+    for key in RESUMABLE:
+        saved[key] = cfg[key]
+    check_config(saved)
+    setup = build(saved)
+    setup.agent.load_state_dict(ckpt["agent"])
+    if setup.buffer is not None:
+        setup.buffer.load_state_dict(ckpt["buffer"])
+    set_env_rng_state(setup.env, ckpt["env_rng"])
+    set_env_rng_state(setup.eval_env, ckpt["eval_env_rng"])
+    torch.set_rng_state(ckpt["torch_rng"])
+    return setup, Progress(ckpt["iteration"], ckpt["frames"], ckpt["wall"], ckpt["history"])
+
+
+def checkpoint(setup: Setup, progress: Progress) -> None:
+    """Save everything ``start`` restores."""
+    save_checkpoint(setup.ckpt_path, {
+        "config": OmegaConf.to_container(setup.cfg, resolve=True), "iteration": progress.iteration,
+        "frames": progress.frames, "wall": progress.wall, "history": progress.history,
+        "agent": setup.agent.state_dict(),
+        "buffer": setup.buffer.state_dict() if setup.buffer is not None else None,
+        "env_rng": env_rng_state(setup.env), "eval_env_rng": env_rng_state(setup.eval_env),
+        "torch_rng": torch.get_rng_state(),
+    })
+
+
+# ---------------------------------------------------------------------------------------------- training
 class NonFiniteLoss(RuntimeError):
     pass
 
@@ -101,158 +206,143 @@ def vae_update(agent, buffer, cfg, iteration: int) -> dict:
     return {f"vae/{k}": v / cfg.vae.updates for k, v in sums.items()}
 
 
+def train_iteration(setup: Setup, progress: Progress) -> tuple[dict, float]:
+    """Collect one trial in every sub-env, then PPO and ELBO updates; returns the mean losses and the
+    mean trial return."""
+    cfg, agent = setup.cfg, setup.agent
+    t0 = time.perf_counter()
+    batch = rollout_trial(setup.env, agent.policy, setup.trial_steps, ExplorationType.RANDOM)
+    if setup.buffer is not None:
+        setup.buffer.extend(trials_of(batch))
+    losses = ppo_update(agent, batch, cfg, progress.iteration)
+    losses.update(vae_update(agent, setup.buffer, cfg, progress.iteration))
+    progress.iteration += 1
+    progress.frames += cfg.num_envs * setup.trial_steps
+    progress.wall += time.perf_counter() - t0
+    return losses, float(batch["next", "reward"].sum((1, 2)).mean())
+
+
+def train(setup: Setup, progress: Progress, logger) -> dict:
+    """Iterate until ``frames`` (or ``time_limit_minutes``), logging, evaluating and checkpointing at
+    their intervals; returns the last iteration's losses."""
+    cfg = setup.cfg
+    limit_s = None if cfg.time_limit_minutes is None else 60.0 * float(cfg.time_limit_minutes)
+    losses = {}
+    with tqdm(total=setup.iterations, initial=progress.iteration, disable=not cfg.progress,
+              desc=setup.name) as bar:
+        while progress.iteration < setup.iterations and (limit_s is None or progress.wall < limit_s):
+            losses, train_return = train_iteration(setup, progress)
+            it = progress.iteration
+            if it % 10 == 0 or it == setup.iterations:
+                log_metrics(logger, {**losses, "train/trial_return": train_return,
+                                     "train/fps": progress.frames / max(progress.wall, 1e-9)}, progress.frames)
+            if it % cfg.eval.interval == 0:
+                returns = record_evaluation(setup, progress, logger, setup.eval_env)
+                bar.set_postfix(ep=" ".join(f"{float(r):.2f}" for r in returns[: cfg.env.episodes]))
+            if it % cfg.checkpoint.interval == 0:
+                checkpoint(setup, progress)
+            bar.update(1)
+    return losses
+
+
+# ---------------------------------------------------------------------------------------------- evaluation
 def evaluate(agent, eval_env, cfg, goals: torch.Tensor | None = None) -> torch.Tensor:
     """Mean undiscounted return of each episode ``1 … k + extra`` over the eval env's sub-envs: fresh
     tasks from the prior, or the given ``goals`` (one per sub-env)."""
     episodes = cfg.env.episodes + cfg.eval.extra_episodes
-    mode = ExplorationType.DETERMINISTIC if cfg.eval.exploration == "deterministic" else ExplorationType.RANDOM
-    with torch.no_grad(), set_exploration_type(mode):
-        td = eval_env.reset()
-        if goals is not None:
-            base = eval_env.base_env
-            base.set_tasks(base.prior.task_for_goals(goals))
-            td["task"] = base.current_tasks()
-        td = eval_env.rollout(episodes * cfg.env.horizon, agent.policy, auto_reset=False, tensordict=td,
-                              break_when_any_done=False)
+    td = rollout_trial(eval_env, agent.policy, episodes * cfg.env.horizon, eval_exploration(cfg), goals)
     return per_episode_returns(td, episodes).mean(0).cpu()
 
 
-def _load_resume(cfg):
-    ckpt = torch.load(str(cfg.resume), map_location="cpu", weights_only=False)
-    # The checkpoint's options win; options added to the recipe since then take the current defaults.
-    saved = OmegaConf.merge(cfg, OmegaConf.create(ckpt["config"]))
-    for key in RESUMABLE:
-        saved[key] = cfg[key]
-    return saved, ckpt
+def record_evaluation(setup: Setup, progress: Progress, logger, env: TransformedEnv,
+                      goals: torch.Tensor | None = None) -> torch.Tensor:
+    """Evaluate on ``env`` (see ``evaluate``), append the row to the history and log it."""
+    returns = evaluate(setup.agent, env, setup.cfg, goals)
+    row = {"iteration": progress.iteration, "frames": progress.frames, "wall_s": round(progress.wall, 2),
+           "trials": env.batch_size[0]}
+    row.update({f"episode_{e + 1}": round(float(r), 4) for e, r in enumerate(returns)})
+    progress.history.append(row)
+    log_metrics(logger, {f"eval/episode_{e + 1}": r for e, r in enumerate(returns)}, progress.frames)
+    return returns
 
 
-def run(cfg):
-    check_config(cfg)
-    check_logger_config(cfg.logger)
-    ckpt = None
-    if cfg.resume is not None:
-        cfg, ckpt = _load_resume(cfg)
-        check_config(cfg)
-    torch.manual_seed(cfg.seed)
-    torch.set_num_threads(cfg.threads)
-    device = torch.device(cfg.device)
-    prior = make_prior(cfg)
-    agent = make_agent(cfg, prior, device)
-    env = agent.attach(make_env(cfg, cfg.num_envs, cfg.env.episodes, cfg.seed, device))
-    eval_episodes = cfg.env.episodes + cfg.eval.extra_episodes
-    eval_env = agent.attach(make_env(cfg, cfg.eval.trials, eval_episodes, cfg.seed + 7919, device))
-    buffer = make_vae_buffer(cfg, device) if agent.vae_loss is not None else None
-    refs = reference_values(prior, cfg.env.horizon, cfg.env.episodes, eval_episodes)
+def final_evaluation(setup: Setup, progress: Progress, logger) -> dict:
+    """The reported figures: every goal equally often (about ``eval.final_trials`` trials; with the
+    deterministic policy and dynamics one trial per goal would already be exact). Returns its row."""
+    cfg = setup.cfg
+    goal_cells = setup.prior.goal_cells
+    goals = goal_cells.repeat(max(1, round(cfg.eval.final_trials / len(goal_cells)))).to(setup.device)
+    env = make_env(cfg, len(goals), setup.eval_episodes, cfg.seed + FINAL_EVAL_SEED_OFFSET, setup.device,
+                   setup.agent)
+    record_evaluation(setup, progress, logger, env, goals)
+    return progress.history[-1]
 
-    run_name = f"{cfg.agent}-{cfg.env.name}{cfg.env.size}-seed{cfg.seed}"
-    out_dir = Path(cfg.output_dir) / run_name
-    ckpt_path = out_dir / "checkpoint.pt"
-    T = cfg.env.horizon * cfg.env.episodes
-    frames_per_iter = cfg.num_envs * T
-    iterations = max(1, math.ceil(float(cfg.frames) / frames_per_iter))
-    start, frames, wall, history = 0, 0, 0.0, []
-    if ckpt is not None:
-        agent.load_state_dict(ckpt["agent"])
-        if buffer is not None:
-            buffer.load_state_dict(ckpt["buffer"])
-        set_env_rng_state(env, ckpt["env_rng"])
-        set_env_rng_state(eval_env, ckpt["eval_env_rng"])
-        torch.set_rng_state(ckpt["torch_rng"])
-        start, frames, wall, history = ckpt["iteration"], ckpt["frames"], ckpt["wall"], ckpt["history"]
 
-    logger = make_logger(cfg.logger, run_name, OmegaConf.to_container(cfg, resolve=True))
+# ---------------------------------------------------------------------------------------------- outputs
+def log_metrics(logger, metrics: dict, step: int) -> None:
+    if logger is not None:
+        for k, v in metrics.items():
+            logger.log_scalar(k, float(v), step=step)
 
-    def checkpoint(iteration):
-        save_checkpoint(ckpt_path, {
-            "config": OmegaConf.to_container(cfg, resolve=True), "iteration": iteration, "frames": frames,
-            "wall": wall, "history": history, "agent": agent.state_dict(),
-            "buffer": buffer.state_dict() if buffer is not None else None,
-            "env_rng": env_rng_state(env), "eval_env_rng": env_rng_state(eval_env),
-            "torch_rng": torch.get_rng_state(),
-        })
 
-    def log_metrics(metrics, step):
-        if logger is not None:
-            for k, v in metrics.items():
-                logger.log_scalar(k, float(v), step=step)
-
-    def do_eval(iteration, env_=None, goals=None):
-        env_ = eval_env if env_ is None else env_
-        returns = evaluate(agent, env_, cfg, goals)
-        row = {"iteration": iteration, "frames": frames, "wall_s": round(wall, 2), "trials": env_.batch_size[0]}
-        row.update({f"episode_{e + 1}": round(float(r), 4) for e, r in enumerate(returns)})
-        history.append(row)
-        log_metrics({f"eval/episode_{e + 1}": r for e, r in enumerate(returns)}, frames)
-        return returns
-
-    log_metrics({f"reference/{name}/episode_{e + 1}": v for name, vals in refs.items()
-                 for e, v in enumerate(vals)}, 0)
-    limit_s = None if cfg.time_limit_minutes is None else 60.0 * float(cfg.time_limit_minutes)
-    bar = tqdm(total=iterations, initial=start, disable=not cfg.progress, desc=run_name)
-    losses = {}
-    it = start
-    try:
-        while it < iterations and (limit_s is None or wall < limit_s):
-            t0 = time.perf_counter()
-            with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-                batch = env.rollout(T, agent.policy, auto_reset=True, break_when_any_done=False)
-            if buffer is not None:
-                buffer.extend(trials_of(batch))
-            losses = ppo_update(agent, batch, cfg, it)
-            losses.update(vae_update(agent, buffer, cfg, it))
-            it += 1
-            frames += frames_per_iter
-            wall += time.perf_counter() - t0
-            train_return = float(batch["next", "reward"].sum((1, 2)).mean())
-            if it % 10 == 0 or it == iterations:
-                log_metrics({**losses, "train/trial_return": train_return, "train/fps": frames / max(wall, 1e-9)},
-                            frames)
-            if it % cfg.eval.interval == 0:
-                returns = do_eval(it)
-                bar.set_postfix(ep=" ".join(f"{float(r):.2f}" for r in returns[: cfg.env.episodes]))
-            if it % cfg.checkpoint.interval == 0:
-                checkpoint(it)
-            bar.update(1)
-    except NonFiniteLoss as err:
-        bar.close()
-        finish_logger(logger)
-        raise RuntimeError(f"{run_name}: {err}; checkpoint: {ckpt_path if ckpt_path.exists() else 'none yet'}") \
-            from None
-    bar.close()
-    checkpoint(it)
-    # The reported figures: a final evaluation with every goal equally often (about eval.final_trials
-    # trials; with the deterministic policy and dynamics one trial per goal would already be exact).
-    goals = prior.goal_cells.repeat(max(1, round(cfg.eval.final_trials / len(prior.goal_cells)))).to(device)
-    final_env = agent.attach(make_env(cfg, len(goals), eval_episodes, cfg.seed + 15485863, device))
-    do_eval(it, final_env, goals)
-    final = history[-1]
-    fps = frames / max(wall, 1e-9)
-    lines = [f"{run_name}: {frames:.3g} frames in {wall:.0f} s ({fps:.0f} frames/s, whole loop)"]
-    for e in range(eval_episodes):
-        tag = "" if e < cfg.env.episodes else "  (beyond k)"
+def summary(setup: Setup, progress: Progress, final: dict, fps: float) -> str:
+    """The final evaluation per episode next to the exact references."""
+    refs = setup.refs
+    lines = [f"{setup.name}: {progress.frames:.3g} frames in {progress.wall:.0f} s "
+             f"({fps:.0f} frames/s, whole loop)"]
+    for e in range(setup.eval_episodes):
+        tag = "" if e < setup.cfg.env.episodes else "  (beyond k)"
         lines.append(f"  episode {e + 1}: {final[f'episode_{e + 1}']:7.3f}   Bayes-optimal "
                      f"{refs['bayes_optimal'][e]:7.3f}   oracle {refs['oracle'][e]:7.3f}   posterior sampling "
                      f"{refs['posterior_sampling'][e]:7.3f}{tag}")
-    print("\n".join(lines))
+    return "\n".join(lines)
+
+
+def write_outputs(setup: Setup, progress: Progress, logger) -> None:
+    """``eval.csv`` and, with ``plot``, ``curves.png`` (and variBAD's ``belief.png``) in ``out_dir``."""
+    cfg, history, out_dir = setup.cfg, progress.history, setup.out_dir
     out_dir.mkdir(parents=True, exist_ok=True)
     header = list(dict.fromkeys(k for row in history for k in row))
     write_csv_atomic(out_dir / "eval.csv", header, [[row.get(h, "") for h in header] for row in history])
     if cfg.plot:
-        curves = curves_figure(history, refs, cfg.env.episodes, title=run_name)
+        curves = curves_figure(history, setup.refs, cfg.env.episodes, title=setup.name)
         curves.savefig(out_dir / "curves.png", dpi=110)
-        log_image(logger, "eval/curves", out_dir / "curves.png", frames)
-        if agent.kind == "varibad":
-            fig = belief_figure(agent, cfg, seed=cfg.seed)
+        log_image(logger, "eval/curves", out_dir / "curves.png", progress.frames)
+        if setup.agent.kind == "varibad":
+            fig = belief_figure(setup.agent, cfg, seed=cfg.seed)
             fig.savefig(out_dir / "belief.png", dpi=110)
-            log_image(logger, "eval/belief", out_dir / "belief.png", frames)
-    log_metrics({"final/fps": fps, **{f"final/episode_{e + 1}": final[f"episode_{e + 1}"]
-                                      for e in range(eval_episodes)}}, frames)
+            log_image(logger, "eval/belief", out_dir / "belief.png", progress.frames)
+
+
+# ---------------------------------------------------------------------------------------------- the recipe
+def run(cfg):
+    setup, progress = start(cfg)
+    cfg = setup.cfg  # on resume: the checkpoint's options
+    logger = make_logger(cfg.logger, setup.name, OmegaConf.to_container(cfg, resolve=True))
+    log_metrics(logger, {f"reference/{name}/episode_{e + 1}": v for name, vals in setup.refs.items()
+                         for e, v in enumerate(vals)}, 0)
+    try:
+        losses = train(setup, progress, logger)
+    except NonFiniteLoss as err:
+        finish_logger(logger)
+        where = setup.ckpt_path if setup.ckpt_path.exists() else "none yet"
+        raise RuntimeError(f"{setup.name}: {err}; checkpoint: {where}") from None
+    checkpoint(setup, progress)
+    final = final_evaluation(setup, progress, logger)
+    fps = progress.frames / max(progress.wall, 1e-9)
+    print(summary(setup, progress, final, fps))
+    write_outputs(setup, progress, logger)
+    log_metrics(logger, {"final/fps": fps, **{f"final/episode_{e + 1}": final[f"episode_{e + 1}"]
+                                              for e in range(setup.eval_episodes)}}, progress.frames)
     finish_logger(logger)
-    return {"history": history, "fps": fps, "frames": frames, "wall": wall, "losses": losses,
-            "references": refs, "out_dir": out_dir}
+    return {"history": progress.history, "fps": fps, "frames": progress.frames, "wall": progress.wall,
+            "losses": losses, "references": setup.refs, "out_dir": setup.out_dir}
 
 
-if __name__ == "__main__":  # pragma: no cover
-    import hydra
+@hydra.main(config_path=".", config_name="config", version_base=None)
+def main(cfg) -> None:
+    run(cfg)
 
-    hydra.main(config_path=".", config_name="config", version_base=None)(run)()
+
+if __name__ == "__main__":
+    main()

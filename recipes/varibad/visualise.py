@@ -6,7 +6,9 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
-from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
+
+from brl_recipes.varibad.utils import eval_exploration, make_env, rollout_trial  # noqa: E402
+from brl_torchrl.beliefs import GoalPosterior  # noqa: E402
 
 __all__ = ["curves_figure", "belief_figure", "belief_trajectory"]
 
@@ -38,15 +40,9 @@ def belief_trajectory(agent, cfg, seed: int = 0):
     """One evaluation trial: positions ``[T+1, 2]``, variBAD's goal probabilities ``[T+1, S]`` (the
     reward decoder's per-cell success probabilities at the posterior mean, normalised over cells), the
     exact posterior ``[T+1, S]`` and the goal cell."""
-    from brl_recipes.varibad.utils import make_env
-    from brl_torchrl.beliefs import GoalPosterior
-
-    env = agent.attach(make_env(cfg, 1, cfg.env.episodes, seed + 104729, torch.device(cfg.device)))
+    env = make_env(cfg, 1, cfg.env.episodes, seed + 104729, torch.device(cfg.device), agent)
     env.append_transform(GoalPosterior(agent.prior))
-    mode = ExplorationType.DETERMINISTIC if cfg.eval.exploration == "deterministic" else ExplorationType.RANDOM
-    with set_exploration_type(mode):
-        td = env.rollout(cfg.env.horizon * cfg.env.episodes, agent.policy, auto_reset=True,
-                         break_when_any_done=False)[0]
+    td = rollout_trial(env, agent.policy, cfg.env.horizon * cfg.env.episodes, eval_exploration(cfg))[0]
     means = torch.cat([td["belief_mean"][:1], td["next", "belief_mean"]], 0)
     decoder = agent.vae_loss.reward_decoder
     probs = decoder.probabilities(means)

@@ -1,5 +1,6 @@
 """The ``brl`` command: ``brl list`` shows the recipes, ``brl run NAME [key=value ...]`` runs one
-with Hydra-style overrides (``brl run`` alone runs the default recipe)."""
+with Hydra-style overrides (``brl run`` alone runs the default recipe). It lives with the recipes
+(``brl_recipes``): the library ``brl_torchrl`` never imports them."""
 from __future__ import annotations
 
 import argparse
@@ -13,9 +14,7 @@ DEFAULT_RECIPE = "classical"
 
 
 def _recipes_root() -> Path:
-    import brl_recipes
-
-    return Path(brl_recipes.__path__[0])
+    return Path(__file__).resolve().parent
 
 
 def list_recipes() -> dict[str, str]:
