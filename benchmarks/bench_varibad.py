@@ -18,7 +18,7 @@ import tempfile
 
 import torch
 
-from brl_torchrl.cli import load_config
+from brl_recipes.cli import load_config
 from brl_recipes.varibad.varibad import run
 
 REFERENCE_FPS = 200.0

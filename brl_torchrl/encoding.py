@@ -4,9 +4,9 @@ any dtype -- ``GymEnv`` gives int64 one-hot observations and actions by default)
 from __future__ import annotations
 
 import torch
-from torchrl.data import Categorical, OneHot
+from torchrl.data import Bounded, Categorical, OneHot, Unbounded
 
-__all__ = ["discrete_size", "to_index", "from_index", "is_one_hot"]
+__all__ = ["discrete_size", "to_index", "from_index", "is_one_hot", "observation_size", "action_size"]
 
 
 def discrete_size(spec, what: str, key) -> int:
@@ -46,3 +46,25 @@ def from_index(index: torch.Tensor, spec, batch: torch.Size, device=None) -> tor
     else:
         out = index.reshape(batch)
     return out.to(device) if device is not None else out
+
+
+def observation_size(spec, what: str, key) -> int:
+    """Size of a vector observation spec, or a clear error for index (Categorical) observations."""
+    if isinstance(spec, Categorical) and not isinstance(spec, OneHot):
+        raise ValueError(
+            f"{what}: the {key!r} observation is a discrete index ({type(spec).__name__}); the encoder "
+            f"needs vector observations -- use one-hot or coordinate observations (e.g. "
+            f"TabularBAMDPEnv(observation_mode='coords') or a OneHot transform)"
+        )
+    if len(spec.shape) == 0:
+        raise ValueError(f"{what}: the {key!r} observation spec has no feature dimension")
+    return int(spec.shape[-1])
+
+
+def action_size(spec) -> tuple[int, bool]:
+    """``(size, discrete)`` of an action spec: number of actions for discrete ones, else the vector size."""
+    if isinstance(spec, (Categorical, OneHot)):
+        return int(spec.space.n), True
+    if isinstance(spec, (Bounded, Unbounded)) and len(spec.shape):
+        return int(spec.shape[-1]), False
+    raise ValueError(f"unsupported action spec {type(spec).__name__} with shape {tuple(spec.shape)}")

@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-from brl_torchrl.cli import list_recipes, main
+from brl_recipes.cli import list_recipes, main
 
 
 def test_list_shows_the_planning_recipe(capsys):
@@ -46,7 +46,7 @@ def test_bad_config_values_fail_before_writing(tmp_path, capsys):
 
 def test_wandb_offline_run_needs_no_network(tmp_path):
     """The default logger: wandb in offline mode writes a local run folder and never waits."""
-    cmd = [sys.executable, "-m", "brl_torchrl.cli", "run", "planning", "domains=[chain,grid5]",
+    cmd = [sys.executable, "-m", "brl_recipes.cli", "run", "planning", "domains=[chain,grid5]",
            f"output_dir={tmp_path}", f"logger.dir={tmp_path}/wb"]
     env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path), "WANDB_SILENT": "true"}
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env)
@@ -57,7 +57,7 @@ def test_wandb_offline_run_needs_no_network(tmp_path):
 def _short_classical(tmp_path, preset="classical", steps=40):
     from omegaconf import OmegaConf
 
-    from brl_torchrl.cli import load_config
+    from brl_recipes.cli import load_config
 
     cfg = load_config("classical", [f"preset={preset}", "runs=4", "progress=false",
                                     f"output_dir={tmp_path}", "logger.backend=csv",

@@ -158,8 +158,6 @@ def test_find_cycle_reports_a_cycle():
     assert _find_cycle({"a": {"b"}, "b": {"c"}}) is None
 
 
-@pytest.mark.xfail(strict=True, reason="brl_torchrl/cli.py imports brl_recipes (import brl_recipes and "
-                   "importlib.import_module('brl_recipes....')); the lead is fixing it")
 def test_brl_torchrl_does_not_import_envs_or_recipes():
     bad = [f"{_where(module, line)}: {module} imports {target}"
            for module, imports in sorted(GRAPH.items()) if module.split(".")[0] == "brl_torchrl"

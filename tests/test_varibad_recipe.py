@@ -4,7 +4,7 @@ import torch
 
 from brl_envs import TabularBAMDPEnv
 from brl_envs.domains import varibad_gridworld
-from brl_torchrl.cli import load_config, main
+from brl_recipes.cli import load_config, main
 from brl_recipes.varibad.varibad import run
 
 QUICK = ["env=gridworld3", "logger.backend=none", "progress=false", "plot=false", "num_envs=32",

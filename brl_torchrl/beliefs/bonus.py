@@ -9,7 +9,7 @@ from torchrl.envs.transforms.utils import _get_reset
 
 from brl_torchrl.encoding import discrete_size, to_index
 
-from ._state import reset_where
+from brl_torchrl.transforms.utils import reset_where
 from .dirichlet import DirichletBelief
 
 __all__ = ["BONUS_KINDS", "exploration_bonus", "ExplorationBonus"]

@@ -12,7 +12,7 @@ from torchrl.envs.transforms.utils import _get_reset
 from brl_torchrl.encoding import discrete_size, from_index, to_index
 from brl_torchrl.posteriors import REWARD_MODELS, DirichletPosterior, TransitionTying, check_reward_prior
 
-from ._state import EnvCheckedTransform, add_state_specs, reset_where
+from brl_torchrl.transforms.utils import EnvCheckedTransform, add_state_specs, reset_where
 
 __all__ = ["TransitionTying", "DirichletBelief", "REWARD_MODELS", "BELIEF_OUTPUTS"]
 

@@ -8,7 +8,7 @@ from torchrl.envs.transforms.utils import _get_reset
 
 from brl_torchrl.priors import GoalPrior
 
-from ._state import EnvCheckedTransform, add_state_specs, reset_where
+from brl_torchrl.transforms.utils import EnvCheckedTransform, add_state_specs, reset_where
 
 __all__ = ["GoalPosterior", "GOAL_OBSERVATION_MODES", "goal_prior_probs"]
 

@@ -10,10 +10,11 @@ from .varibad import (
     grid_cell_index,
     mlp,
 )
+from .vae_belief import VAEBeliefModule
 
 __all__ = [
     "NormalGammaQTable", "student_t_cdf", "expected_excess",
     "TabularQFunction", "TabularValueFunction", "BoltzmannActionSelector",
     "TrajectoryEncoder", "MultiHeadBernoulliRewardDecoder", "RewardRegressionDecoder",
-    "StateTransitionDecoder", "TaskDecoder", "grid_cell_index", "mlp",
+    "StateTransitionDecoder", "TaskDecoder", "grid_cell_index", "mlp", "VAEBeliefModule",
 ]

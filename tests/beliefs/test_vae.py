@@ -5,7 +5,8 @@ from torchrl.envs.utils import check_env_specs
 
 from brl_envs import TabularBAMDPEnv
 from brl_envs.domains import varibad_gridworld
-from brl_torchrl.beliefs import RL2Inputs, VAEBelief
+from brl_torchrl.beliefs import VAEBelief
+from brl_torchrl.transforms import RL2Inputs
 from brl_torchrl.modules import TrajectoryEncoder
 
 
@@ -91,7 +92,7 @@ def test_at_least_one_input_is_fed():
 def test_policy_side_module_gives_the_same_beliefs_as_the_transform():
     from torchrl.envs import InitTracker
 
-    from brl_torchrl.beliefs import VAEBeliefModule
+    from brl_torchrl.modules import VAEBeliefModule
 
     torch.manual_seed(0)
     enc = TrajectoryEncoder(obs_dim=2, action_dim=5, latent_dim=3, hidden_size=16)
