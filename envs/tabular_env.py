@@ -207,7 +207,8 @@ class TabularBAMDPEnv(EnvBase):
         """Restore generator states saved by :meth:`rng_state`."""
         missing = {"gen", "cpu_gen"} - set(state)
         if missing:
-            raise ValueError(f"rng state lacks {sorted(missing)}; expected the dict of TabularBAMDPEnv.rng_state()")
+            raise ValueError(f"rng state lacks {sorted(missing)}; expected the dict of "
+                             f"TabularBAMDPEnv.rng_state()")
         self._gen.set_state(state["gen"])
         self._cpu_gen.set_state(state["cpu_gen"])
 

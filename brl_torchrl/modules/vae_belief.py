@@ -16,8 +16,8 @@ class VAEBeliefModule(TensorDictModuleBase):
     """The :class:`VAEBelief` computation run policy-side (e.g. in front of the actor of a distributed
     collector's policy) instead of as an env transform.
 
-    At time ``t`` it reads the previous transition from :class:`~brl_torchrl.transforms.RL2Inputs` (``prev_action``,
-    ``prev_reward``) and the state reached (``final_observation``), updates the GRU state
+    At time ``t`` it reads the previous transition from :class:`~brl_torchrl.transforms.RL2Inputs`
+    (``prev_action``, ``prev_reward``) and the state reached (``final_observation``), updates the GRU state
     ``h_t = GRU(e(a_{t-1}, r_t, s_t), h_{t-1})`` (``h_0`` where ``is_init``, from ``InitTracker``,
     marks a trial start) and writes ``belief_mean`` / ``belief_logvar`` and ``("next", hidden_key)``.
     The env needs ``RL2Inputs()``, ``InitTracker()`` and the primer :meth:`make_tensordict_primer`.

@@ -1,5 +1,6 @@
-"""What the library's stateful transforms (belief transforms, RL² inputs) do the same way: validate the env when attached, and declare the
-keys it carries between steps in the env's state spec (as ``StepCounter`` does)."""
+"""What the library's stateful transforms (belief transforms, RL² inputs) do the same way: validate
+the env when attached, declare the keys they carry between steps in the env's state spec (as
+``StepCounter`` does), and reset them per sub-env."""
 from __future__ import annotations
 
 import torch
