@@ -101,8 +101,11 @@ class BeliefPlanningPolicy(StatefulPolicy):
         if seed is not None:
             self.generator.manual_seed(seed)
         self.action_key = action_key
-        self.in_keys = self.reader.in_keys + list(self.state_spec()) + [self.init_key]
-        self.out_keys = [action_key] + [("next", k) for k in self.state_spec()]
+        self._declare_keys()
+
+    def _declare_keys(self, extra_in=()):
+        self.in_keys = self.reader.in_keys + list(extra_in) + list(self.state_spec()) + [self.init_key]
+        self.out_keys = [self.action_key] + [("next", k) for k in self.state_spec()]
 
     def state_spec(self) -> dict:
         return {self.values_key: ((self.posterior.num_states,), F64)}
@@ -197,9 +200,11 @@ class MBIEEBPolicy(_BonusPolicy):
 
 class _EpisodicPolicy(BeliefPlanningPolicy):
     """A policy that commits to a plan ``Q`` until a per-sub-env condition asks for a new one.
-    State: the committed ``Q``, the counts per ``(s, a)`` and in total when it was made."""
+    State: the committed ``Q`` and, where the condition needs them, the counts per ``(s, a)``
+    (``tracks_pairs``) and in total (``tracks_total``) when it was made."""
 
     prefix = "episodic"
+    tracks_pairs = tracks_total = True
 
     @property
     def q_key(self):
@@ -215,8 +220,12 @@ class _EpisodicPolicy(BeliefPlanningPolicy):
 
     def state_spec(self) -> dict:
         S, A = self.posterior.num_states, self.posterior.num_actions
-        return {**super().state_spec(), self.q_key: ((S, A), F64), self.sa_key: ((S, A), F64),
-                self.total_key: ((), F64)}
+        spec = {**super().state_spec(), self.q_key: ((S, A), F64)}
+        if self.tracks_pairs:
+            spec[self.sa_key] = ((S, A), F64)
+        if self.tracks_total:
+            spec[self.total_key] = ((), F64)
+        return spec
 
     def due(self, totals, sa, td, state) -> torch.Tensor:
         raise NotImplementedError
@@ -235,8 +244,10 @@ class _EpisodicPolicy(BeliefPlanningPolicy):
             q, v = self.new_plans(counts, stats, rows, state)
             state[self.q_key][rows] = q
             state[self.values_key][rows] = v
-            state[self.sa_key][rows] = sa[rows]
-            state[self.total_key][rows] = totals[rows]
+            if self.tracks_pairs:
+                state[self.sa_key][rows] = sa[rows]
+            if self.tracks_total:
+                state[self.total_key][rows] = totals[rows]
         return state[self.q_key], state
 
 
@@ -261,8 +272,8 @@ class PSRLPolicy(_EpisodicPolicy):
         if isinstance(every, bool) or not isinstance(every, int) or every <= 0:
             raise ValueError(f"every must be a positive integer, got {every!r}")
         self.schedule, self.every = schedule, every
-        if schedule == "episode":
-            self.in_keys = self.in_keys + ["inner_done"]
+        self.tracks_pairs, self.tracks_total = schedule == "doubling", schedule == "steps"
+        self._declare_keys(["inner_done"] if schedule == "episode" else [])
 
     def due(self, totals, sa, td, state):
         if self.schedule == "episode":
@@ -296,6 +307,7 @@ class UCRL2Policy(_EpisodicPolicy):
     """
 
     prefix = "ucrl2"
+    tracks_total = False
 
     def __init__(self, belief, *, delta: float = 0.05, **kwargs):
         kwargs.setdefault("discount", 0.999)
@@ -303,6 +315,7 @@ class UCRL2Policy(_EpisodicPolicy):
         if not 0 < delta < 1:
             raise ValueError(f"delta must lie in (0, 1), got {delta}")
         self.delta = delta
+        self._declare_keys()
 
     def due(self, totals, sa, td, state):
         at = state[self.sa_key]

@@ -58,7 +58,7 @@ def _psrl_env(n=4):
 def test_policy_state_is_declared_for_check_env_specs():
     env, _ = _psrl_env()
     check_env_specs(env)
-    keys = {"psrl_q", "psrl_sa_at", "psrl_total_at", "planner_values", "is_init"}
+    keys = {"psrl_q", "psrl_total_at", "planner_values", "is_init"}  # the "steps" schedule's state
     assert keys <= set(env.observation_spec.keys())
 
 
