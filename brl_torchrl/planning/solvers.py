@@ -106,7 +106,10 @@ def value_iteration(
     Stopping rules (Puterman 1994, §6.6):
 
     * ``"span"`` -- stop when ``sp(V_{n+1} - V_n) < ε(1-γ)/γ``; the greedy policy is then
-      ε-optimal. The values are a lower-accuracy estimate of ``V*`` (as in the MDP toolbox's rule).
+      ε-optimal. ``V_{n+1}`` itself can be far from ``V*`` (by a constant: the span ignores it), so
+      the values returned are the midpoint of MacQueen's bounds
+      ``V_{n+1} + γ/(1-γ) · [min_s, max_s](V_{n+1} - V_n)`` (Puterman 1994, Thm 6.6.3), which lie
+      within ``ε/2`` of ``V*``; terminal states keep the value 0.
     * ``"sup"`` -- stop when ``‖V_{n+1} - V_n‖∞ < ε(1-γ)/(2γ)``, so ``‖V_{n+1} - V*‖∞ < ε/2``.
 
     With γ = 1 (episodic tasks with terminal states) both rules use ``ε`` itself as threshold.
@@ -138,23 +141,25 @@ def value_iteration(
     )
     iterations = torch.zeros(mdp.batch_shape, dtype=torch.long, device=mdp.device)
     done = torch.zeros(mdp.batch_shape, dtype=torch.bool, device=mdp.device)
+    # the last sweep's [min, max] of V_{n+1} - V_n per MDP: MacQueen's bounds for the span rule
+    lo = torch.zeros(mdp.batch_shape, dtype=mdp.dtype, device=mdp.device)
+    hi = torch.zeros_like(lo)
     batched = len(mdp.batch_shape) > 0
     backup = mdp.q_operator()
     for _ in range(max_iterations):
         v_new = backup(v).max(-1).values
         diff = v_new - v
-        if stop == "span":
-            err = diff.max(-1).values - diff.min(-1).values
-        else:
-            err = diff.abs().max(-1).values
+        d_lo, d_hi = diff.min(-1).values, diff.max(-1).values
+        err = d_hi - d_lo if stop == "span" else diff.abs().max(-1).values
         if batched:
             v = torch.where(done.unsqueeze(-1), v, v_new)
+            lo, hi = torch.where(done, lo, d_lo), torch.where(done, hi, d_hi)
             iterations = iterations + (~done).long()
             done = done | (err < threshold)
             if bool(done.all()):
                 break
         else:
-            v = v_new
+            v, lo, hi = v_new, d_lo, d_hi
             iterations += 1
             if bool(err < threshold):
                 done = err < threshold
@@ -162,6 +167,11 @@ def value_iteration(
     if not bool(done.all()):
         logger.warning("value_iteration: %d MDP(s) did not converge in %d sweeps",
                        int((~done).sum()), max_iterations)
+    if stop == "span":
+        # V* lies in V + γ/(1-γ)·[lo, hi]: return the midpoint (the γ = 1 threshold is ε itself)
+        shift = torch.where(gamma_b < 1, gamma_b / torch.where(gamma_b < 1, 1 - gamma_b, 1.0) * (lo + hi) / 2,
+                            torch.zeros_like(lo))
+        v = mdp.mask_terminal(v + shift.unsqueeze(-1))
     q = backup(v)
     return PlanningResult(v, q, greedy_policy(q), iterations, done)
 

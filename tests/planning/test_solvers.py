@@ -1,4 +1,5 @@
-"""Exact planners against the anchors of shared/anchors.md and against each other."""
+"""Exact planners against the exact reference values of the domains (docs/planning.md) and against
+each other."""
 import pytest
 import torch
 
@@ -173,3 +174,35 @@ def test_improper_policy_with_gamma_one_is_reported():
     with pytest.raises(ValueError, match="singular"):
         policy_evaluation(m, torch.tensor([0, 0]))
     assert value_iteration(m, stop="sup", epsilon=1e-9).values[0].item() == pytest.approx(-1.0)
+
+
+# ---------------------------------------------------------------- the span rule returns trustworthy values
+@pytest.mark.parametrize("gamma, ref", [(0.95, 61.3795), (0.99, 354.768)])
+def test_span_rule_default_values_are_within_epsilon_of_the_exact_values(gamma, ref):
+    # the README's first example: the default settings (span rule, ε = 1e-6) must give V*, not V* minus
+    # the constant the span rule ignores (it used to print 11.76 for 61.379)
+    mdp = chain().true_mdp(discount=gamma)
+    span = value_iteration(mdp)
+    sup = value_iteration(mdp, stop="sup", epsilon=1e-10)
+    assert span.values[0].item() == pytest.approx(ref, abs=1e-3)
+    assert (span.values - sup.values).abs().max().item() < 1e-6
+    assert torch.equal(span.policy, sup.policy)
+
+
+def test_span_rule_keeps_its_sweep_count_and_bounds_hold_on_every_domain():
+    for make in (chain, double_loop, grid5, riverswim, dearden_maze):
+        mdp = make().true_mdp(discount=0.95)
+        exact = value_iteration(mdp, stop="sup", epsilon=1e-11).values
+        for eps in (1e-2, 1e-4):
+            res = value_iteration(mdp, epsilon=eps)
+            assert (res.values - exact).abs().max().item() < eps, (make.__name__, eps)
+            # the rule's threshold is ε(1-γ)/γ on the span: as few sweeps as the rule needs
+            assert int(res.iterations) < int(value_iteration(mdp, stop="sup", epsilon=eps).iterations) + 1
+
+
+def test_span_rule_values_keep_terminal_states_at_zero():
+    m = russell_norvig().true_mdp(discount=0.9)
+    res = value_iteration(m, epsilon=1e-4)
+    assert (res.values[m.terminal] == 0).all()
+    exact = value_iteration(m, stop="sup", epsilon=1e-11).values
+    assert (res.values - exact).abs().max().item() < 1e-4
