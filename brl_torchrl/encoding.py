@@ -6,7 +6,8 @@ from __future__ import annotations
 import torch
 from torchrl.data import Bounded, Categorical, OneHot, Unbounded
 
-__all__ = ["discrete_size", "to_index", "from_index", "is_one_hot", "observation_size", "action_size"]
+__all__ = ["discrete_size", "to_index", "index_in_batch", "decode_observation", "from_index", "is_one_hot", "observation_size",
+           "action_size"]
 
 
 def discrete_size(spec, what: str, key) -> int:
@@ -36,6 +37,45 @@ def to_index(value: torch.Tensor, spec) -> torch.Tensor:
     if isinstance(spec, OneHot):
         return value.argmax(-1)
     return value.long()
+
+
+def index_in_batch(value: torch.Tensor, batch: torch.Size, spec=None) -> torch.Tensor:
+    """Indices ``[*batch]`` of the values of a tensordict of batch size ``batch``: by the spec when
+    given, else by shape -- a trailing dim beyond the batch of size > 1 is one-hot (any dtype), a
+    trailing singleton or no extra dim is an index.
+
+    Example:
+        >>> index_in_batch(torch.tensor([[0, 1, 0], [1, 0, 0]]), torch.Size([2]))
+        tensor([1, 0])
+        >>> index_in_batch(torch.tensor([[2], [0]]), torch.Size([2]))
+        tensor([2, 0])
+    """
+    if spec is not None:
+        return to_index(value, spec).reshape(batch)
+    if value.ndim > len(batch) and value.shape[-1] > 1:
+        return value.argmax(-1).reshape(batch)
+    return value.long().reshape(batch)
+
+
+def decode_observation(observation: torch.Tensor, num_states: int, spec=None) -> torch.Tensor:
+    """State indices of tabular observations: through ``spec`` (a ``Categorical`` or ``OneHot``
+    spec, any dtype) when given; without one, floating / bool values are one-hot and integers are
+    indices -- except integer vectors that are one-hot-shaped (trailing dim ``S`` holding a single 1),
+    which are ambiguous (TorchRL's ``GymEnv`` gives int64 one-hot observations) and refused."""
+    S = num_states
+    if spec is not None:
+        return to_index(observation, spec)
+    if observation.is_floating_point() or observation.dtype == torch.bool:
+        if observation.shape[-1] != S:
+            raise ValueError(f"one-hot observations must have {S} entries, got {observation.shape[-1]}")
+        return observation.long().argmax(-1)
+    if S > 1 and observation.ndim >= 1 and observation.shape[-1] == S and \
+            bool(((observation == 0) | (observation == 1)).all()) and bool((observation.sum(-1) == 1).all()):
+        raise ValueError(
+            f"integer observations of trailing size {S} that look one-hot: indices or one state one-hot? "
+            f"Pass observation_spec=env.observation_spec['observation'] (TorchRL's GymEnv gives int64 "
+            f"one-hot observations) so that the table reads them by the spec")
+    return observation.long()
 
 
 def from_index(index: torch.Tensor, spec, batch: torch.Size, device=None) -> torch.Tensor:

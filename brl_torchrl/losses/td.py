@@ -1,8 +1,13 @@
 """Tabular temporal-difference losses: Q-learning, SARSA, expected SARSA and TD(0).
 
-Each loss is ``½ (V_θ(x) − y)²`` with a detached target ``y``, summed over the batch by default,
-so one ``torch.optim.SGD(lr=α)`` step applies the tabular update ``V ← V + α (y − V)`` to every
-transition of the batch at once (Sutton & Barto 2018, ch. 6). Inputs follow TorchRL's layout:
+Each loss is ``½ (V_θ(x) − y)²`` with a detached target ``y``. With the default ``reduction="sum"``
+each transition is weighted by ``1 / k(x)``, where ``k(x)`` is how often its entry ``x`` (the
+``(s, a)`` pair, or ``s`` for TD(0), of the same table) occurs in the batch, so **one
+``torch.optim.SGD(lr=α)`` step is one tabular update per entry in the batch**:
+``V(x) ← V(x) + α (ȳ(x) − V(x))`` with ``ȳ(x)`` the mean target of its copies (Sutton & Barto 2018,
+ch. 6). A replay batch that repeats a pair therefore never moves it by ``k·α`` (which overshoots the
+target once ``k·α > 1``); a batch of distinct entries (one transition per run of a batched env) is
+the plain update. ``"mean"`` and ``"none"`` are the unweighted mean / per-transition losses. Inputs follow TorchRL's layout:
 ``observation``, ``action``, ``("next", "reward")``, ``("next", "observation")``,
 ``("next", "terminated")``; keys are configurable with ``set_keys``. Bootstrapping stops only at
 ``terminated``: a trial truncated by a time limit, or an inner-episode end of a BAMDP env, still
@@ -17,6 +22,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
+from brl_torchrl.encoding import index_in_batch
 from brl_torchrl.modules.tabular import TabularQFunction, TabularValueFunction
 
 __all__ = ["QLearningLoss", "SARSALoss", "ExpectedSARSALoss", "TD0Loss", "add_next_actions"]
@@ -52,10 +58,18 @@ class _TabularTDLoss(LossModule):
 
     @staticmethod
     def _index(value: torch.Tensor, batch: torch.Size) -> torch.Tensor:
-        """Indices from index (``[*B]`` / ``[*B, 1]``) or one-hot (``[*B, n]``) values."""
-        if value.ndim > len(batch) and value.shape[-1] > 1:
-            return value.argmax(-1)
-        return value.long().reshape(batch)
+        """Indices from index (``[*B]`` / ``[*B, 1]``) or one-hot (``[*B, n]``, any dtype) values."""
+        return index_in_batch(value, batch)
+
+    def _entry_weights(self, entry: torch.Tensor) -> torch.Tensor:
+        """``1 / k`` per transition, ``k`` = copies of its table entry in the batch (per table
+        when the module holds one table per run: the runs are the leading batch dim)."""
+        if self.table_module.batched:
+            n_entries = int(entry.max()) + 1 if entry.numel() else 1
+            run = torch.arange(entry.shape[0], device=entry.device).view(-1, *([1] * (entry.ndim - 1)))
+            entry = run * n_entries + entry
+        _, inverse, counts = torch.unique(entry.reshape(-1), return_inverse=True, return_counts=True)
+        return (1.0 / counts.to(self.table_module.table.dtype))[inverse].reshape(entry.shape)
 
     def _parts(self, td: TensorDictBase):
         k = self.tensor_keys
@@ -67,9 +81,12 @@ class _TabularTDLoss(LossModule):
         term = td.get(("next", k.terminated)).reshape(s.shape)
         return s, s2, r, term
 
-    def _out(self, estimate, target, td) -> TensorDict:
+    def _out(self, estimate, target, td, entry) -> TensorDict:
         err = estimate - target.detach()
-        loss = self._reduce_loss(0.5 * err.pow(2), tensordict=td)
+        per = 0.5 * err.pow(2)
+        if self.reduction == "sum":
+            per = per * self._entry_weights(entry)
+        loss = self._reduce_loss(per, tensordict=td)
         return TensorDict({"loss_td": loss, "td_error": err.detach().abs().mean()}, batch_size=[])
 
 
@@ -99,11 +116,11 @@ class QLearningLoss(_TabularTDLoss):
         s, s2, r, term = self._parts(tensordict)
         q = self.table_module
         a = self._index(tensordict.get(self.tensor_keys.action), tensordict.batch_size)
-        estimate = q(s).gather(-1, a.unsqueeze(-1)).squeeze(-1)
+        estimate = q.rows(s).gather(-1, a.unsqueeze(-1)).squeeze(-1)
         with torch.no_grad():
-            nxt = self._next_value(q(s2), tensordict)
+            nxt = self._next_value(q.rows(s2), tensordict)
         target = r + self.gamma * (~term).to(r.dtype) * nxt
-        return self._out(estimate, target, tensordict)
+        return self._out(estimate, target, tensordict, s * q.table.shape[-1] + a)
 
 
 class SARSALoss(QLearningLoss):
@@ -153,8 +170,8 @@ class TD0Loss(_TabularTDLoss):
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         s, s2, r, term = self._parts(tensordict)
         v = self.table_module
-        target = r + self.gamma * (~term).to(r.dtype) * v(s2).squeeze(-1).detach()
-        return self._out(v(s).squeeze(-1), target, tensordict)
+        target = r + self.gamma * (~term).to(r.dtype) * v.rows(s2).squeeze(-1).detach()
+        return self._out(v.rows(s).squeeze(-1), target, tensordict, s)
 
 
 def add_next_actions(trajectories: TensorDictBase, action_key: NestedKey = "action",

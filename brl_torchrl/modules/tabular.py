@@ -8,6 +8,8 @@ from torch import nn
 from torchrl.data import OneHot
 from torchrl.envs.utils import ExplorationType, exploration_type
 
+from brl_torchrl.encoding import decode_observation, discrete_size
+
 __all__ = ["TabularQFunction", "TabularValueFunction", "BoltzmannActionSelector"]
 
 
@@ -17,15 +19,18 @@ def _check_size(name, v):
     return v
 
 
-def _lookup(table: torch.Tensor, observation: torch.Tensor, batched: bool) -> torch.Tensor:
+def _lookup(table: torch.Tensor, observation: torch.Tensor, batched: bool, spec=None) -> torch.Tensor:
     """Rows of ``table`` (``[S, X]``, or ``[N, S, X]`` with one table per run) for index or one-hot
-    observations (one-hot: floating or bool with a trailing dim of size ``S``)."""
+    observations (see :func:`decode_observation`)."""
+    return _rows(table, decode_observation(observation, table.shape[-2], spec), batched)
+
+
+def _rows(table: torch.Tensor, observation: torch.Tensor, batched: bool) -> torch.Tensor:
+    """Rows of ``table`` at state indices."""
     S = table.shape[-2]
-    if observation.is_floating_point() or observation.dtype == torch.bool:
-        if observation.shape[-1] != S:
-            raise ValueError(f"one-hot observations must have {S} entries, got {observation.shape[-1]}")
-        observation = observation.long().argmax(-1)
-    observation = observation.long()
+    if bool(((observation < 0) | (observation >= S)).any()):
+        raise ValueError(f"state indices must lie in [0, {S}), got {observation.min().item()}..."
+                         f"{observation.max().item()}")
     if not batched:
         return table[observation]
     N = table.shape[0]
@@ -38,8 +43,13 @@ def _lookup(table: torch.Tensor, observation: torch.Tensor, batched: bool) -> to
 
 class _Table(nn.Module):
     def __init__(self, shape, init: float, num_tables: int | None, tie_noise: float,
-                 generator: torch.Generator | None):
+                 generator: torch.Generator | None, observation_spec=None):
         super().__init__()
+        if observation_spec is not None:
+            n = discrete_size(observation_spec, f"{type(self).__name__}: observation", "observation")
+            if n != shape[0]:
+                raise ValueError(f"observation_spec has {n} states, the table {shape[0]}")
+        self.observation_spec = observation_spec
         if num_tables is not None:
             _check_size("num_tables", num_tables)
             shape = (num_tables, *shape)
@@ -50,12 +60,17 @@ class _Table(nn.Module):
         self.batched = num_tables is not None
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
-        return _lookup(self.table, observation, self.batched)
+        return _lookup(self.table, observation, self.batched, self.observation_spec)
+
+    def rows(self, states: torch.Tensor) -> torch.Tensor:
+        """The table's rows at state indices (already decoded, e.g. by a loss)."""
+        return _rows(self.table, states.long(), self.batched)
 
 
 class TabularQFunction(_Table):
     """A table ``Q[s, a]`` (an ``nn.Parameter``): ``forward(observation) -> action_value [*, A]``
-    for index or one-hot observations. With ``num_tables=N`` it holds one independent table per
+    for index or one-hot observations, read through ``observation_spec`` (the env's observation spec;
+    recommended, and required for integer one-hot observations such as ``GymEnv``'s). With ``num_tables=N`` it holds one independent table per
     sub-env of an ``[N]``-batched env (observations ``[N, ...]``), so N runs learn in parallel.
     ``tie_noise`` adds ``U(0, tie_noise)`` to the initial values so that greedy ties are broken at
     random rather than towards action 0. Wrap it in ``torchrl.modules.QValueActor`` for a greedy
@@ -71,19 +86,20 @@ class TabularQFunction(_Table):
 
     def __init__(self, num_states: int, num_actions: int, init: float = 0.0, *,
                  num_tables: int | None = None, tie_noise: float = 0.0,
-                 generator: torch.Generator | None = None):
+                 generator: torch.Generator | None = None, observation_spec=None):
         _check_size("num_states", num_states)
         _check_size("num_actions", num_actions)
-        super().__init__((num_states, num_actions), init, num_tables, tie_noise, generator)
+        super().__init__((num_states, num_actions), init, num_tables, tie_noise, generator, observation_spec)
 
 
 class TabularValueFunction(_Table):
     """A table ``V[s]``: ``forward(observation) -> state_value [*, 1]`` (``num_tables`` as in
     :class:`TabularQFunction`)."""
 
-    def __init__(self, num_states: int, init: float = 0.0, *, num_tables: int | None = None):
+    def __init__(self, num_states: int, init: float = 0.0, *, num_tables: int | None = None,
+                 observation_spec=None):
         _check_size("num_states", num_states)
-        super().__init__((num_states, 1), init, num_tables, 0.0, None)
+        super().__init__((num_states, 1), init, num_tables, 0.0, None, observation_spec)
 
 
 class BoltzmannActionSelector(TensorDictModuleBase):

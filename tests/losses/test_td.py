@@ -65,7 +65,7 @@ def test_q_learning_through_a_collector_learns_the_chain_policy():
     actor = QValueActor(q, in_keys=["observation"], spec=env.action_spec_unbatched)
     explore = TensorDictSequential(actor, EGreedyModule(env.action_spec_unbatched, eps_init=0.3, eps_end=0.3))
     loss = QLearningLoss(q, gamma=0.95)
-    opt = torch.optim.SGD(q.parameters(), lr=0.005)  # summed loss: a tabular step per transition
+    opt = torch.optim.SGD(q.parameters(), lr=0.1)  # one tabular step of size α per (s, a) in the batch
     col = Collector(env, explore, frames_per_batch=64 * 4, total_frames=64 * 4 * 600,
                     auto_register_policy_transforms=False)
     for batch in col:
@@ -88,7 +88,7 @@ def test_td0_converges_to_the_policy_value():
     policy = TensorDictModule(lambda s: table[s], in_keys=["observation"], out_keys=["action"])
     v = TabularValueFunction(prior.num_states)
     loss = TD0Loss(v, gamma=1.0)
-    opt = torch.optim.SGD(v.parameters(), lr=0.002)
+    opt = torch.optim.SGD(v.parameters(), lr=0.05)  # one step per visited state and batch
     td = env.reset()
     visits = torch.zeros(prior.num_states)
     for _ in range(1500):
@@ -156,3 +156,61 @@ def test_add_next_actions_masks_the_unknown_steps():
     add_next_actions(td)
     assert td["next", "action"].tolist() == [[1, 1, 1], [0, 1, 1]]
     assert td["sarsa_mask"].tolist() == [[True, False, False], [True, True, False]]
+
+
+# ---------------------------------------------------------------- silent wrong results, now right or refused
+def test_integer_one_hot_observations_from_gymenv_are_read_through_the_spec():
+    from torchrl.envs import GymEnv
+
+    env = GymEnv("FrozenLake-v1")  # int64 OneHot observations
+    spec = env.observation_spec["observation"]
+    td = env.reset()
+    obs = td["observation"]
+    assert obs.dtype == torch.int64 and obs.shape == (16,)
+    q = TabularQFunction(16, 4, observation_spec=spec)
+    assert q(obs).shape == (4,)
+    torch.testing.assert_close(q(obs), q.table[0])
+    # without the spec an integer one-hot vector is ambiguous (16 indices or one state): refused
+    with pytest.raises(ValueError, match="observation_spec"):
+        TabularQFunction(16, 4)(obs)
+
+
+def test_q_learning_loss_reads_one_hot_batches_with_the_same_rule_as_the_table():
+    q = TabularQFunction(3, 2)
+    loss = QLearningLoss(q, gamma=0.5)
+    eye = torch.eye(3, dtype=torch.int64)
+    td = TensorDict({"observation": eye[[0, 2]], "action": torch.tensor([[1, 0], [0, 1]]),
+                     "next": {"observation": eye[[1, 1]], "reward": torch.ones(2, 1),
+                              "terminated": torch.zeros(2, 1, dtype=torch.bool)}}, [2])
+    opt = torch.optim.SGD(q.parameters(), lr=0.5)
+    loss(td)["loss_td"].backward()
+    opt.step()
+    assert q.table[0, 0].item() == pytest.approx(0.5) and q.table[2, 1].item() == pytest.approx(0.5)
+    assert q.table.sum().item() == pytest.approx(1.0)
+
+
+def test_a_replay_batch_with_repeated_pairs_applies_one_tabular_update_per_pair():
+    # k copies of the same (s, a) in one batch: Q moves by α (ȳ − Q) once, not k·α (which overshoots)
+    q = TabularQFunction(2, 2)
+    loss = QLearningLoss(q, gamma=0.0)
+    k = 4
+    rewards = torch.tensor([1.0, 2.0, 3.0, 6.0, 0.5]).unsqueeze(-1)
+    td = TensorDict({"observation": torch.tensor([0] * k + [1]), "action": torch.tensor([1] * k + [0]),
+                     "next": {"observation": torch.tensor([1] * (k + 1)), "reward": rewards,
+                              "terminated": torch.zeros(k + 1, 1, dtype=torch.bool)}}, [k + 1])
+    opt = torch.optim.SGD(q.parameters(), lr=0.5)
+    loss(td)["loss_td"].backward()
+    opt.step()
+    assert q.table[0, 1].item() == pytest.approx(0.5 * 3.0)  # α · mean target (1+2+3+6)/4
+    assert q.table[1, 0].item() == pytest.approx(0.5 * 0.5)
+    # the same with one table per run: pairs are counted per run
+    qb = TabularQFunction(2, 2, num_tables=2)
+    lb = QLearningLoss(qb, gamma=0.0)
+    tdb = TensorDict({"observation": torch.zeros(2, 3, dtype=torch.long), "action": torch.ones(2, 3, dtype=torch.long),
+                      "next": {"observation": torch.zeros(2, 3, dtype=torch.long),
+                               "reward": torch.tensor([[1.0, 1.0, 4.0], [2.0, 2.0, 2.0]]).unsqueeze(-1),
+                               "terminated": torch.zeros(2, 3, 1, dtype=torch.bool)}}, [2, 3])
+    optb = torch.optim.SGD(qb.parameters(), lr=1.0)
+    lb(tdb)["loss_td"].backward()
+    optb.step()
+    assert qb.table[:, 0, 1].tolist() == pytest.approx([2.0, 2.0])
