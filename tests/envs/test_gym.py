@@ -1,4 +1,5 @@
-"""gymnasium registration: every id passes gymnasium's env checker and keeps trial semantics."""
+"""gymnasium registration: every id passes gymnasium's env checker (render modes included) and
+keeps trial semantics; more conventions in ``test_gym_conventions.py``."""
 import gymnasium as gym
 import pytest
 from gymnasium.utils.env_checker import check_env
@@ -10,7 +11,8 @@ from brl_envs.gym_env import GYM_IDS
 @pytest.mark.parametrize("env_id", list(GYM_IDS))
 def test_gymnasium_check_env(env_id):
     env = gym.make(env_id)
-    check_env(env.unwrapped, skip_render_check=True)
+    assert not env.spec.disable_env_checker
+    check_env(env.unwrapped)
     env.close()
 
 
@@ -30,8 +32,10 @@ def test_varibad_gridworld_trial_semantics():
         steps += 1
         if info["inner_done"]:
             inner.append(steps)
+            assert info["final_obs"].shape == (2,)
             if not (term or trunc):
                 assert list(obs) == [0.0, 0.0]  # reset inside the same step
+                assert info["episode"] == len(inner)
         if term or trunc:
             break
     assert steps == 60 and trunc and not term
