@@ -6,6 +6,7 @@ from dataclasses import dataclass
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
+from torch.distributions import Normal, kl_divergence
 from torchrl.objectives import LossModule
 
 from ..modules.varibad import (
@@ -24,6 +25,8 @@ KL_TARGETS = ("previous", "prior")
 def gaussian_kl(mean_q, logvar_q, mean_p, logvar_p) -> torch.Tensor:
     """``KL(N(μ_q, σ_q²) || N(μ_p, σ_p²))`` of diagonal Gaussians, summed over the last dim.
 
+    :func:`torch.distributions.kl_divergence` of two :class:`~torch.distributions.Normal` (scales
+    ``exp(logvar / 2)``, arguments not validated), i.e. the closed form
     ``½ Σ [log σ_p² − log σ_q² + (σ_q² + (μ_q − μ_p)²) / σ_p² − 1]``.
 
     Example:
@@ -31,7 +34,9 @@ def gaussian_kl(mean_q, logvar_q, mean_p, logvar_p) -> torch.Tensor:
         >>> float(gaussian_kl(z + 1, z, z, z))
         1.5
     """
-    return 0.5 * (logvar_p - logvar_q + (logvar_q.exp() + (mean_q - mean_p).pow(2)) / logvar_p.exp() - 1).sum(-1)
+    q = Normal(mean_q, (0.5 * logvar_q).exp(), validate_args=False)
+    p = Normal(mean_p, (0.5 * logvar_p).exp(), validate_args=False)
+    return kl_divergence(q, p).sum(-1)
 
 
 class VariBADLoss(LossModule):

@@ -13,6 +13,7 @@ from typing import Callable, Sequence
 
 import torch
 from torch import nn
+from torchrl.modules import MLP
 
 __all__ = [
     "TrajectoryEncoder",
@@ -32,15 +33,26 @@ def _check_size(name: str, value, minimum: int) -> int:
 
 
 def mlp(in_dim: int, layers: Sequence[int], out_dim: int | None, activation=nn.ReLU) -> nn.Sequential:
-    """``Linear → activation`` for each width in ``layers``, then an optional linear output layer."""
-    mods, d = [], in_dim
-    for i, width in enumerate(layers):
-        _check_size(f"layers[{i}]", int(width), 1)
-        mods += [nn.Linear(d, int(width)), activation()]
-        d = int(width)
-    if out_dim is not None:
-        mods.append(nn.Linear(d, out_dim))
-    return nn.Sequential(*mods)
+    """``Linear → activation`` for each width in ``layers``, then an optional linear output layer.
+
+    A :class:`torchrl.modules.MLP` (an ``nn.Sequential`` with the same layers, in the same order, so the
+    parameter names and the seeded default ``nn.Linear`` initialisation are those of a hand-built stack).
+    Without an output layer (``out_dim=None``) the last hidden layer is activated
+    (``activate_last_layer=True``); with neither hidden nor output layers the result is an empty
+    ``nn.Sequential`` (the identity), which a :class:`~torchrl.modules.MLP` cannot express.
+
+    Example:
+        >>> net = mlp(3, [8, 8], 2)
+        >>> type(net).__name__, len(net), net(torch.zeros(4, 3)).shape
+        ('MLP', 5, torch.Size([4, 2]))
+    """
+    widths = [_check_size(f"layers[{i}]", int(width), 1) for i, width in enumerate(layers)]
+    if out_dim is None:
+        if not widths:
+            return nn.Sequential()
+        return MLP(in_features=in_dim, out_features=widths[-1], num_cells=widths[:-1],
+                   activation_class=activation, activate_last_layer=True)
+    return MLP(in_features=in_dim, out_features=out_dim, num_cells=widths, activation_class=activation)
 
 
 def _embedding(in_dim: int, size: int) -> nn.Module | None:

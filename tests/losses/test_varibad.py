@@ -42,6 +42,46 @@ def test_gaussian_kl_matches_torch_distributions():
     assert torch.allclose(gaussian_kl(mq, lq, mq, lq), torch.zeros(7), atol=1e-6)
 
 
+def _closed_form_kl(mq, lq, mp, lp):
+    return 0.5 * (lp - lq + (lq.exp() + (mq - mp).pow(2)) / lp.exp() - 1).sum(-1)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_gaussian_kl_equals_the_closed_form_and_passes_gradients(seed):
+    g = torch.Generator().manual_seed(seed)
+    shape = (4, 6, 5)
+    mq, mp = (3 * torch.randn(shape, generator=g, dtype=torch.float64) for _ in range(2))
+    lq, lp = (4 * torch.rand(shape, generator=g, dtype=torch.float64) - 2 for _ in range(2))  # logvar ∈ [−2, 2]
+    args = [x.clone().requires_grad_() for x in (mq, lq, mp, lp)]
+    ref_args = [x.clone().requires_grad_() for x in (mq, lq, mp, lp)]
+    kl, ref = gaussian_kl(*args), _closed_form_kl(*ref_args)
+    assert kl.shape == (4, 6)
+    assert torch.allclose(kl, ref, rtol=1e-10, atol=1e-10)
+    # float32, as in training
+    kl32 = gaussian_kl(*(x.float() for x in (mq, lq, mp, lp)))
+    assert torch.allclose(kl32, ref.detach().float(), rtol=1e-5, atol=1e-5)
+    # gradients flow to all four inputs and agree with the closed form's
+    w = torch.randn(4, 6, generator=g, dtype=torch.float64)
+    grads = torch.autograd.grad((kl * w).sum(), args)
+    ref_grads = torch.autograd.grad((ref * w).sum(), ref_args)
+    for a, b in zip(grads, ref_grads, strict=True):
+        assert torch.isfinite(a).all() and a.abs().sum() > 0
+        assert torch.allclose(a, b, rtol=1e-9, atol=1e-9)
+    # broadcasting against a standard-normal prior, as with kl_to="prior"
+    z = torch.zeros(shape, dtype=torch.float64)
+    assert torch.allclose(gaussian_kl(mq, lq, z, z), _closed_form_kl(mq, lq, z, z), rtol=1e-10, atol=1e-10)
+
+
+def test_the_kl_loss_term_trains_the_encoder():
+    loss = _loss(kl_weight=1.0)
+    out = loss(_batch())
+    out["loss_kl"].backward()
+    grads = [p.grad for p in loss.encoder.parameters()]
+    assert all(g is not None and torch.isfinite(g).all() for g in grads)
+    assert loss.encoder.fc_logvar.weight.grad.abs().sum() > 0
+    assert loss.encoder.gru.weight_hh_l0.grad.abs().sum() > 0
+
+
 def test_kl_to_previous_posterior_is_the_closed_form_chain():
     loss = _loss(kl_weight=0.5)
     td = _batch()
