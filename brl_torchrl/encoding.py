@@ -6,8 +6,8 @@ from __future__ import annotations
 import torch
 from torchrl.data import Bounded, Categorical, OneHot, Unbounded
 
-__all__ = ["discrete_size", "to_index", "index_in_batch", "decode_observation", "from_index", "is_one_hot", "observation_size",
-           "action_size"]
+__all__ = ["discrete_size", "to_index", "index_in_batch", "decode_observation", "from_index", "is_one_hot",
+           "observation_size", "action_size"]
 
 
 def discrete_size(spec, what: str, key) -> int:

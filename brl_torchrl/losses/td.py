@@ -7,7 +7,8 @@ each transition is weighted by ``1 / k(x)``, where ``k(x)`` is how often its ent
 ``V(x) ← V(x) + α (ȳ(x) − V(x))`` with ``ȳ(x)`` the mean target of its copies (Sutton & Barto 2018,
 ch. 6). A replay batch that repeats a pair therefore never moves it by ``k·α`` (which overshoots the
 target once ``k·α > 1``); a batch of distinct entries (one transition per run of a batched env) is
-the plain update. ``"mean"`` and ``"none"`` are the unweighted mean / per-transition losses. Inputs follow TorchRL's layout:
+the plain update. ``"mean"`` and ``"none"`` are the unweighted mean / per-transition losses.
+Inputs follow TorchRL's layout:
 ``observation``, ``action``, ``("next", "reward")``, ``("next", "observation")``,
 ``("next", "terminated")``; keys are configurable with ``set_keys``. Bootstrapping stops only at
 ``terminated``: a trial truncated by a time limit, or an inner-episode end of a BAMDP env, still

@@ -70,8 +70,9 @@ class _Table(nn.Module):
 class TabularQFunction(_Table):
     """A table ``Q[s, a]`` (an ``nn.Parameter``): ``forward(observation) -> action_value [*, A]``
     for index or one-hot observations, read through ``observation_spec`` (the env's observation spec;
-    recommended, and required for integer one-hot observations such as ``GymEnv``'s). With ``num_tables=N`` it holds one independent table per
-    sub-env of an ``[N]``-batched env (observations ``[N, ...]``), so N runs learn in parallel.
+    recommended, and required for integer one-hot observations such as ``GymEnv``'s). With
+    ``num_tables=N`` it holds one independent table per sub-env of an ``[N]``-batched env
+    (observations ``[N, ...]``), so N runs learn in parallel.
     ``tie_noise`` adds ``U(0, tie_noise)`` to the initial values so that greedy ties are broken at
     random rather than towards action 0. Wrap it in ``torchrl.modules.QValueActor`` for a greedy
     policy and add ``EGreedyModule`` or :class:`BoltzmannActionSelector` for exploration.

@@ -206,7 +206,8 @@ def test_a_replay_batch_with_repeated_pairs_applies_one_tabular_update_per_pair(
     # the same with one table per run: pairs are counted per run
     qb = TabularQFunction(2, 2, num_tables=2)
     lb = QLearningLoss(qb, gamma=0.0)
-    tdb = TensorDict({"observation": torch.zeros(2, 3, dtype=torch.long), "action": torch.ones(2, 3, dtype=torch.long),
+    tdb = TensorDict({"observation": torch.zeros(2, 3, dtype=torch.long),
+                      "action": torch.ones(2, 3, dtype=torch.long),
                       "next": {"observation": torch.zeros(2, 3, dtype=torch.long),
                                "reward": torch.tensor([[1.0, 1.0, 4.0], [2.0, 2.0, 2.0]]).unsqueeze(-1),
                                "terminated": torch.zeros(2, 3, 1, dtype=torch.bool)}}, [2, 3])
