@@ -30,7 +30,7 @@ def to_index(value: torch.Tensor, spec) -> torch.Tensor:
     """Indices of values encoded by ``spec``: the argmax of a one-hot ``[*B, n]`` (any dtype), the
     value itself (as int64) for Categorical indices.
 
-    Example:
+    Examples:
         >>> to_index(torch.tensor([[0, 0, 1], [1, 0, 0]]), OneHot(3))
         tensor([2, 0])
     """
@@ -44,7 +44,7 @@ def index_in_batch(value: torch.Tensor, batch: torch.Size, spec=None) -> torch.T
     given, else by shape -- a trailing dim beyond the batch of size > 1 is one-hot (any dtype), a
     trailing singleton or no extra dim is an index.
 
-    Example:
+    Examples:
         >>> index_in_batch(torch.tensor([[0, 1, 0], [1, 0, 0]]), torch.Size([2]))
         tensor([1, 0])
         >>> index_in_batch(torch.tensor([[2], [0]]), torch.Size([2]))

@@ -34,7 +34,7 @@ def direct_utility_estimation(trajectories: TensorDictBase, num_states: int, gam
     Steps after the last episode end of a trajectory (an unfinished episode) are ignored. Returns
     ``(values [S], visits [S])``; unvisited states have value NaN.
 
-    Example:
+    Examples:
         >>> from tensordict import TensorDict
         >>> episode = TensorDict({  # one episode 0 -> 1 -> 2, reward 1 per step
         ...     "observation": torch.tensor([[0, 1]]), "action": torch.tensor([[0, 0]]),
@@ -71,7 +71,7 @@ class PassiveADP:
 
     ``terminal`` marks absorbing states (value 0), as in :class:`~brl_torchrl.planning.TabularMDP`.
 
-    Example:
+    Examples:
         >>> from tensordict import TensorDict
         >>> episode = TensorDict({  # one episode 0 -> 1 -> 2 (absorbing), reward 1 per step
         ...     "observation": torch.tensor([[0, 1]]), "action": torch.tensor([[0, 0]]),

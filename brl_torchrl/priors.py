@@ -350,7 +350,7 @@ class GoalPrior(TabularPrior):
     """Known deterministic dynamics, reward ``+goal_reward`` on arriving in (or staying at) a goal
     cell drawn uniformly from ``goal_cells`` and ``step_reward`` elsewhere (variBAD gridworld).
 
-    Example:
+    Examples:
         >>> from brl_envs.domains import varibad_gridworld
         >>> task = varibad_gridworld().sample(2)
         >>> task["goal"].shape

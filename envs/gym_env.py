@@ -74,7 +74,7 @@ class BRLTabularEnv(gym.Env):
     episode ended in this step), ``final_obs`` (the state reached, before the in-step reset),
     ``episode`` (``np.int64``, the inner episode index) and ``task`` if ``expose_task``.
 
-    Example:
+    Examples:
         >>> import gymnasium as gym, brl_envs
         >>> env = gym.make("brl/Chain-v0", max_episode_steps=1000, render_mode="ansi")
         >>> obs, info = env.reset(seed=0)

@@ -56,7 +56,7 @@ class TabularBAMDPEnv(EnvBase):
     of the current inner episode in the trial); ``reward``; ``done``/``terminated``/``truncated``
     (end of the trial); ``task`` if exposed.
 
-    Example:
+    Examples:
         >>> from brl_envs import TabularBAMDPEnv
         >>> from brl_envs.domains import chain
         >>> env = TabularBAMDPEnv(chain(prior="tied"), num_envs=8, horizon=100, tasks="prior", seed=0)

@@ -28,7 +28,7 @@ class BayesianQLearningLoss(LossModule):
     prior means and ``M1`` (a detached diagnostic: there is nothing to back-propagate). Keys as in
     :mod:`brl_torchrl.losses.td`.
 
-    Example:
+    Examples:
         >>> table = NormalGammaQTable(2, 2)
         >>> loss = BayesianQLearningLoss(table, gamma=0.9)
         >>> td = TensorDict({"observation": torch.tensor([0]), "action": torch.tensor([1]),

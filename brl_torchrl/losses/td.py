@@ -94,7 +94,7 @@ class _TabularTDLoss(LossModule):
 class QLearningLoss(_TabularTDLoss):
     """Q-learning (Watkins 1989): ``y = r + γ (1 − terminated) max_a' Q(s', a')``.
 
-    Example:
+    Examples:
         >>> from tensordict import TensorDict
         >>> q = TabularQFunction(2, 2)
         >>> loss = QLearningLoss(q, gamma=0.9)

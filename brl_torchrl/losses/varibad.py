@@ -29,7 +29,7 @@ def gaussian_kl(mean_q, logvar_q, mean_p, logvar_p) -> torch.Tensor:
     ``exp(logvar / 2)``, arguments not validated), i.e. the closed form
     ``½ Σ [log σ_p² − log σ_q² + (σ_q² + (μ_q − μ_p)²) / σ_p² − 1]``.
 
-    Example:
+    Examples:
         >>> z = torch.zeros(3)
         >>> float(gaussian_kl(z + 1, z, z, z))
         1.5
@@ -55,7 +55,7 @@ class VariBADLoss(LossModule):
     Output keys: ``loss_reward``, ``loss_state``, ``loss_task`` (each only with its decoder),
     ``loss_kl`` (already multiplied by ``kl_weight``), and ``kl`` (unweighted, not trained on).
 
-    Example:
+    Examples:
         >>> import torch
         >>> from tensordict import TensorDict
         >>> from brl_torchrl.modules import TrajectoryEncoder, MultiHeadBernoulliRewardDecoder, grid_cell_index

@@ -77,7 +77,7 @@ class TabularQFunction(_Table):
     random rather than towards action 0. Wrap it in ``torchrl.modules.QValueActor`` for a greedy
     policy and add ``EGreedyModule`` or :class:`BoltzmannActionSelector` for exploration.
 
-    Example:
+    Examples:
         >>> q = TabularQFunction(5, 2)
         >>> q(torch.tensor([0, 4])).shape
         torch.Size([2, 2])
@@ -108,7 +108,7 @@ class BoltzmannActionSelector(TensorDictModuleBase):
     ``ExplorationType.DETERMINISTIC``. Reads ``action_value``, writes ``action`` in the spec's
     encoding.
 
-    Example:
+    Examples:
         >>> from tensordict import TensorDict
         >>> from torchrl.data import Categorical
         >>> sel = BoltzmannActionSelector(Categorical(3), temperature=0.5)

@@ -65,7 +65,7 @@ class VAEBeliefModule(TensorDictSequential):
     recurrent pass would run the GRU through the trial start's placeholder transition: train the encoder
     on whole trials with :class:`~brl_torchrl.losses.VariBADLoss` instead.
 
-    Example:
+    Examples:
         >>> from torchrl.envs import Compose, InitTracker, TransformedEnv
         >>> from brl_envs import TabularBAMDPEnv
         >>> from brl_torchrl.transforms import RL2Inputs

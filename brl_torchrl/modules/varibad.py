@@ -41,7 +41,7 @@ def mlp(in_dim: int, layers: Sequence[int], out_dim: int | None, activation=nn.R
     (``activate_last_layer=True``); with neither hidden nor output layers the result is an empty
     ``nn.Sequential`` (the identity), which a :class:`~torchrl.modules.MLP` cannot express.
 
-    Example:
+    Examples:
         >>> net = mlp(3, [8, 8], 2)
         >>> type(net).__name__, len(net), net(torch.zeros(4, 3)).shape
         ('MLP', 5, torch.Size([4, 2]))
@@ -75,7 +75,7 @@ class TrajectoryEncoder(nn.Module):
         layers_after_gru: hidden layers between the GRU and the Gaussian head.
         discrete_actions: whether actions arrive as indices (one-hot encoded here).
 
-    Example:
+    Examples:
         >>> import torch
         >>> enc = TrajectoryEncoder(obs_dim=2, action_dim=5, latent_dim=5)
         >>> h = enc.initial_hidden((3,))
@@ -180,7 +180,7 @@ class MultiHeadBernoulliRewardDecoder(nn.Module):
         cell_index: maps next observations to cell indices (default: the observation is the index).
         positive_reward: the reward value that counts as a success (targets are ``r == r⁺``).
 
-    Example:
+    Examples:
         >>> dec = MultiHeadBernoulliRewardDecoder(5, num_cells=25, cell_index=grid_cell_index(5))
         >>> dec(torch.zeros(4, 5)).shape
         torch.Size([4, 25])
@@ -258,7 +258,7 @@ class _TransitionDecoder(nn.Module):
 class RewardRegressionDecoder(_TransitionDecoder):
     """``r̂_{j+1} = f(m, s_j, a_j, s_{j+1})`` trained by squared error (a Gaussian with unit variance).
 
-    Example:
+    Examples:
         >>> dec = RewardRegressionDecoder(5, obs_dim=2, action_dim=5)
         >>> z, s = torch.zeros(3, 4, 5), torch.zeros(3, 7, 2)
         >>> dec.nll(z, s, torch.zeros(3, 7, dtype=torch.long), s, torch.zeros(3, 7, 1)).shape
@@ -280,7 +280,7 @@ class RewardRegressionDecoder(_TransitionDecoder):
 class StateTransitionDecoder(_TransitionDecoder):
     """``ŝ_{j+1} = f(m, s_j, a_j)`` trained by squared error.
 
-    Example:
+    Examples:
         >>> dec = StateTransitionDecoder(5, obs_dim=2, action_dim=5)
         >>> z, s = torch.zeros(3, 4, 5), torch.zeros(3, 7, 2)
         >>> dec.nll(z, s, torch.zeros(3, 7, dtype=torch.long), s).shape
@@ -300,7 +300,7 @@ class StateTransitionDecoder(_TransitionDecoder):
 class TaskDecoder(nn.Module):
     """``p(task | m)``: a categorical over task ids (``num_tasks``) or a regression on the task vector.
 
-    Example:
+    Examples:
         >>> dec = TaskDecoder(5, num_tasks=25)
         >>> dec.nll(torch.zeros(3, 4, 5), torch.tensor([[1.0], [2.0], [24.0]])).shape
         torch.Size([3, 4])

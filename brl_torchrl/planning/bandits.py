@@ -60,7 +60,7 @@ def bernoulli_bandit_dp(horizon: int, priors: Sequence[Sequence[float]] = ((1, 1
     """Exact Bayes-optimal DP for two Bernoulli arms with Beta priors (undiscounted, ``horizon``
     pulls), vectorised over the count states of each step: ``O(H⁴)`` work, ``O(H³)`` memory.
 
-    Example:
+    Examples:
         >>> round(bernoulli_bandit_dp(10).value, 6)
         6.021786
     """
@@ -92,7 +92,7 @@ def bayes_optimal_bandit_value(horizon: int, priors: Sequence[Sequence[float]]) 
     (memoised recursion over posterior tuples; arms with equal posteriors are exchangeable, so
     states are canonicalised by sorting). Exponential in k: meant for small problems and checks.
 
-    Example:
+    Examples:
         >>> round(bayes_optimal_bandit_value(5, [(1, 1), (1, 1)]), 6)
         2.888889
     """
@@ -128,7 +128,7 @@ def gittins_index(a: float, b: float, gamma: float, *, depth: int | None = None,
     ``depth`` pulls (default: where ``γ^depth < 1e-9 · (1-γ)``; there the arm is valued as pulled forever
     at its posterior mean, or retired). ``λ`` is found by bisection to ``tol``.
 
-    Example:
+    Examples:
         >>> round(gittins_index(1, 1, 0.9), 4)
         0.7029
     """

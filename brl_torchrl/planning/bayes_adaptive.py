@@ -31,7 +31,7 @@ class ExactBayesAdaptivePlanner:
         rewards: known mean rewards ``[S, A, K]`` on ``posterior.successors`` (``"none"`` reward model).
         discount: γ (1 = total reward).
 
-    Example:
+    Examples:
         >>> from brl_envs.domains import bernoulli_bandit
         >>> posterior = DirichletPosterior.from_prior(bernoulli_bandit(2))
         >>> round(ExactBayesAdaptivePlanner(posterior).value(0, horizon=10), 6)

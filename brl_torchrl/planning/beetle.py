@@ -70,7 +70,7 @@ class BeetleSolver:
         num_iterations: sweeps of point-based backups over all points.
         projection_samples: parameter draws per point for the least-squares projection.
 
-    Example:
+    Examples:
         >>> from brl_envs.domains import chain
         >>> from brl_torchrl.policies import known_rewards
         >>> prior = chain(prior="tied"); posterior = DirichletPosterior.from_prior(prior)

@@ -107,7 +107,7 @@ def _bfs(succ: np.ndarray) -> np.ndarray:
 def goal_distances(prior) -> torch.Tensor:
     """``[S, S]`` shortest-path step counts ``d(s, s')`` of the known dynamics (``-1``: unreachable).
 
-    Example:
+    Examples:
         >>> from brl_envs.domains import varibad_gridworld
         >>> int(goal_distances(varibad_gridworld())[0, 24])  # (0, 0) -> (4, 4)
         8
@@ -137,7 +137,7 @@ def goal_oracle_returns(prior, horizon: int = 15, discount: float | None = None)
     the goal is out of reach), discounted by ``γ^{t}`` per step when ``discount`` is given.
     Ordered as ``prior.goal_cells`` (float64 ``[C]``).
 
-    Example:
+    Examples:
         >>> from brl_envs.domains import varibad_gridworld
         >>> round(float(goal_oracle_returns(varibad_gridworld()).mean()), 4)
         11.0714
@@ -226,7 +226,7 @@ def goal_plan_returns(prior, plan) -> torch.Tensor:
     """Undiscounted expected return of each inner episode when ``plan [E, H]`` (actions) is followed
     until the goal is found and the oracle afterwards (``H`` = the plan's length).
 
-    Example:
+    Examples:
         >>> from brl_envs.domains import varibad_gridworld
         >>> stay = torch.zeros(2, 15, dtype=torch.long)  # never explore: -0.1 per step
         >>> [round(float(x), 6) for x in goal_plan_returns(varibad_gridworld(), stay)]
@@ -256,7 +256,7 @@ def goal_search_bayes_optimal(prior, horizon: int = 15, episodes: int = 4,
 
     Paper: Zintgraf et al. (2020), variBAD, for the domain and its Bayes-optimal reference.
 
-    Example:
+    Examples:
         >>> from brl_envs.domains import varibad_gridworld
         >>> res = goal_search_bayes_optimal(varibad_gridworld())
         >>> [round(float(x), 4) for x in res.episode_returns]
@@ -347,7 +347,7 @@ def posterior_sampling_goal_returns(prior, horizon: int = 15, episodes: int = 4,
     Paper: Strens (2000); Osband, Russo & Van Roy (2013); the variBAD gridworld reference values of
     Zintgraf et al. (2020).
 
-    Example:
+    Examples:
         >>> from brl_envs.domains import varibad_gridworld
         >>> [round(float(x), 2) for x in posterior_sampling_goal_returns(varibad_gridworld(size=3), 6, 2)]
         [0.41, 1.71]

@@ -182,7 +182,7 @@ class TabularMDP(_MDPBase):
     Validation happens here: rows that do not sum to 1, negative/NaN entries and mismatched shapes
     raise :class:`ValueError` naming the tensor and the offending ``(s, a)``.
 
-    Example:
+    Examples:
         >>> import torch
         >>> from brl_torchrl.planning import TabularMDP, value_iteration
         >>> P = torch.tensor([[[1.0, 0.0], [0.0, 1.0]], [[1.0, 0.0], [0.0, 1.0]]])
@@ -288,7 +288,7 @@ class SparseTabularMDP(_MDPBase):
     probabilities ``probs[..., s, a, k]`` (pad with probability 0); rewards ``[..., s, a]`` or
     per successor ``[..., s, a, k]``. Backups cost ``O(S·A·K)`` instead of ``O(S²·A)``.
 
-    Example:
+    Examples:
         >>> import torch
         >>> from brl_torchrl.planning import SparseTabularMDP, value_iteration
         >>> succ = torch.tensor([[[0], [1]], [[1], [1]]])

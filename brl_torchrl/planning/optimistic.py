@@ -24,7 +24,7 @@ def extended_value_iteration(successors: torch.Tensor, valid: torch.Tensor, p_ha
 
     Returns optimistic ``Q [m, S, A]``.
 
-    Example:
+    Examples:
         >>> succ = torch.tensor([[[0, 1]], [[1, 0]]]); valid = torch.ones(2, 1, 2, dtype=torch.bool)
         >>> p = torch.full((1, 2, 1, 2), 0.5, dtype=torch.float64)
         >>> r = torch.tensor([[[0.0], [1.0]]], dtype=torch.float64)
@@ -74,7 +74,7 @@ def exploration_value_iteration(mdp: SparseTabularMDP, optimistic: torch.Tensor,
 
     Returns ``(Q⁺ [*B, S, A], V⁺ [*B, S])``.
 
-    Example:
+    Examples:
         >>> from brl_envs.domains import chain
         >>> mdp = chain().true_mdp(discount=0.95)
         >>> q, v = exploration_value_iteration(mdp, torch.zeros(5, 2, dtype=torch.bool), 0.0, epsilon=1e-9)

@@ -116,7 +116,7 @@ def value_iteration(
     Each MDP of the batch is frozen once it has converged, so its result is the one a single solve
     would give.
 
-    Example:
+    Examples:
         >>> from brl_envs.domains import chain
         >>> res = value_iteration(chain().true_mdp(discount=0.95), stop="sup", epsilon=1e-9)
         >>> round(res.values[0].item(), 3)
@@ -218,7 +218,7 @@ def policy_iteration(
     respect to the immediate reward. Improvement keeps the current action unless another is strictly
     better (up to 1e-12 relative), so the loop terminates.
 
-    Example:
+    Examples:
         >>> from brl_envs.domains import chain
         >>> res = policy_iteration(chain().true_mdp(discount=0.95))
         >>> res.policy.tolist()
@@ -256,7 +256,7 @@ def finite_horizon(mdp: MDPLike, horizon: int, *, discount: float | None = None)
     criterion of the Bayesian-RL literature); pass ``discount`` to override. Terminal states keep
     value 0. Memory is ``O(H·S)``.
 
-    Example:
+    Examples:
         >>> from brl_envs.domains import chain
         >>> res = finite_horizon(chain().true_mdp(), 1000)
         >>> round(res.value_from_start(chain().true_mdp()).item(), 2)
@@ -298,7 +298,7 @@ def average_reward(
     bracket ``[min, max] (V_{n+1} - V_n)`` (divided by τ, as the iteration runs on ``τ r``).
     Discount factors are ignored.
 
-    Example:
+    Examples:
         >>> from brl_envs.domains import chain
         >>> round(average_reward(chain().true_mdp()).gain.item(), 4)
         3.6768

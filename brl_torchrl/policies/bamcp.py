@@ -75,7 +75,7 @@ class BAMCPPolicy(StatefulPolicy):
     ``bamcp_rollout_q [S, A]`` and the previous ``(s, a)`` ``bamcp_prev [2]``. Simulations stop in
     the posterior's terminal states.
 
-    Example:
+    Examples:
         >>> from torchrl.envs import TransformedEnv
         >>> from brl_envs import TabularBAMDPEnv
         >>> from brl_envs.domains import chain

@@ -17,7 +17,7 @@ class BeetlePolicy(TensorDictModuleBase):
     (Poupart et al. 2006). The solver runs once, offline: pass a solved one, or it is solved at
     the first call; acting costs one dot product per α-function of the current state.
 
-    Example:
+    Examples:
         >>> from torchrl.envs import TransformedEnv
         >>> from brl_envs import TabularBAMDPEnv
         >>> from brl_envs.domains import chain

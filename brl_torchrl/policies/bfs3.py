@@ -29,7 +29,7 @@ class BFS3Policy(TensorDictModuleBase):
         belief: the env's :class:`DirichletBelief`; rewards are known (``rewards [S, A, K]``).
         discount: γ; ``depth``: ``D``; ``branching``: ``C``; ``budget``: ``K``; ``seed``.
 
-    Example:
+    Examples:
         >>> from torchrl.envs import TransformedEnv
         >>> from brl_envs import TabularBAMDPEnv
         >>> from brl_envs.domains import chain

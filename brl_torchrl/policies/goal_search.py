@@ -104,7 +104,7 @@ class GoalOraclePolicy(_GoalPolicy):
     goal index) and goes to it by a shortest path, then stays -- the per-episode optimum
     :func:`~brl_torchrl.planning.goal_search.goal_oracle_returns`.
 
-    Example:
+    Examples:
         >>> from brl_envs import TabularBAMDPEnv
         >>> from brl_envs.domains import varibad_gridworld
         >>> prior = varibad_gridworld()
@@ -142,7 +142,7 @@ class PosteriorSamplingGoalPolicy(StatefulPolicy, _GoalPolicy):
     ``episode`` index changes. The env needs ``InitTracker()`` and :meth:`make_tensordict_primer`
     (or a ``Collector`` with ``auto_register_policy_transforms=True``).
 
-    Example:
+    Examples:
         >>> from torchrl.envs import Compose, InitTracker, TransformedEnv
         >>> from brl_envs import TabularBAMDPEnv
         >>> from brl_envs.domains import varibad_gridworld
@@ -204,7 +204,7 @@ class BayesOptimalGoalPolicy(_GoalPolicy):
         horizon, episodes, discount: the trial the plan is solved for (ignored with ``result=``).
         result: a precomputed :class:`~brl_torchrl.planning.goal_search.GoalSearchResult`.
 
-    Example:
+    Examples:
         >>> from torchrl.envs import TransformedEnv
         >>> from brl_envs import TabularBAMDPEnv
         >>> from brl_envs.domains import varibad_gridworld

@@ -146,7 +146,7 @@ class ExploitPolicy(BeliefPlanningPolicy):
     """Certainty-equivalent exploitation: act optimally for the posterior-mean MDP
     ``E[P | h]``, ``E[r | h]`` (no exploration incentive).
 
-    Example:
+    Examples:
         >>> from torchrl.envs import TransformedEnv
         >>> from torchrl.modules.utils import get_env_transforms_from_module
         >>> from brl_envs import TabularBAMDPEnv

@@ -34,7 +34,7 @@ class TransitionTying:
     ``TransitionTying.full(S, A)`` is the untied model: one group per ``(s, a)``, outcomes = all
     next states.
 
-    Example:
+    Examples:
         >>> TransitionTying.full(3, 2).num_groups
         6
     """
@@ -186,7 +186,7 @@ class DirichletPosterior(torch.nn.Module):
 
     Paper: Dearden, Friedman & Andre (1999); Poupart et al. (2006) for tying.
 
-    Example:
+    Examples:
         >>> from brl_envs.domains import chain
         >>> post = DirichletPosterior.from_prior(chain(prior="tied"))
         >>> counts = torch.zeros(post.num_groups, post.num_outcomes)

@@ -10,7 +10,7 @@ __all__ = ["sample_gamma", "sample_dirichlet", "sample_beta", "sample_normal_gam
 def sample_gamma(concentration: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
     """``Gamma(α, 1)`` draws, float64; ``α = 0`` gives exactly 0 (a structurally impossible outcome).
 
-    Example:
+    Examples:
         >>> g = torch.Generator().manual_seed(0)
         >>> sample_gamma(torch.tensor([0.0, 2.0]), g)[0].item()
         0.0
@@ -25,7 +25,7 @@ def sample_dirichlet(concentration: torch.Tensor, generator: torch.Generator | N
     """``Dirichlet(α)`` draws over the last dim, float64 (``α_k = 0``: ``θ_k = 0``). Tiny
     concentrations can underflow every Gamma draw to 0: the draw then falls on the largest-α outcome.
 
-    Example:
+    Examples:
         >>> theta = sample_dirichlet(torch.ones(3, 4), torch.Generator().manual_seed(0))
         >>> theta.shape, bool(torch.allclose(theta.sum(-1), torch.ones(3, dtype=torch.float64)))
         (torch.Size([3, 4]), True)

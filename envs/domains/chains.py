@@ -1,5 +1,5 @@
 """Chain-shaped domains: Chain (Strens 2000), Double-loop, RiverSwim, and the BBRL Generalised
-Chain / Double-Loop distributions (Castronovo et al. 2016). Definitions: ``shared/anchors.md``."""
+Chain / Double-Loop distributions (Castronovo et al. 2016). Definitions and exact values: ``docs/domains.md``."""
 from __future__ import annotations
 
 import torch
@@ -28,7 +28,7 @@ def chain(prior: str = "full", slip: float = 0.2, alpha: float = 1.0) -> Dirichl
     ``"full"`` -- an independent Dirichlet over the 5 next states of each (s, a) (40). ``alpha``
     is the symmetric pseudo-count. The true MDP (slip 0.2) has gain 3.6768 per step.
 
-    Example:
+    Examples:
         >>> from brl_torchrl.planning import average_reward
         >>> round(average_reward(chain().true_mdp()).gain.item(), 4)
         3.6768

@@ -1,6 +1,6 @@
 """Grid domains: Grid5/Grid10 (Guez et al. 2012), the Russell–Norvig 4×3 world, Dearden's maze,
 the BBRL Grid distribution and the variBAD gridworld (Zintgraf et al. 2020).
-Definitions: ``shared/anchors.md``."""
+Definitions and exact values: ``docs/domains.md``."""
 from __future__ import annotations
 
 import torch

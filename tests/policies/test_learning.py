@@ -1,5 +1,5 @@
 """Learning behaviour with small budgets and fixed seeds (the full protocols are in the
-`classical` recipe). Reference numbers: shared/anchors.md."""
+`classical` recipe). Reference numbers: docs/domains.md."""
 import torch
 from torchrl.envs import TransformedEnv
 from torchrl.modules.utils import get_env_transforms_from_module
