@@ -24,17 +24,6 @@ DOCS = ROOT / "docs"
 SOURCE_TREES = ("brl_torchrl", "envs", "recipes")
 FORBIDDEN = "shared/"
 
-# ``Example:`` (singular) is not a section for griffe's Google parser: the doctest below it is rendered
-# as Markdown text, and outputs such as ``[-1.5, -1.5]`` or ``x[:, -1]`` become broken cross-references.
-# ``Examples:`` fixes it.
-_EXAMPLE_SECTIONS_WARNING = (
-    "brl_torchrl/beliefs/dirichlet.py (DirichletBelief), brl_torchrl/modules/varibad.py "
-    "(TrajectoryEncoder), brl_torchrl/planning/goal_search.py (goal_plan_returns, "
-    "goal_search_bayes_optimal, posterior_sampling_goal_returns), brl_torchrl/policies/goal_search.py "
-    "(GoalOraclePolicy, BayesOptimalGoalPolicy)"
-)
-
-
 def _doc_files():
     return sorted(p for p in DOCS.rglob("*") if p.is_file())
 
@@ -156,8 +145,6 @@ def test_mkdocs_build_keeps_the_images(mkdocs_build):
     assert 'src="../img/varibad_curves.png"' in page
 
 
-@pytest.mark.xfail(strict=True, reason="`Example:` sections render as Markdown and warn in: "
-                   + _EXAMPLE_SECTIONS_WARNING)
 def test_mkdocs_build_strict_has_no_warnings(mkdocs_build):
     returncode, output, _ = mkdocs_build
     warnings = _warnings(output)

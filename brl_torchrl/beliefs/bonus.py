@@ -9,7 +9,7 @@ from torchrl.envs.transforms.utils import _get_reset
 
 from brl_torchrl.encoding import discrete_size, to_index
 
-from brl_torchrl.transforms.utils import reset_where
+from brl_torchrl.transforms.utils import data_index, reset_where, segment_cumsum, trial_starts
 from .dirichlet import DirichletBelief
 
 __all__ = ["BONUS_KINDS", "exploration_bonus", "ExplorationBonus"]
@@ -40,12 +40,21 @@ class ExplorationBonus(Transform):
     Counts come from a :class:`DirichletBelief` placed before this transform (``belief=``; ``n(s,a)``
     is then the number of observations of the parameter group of ``(s, a)``, i.e. the visits of
     ``(s, a)`` for an untied model) or are kept by the transform itself in
-    ``bonus_counts [*B, S, A]``, reset at trial start only.
+    ``bonus_counts [*B, S, A]``, reset at trial start only (on a plain env, wrap it in
+    :class:`~brl_torchrl.transforms.TrialEnv` to keep the counts across the env's episodes).
+
+    On stored data (``forward``, e.g. as a replay-buffer transform) it relabels trajectories
+    ``[*B, T]`` (time last): the counts restart where a trial starts
+    (:func:`~brl_torchrl.transforms.trial_starts`), ``bonus_counts`` is written at the root (before the
+    step) and under ``"next"`` (after it), and the bonus is added to ``("next", extrinsic_reward)``
+    when the data has it (relabelling is idempotent), else to ``("next", reward)``. With ``belief=``
+    run the belief's ``forward`` first (e.g. ``Compose(belief, bonus)``). Without an env give
+    ``num_states``/``num_actions`` (or ``belief=``).
 
     Papers: Kolter & Ng (2009), "Near-Bayesian exploration in polynomial time";
     Strehl & Littman (2008), "An analysis of model-based interval estimation for MDPs".
 
-    Example:
+    Examples:
         >>> from torchrl.envs import TransformedEnv
         >>> from brl_envs import TabularBAMDPEnv
         >>> from brl_envs.domains import chain
@@ -67,6 +76,8 @@ class ExplorationBonus(Transform):
         reward_key="reward",
         extrinsic_reward_key="extrinsic_reward",
         counts_key="bonus_counts",
+        num_states: int | None = None,
+        num_actions: int | None = None,
     ):
         super().__init__(in_keys=[reward_key], out_keys=[reward_key, extrinsic_reward_key])
         self.beta = check_beta(beta)
@@ -80,6 +91,13 @@ class ExplorationBonus(Transform):
         self.reward_key, self.extrinsic_reward_key = reward_key, extrinsic_reward_key
         self.counts_key = counts_key
         self._sizes = None
+        self._obs_spec = self._act_spec = None
+        if belief is not None and belief.built:
+            self._data_sizes = (belief.num_states, belief.num_actions)
+        elif num_states is not None and num_actions is not None:
+            self._data_sizes = (int(num_states), int(num_actions))
+        else:
+            self._data_sizes = None
 
     def _check_env(self):
         parent = self.parent
@@ -160,4 +178,39 @@ class ExplorationBonus(Transform):
         return next_tensordict
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        raise NotImplementedError("ExplorationBonus is an env transform: it needs env.step")
+        """Relabel stored trajectories ``[*B, T]`` with the bonus (see the class docstring)."""
+        td = tensordict
+        bd = td.batch_dims
+        start = trial_starts(td)
+        belief = self.belief[0]
+        sizes = self._sizes or self._data_sizes
+        if sizes is None and belief is not None and belief.built:
+            sizes = (belief.num_states, belief.num_actions)
+        if sizes is None:
+            raise RuntimeError("ExplorationBonus.forward: give num_states/num_actions (or belief=), or attach "
+                               "the transform to an env first")
+        S, A = sizes
+        s = data_index(td.get(self.observation_key), self._obs_spec, bd)
+        a = data_index(td.get(self.action_key), self._act_spec, bd)
+        sa = (s * A + a).unsqueeze(-1)
+        nxt = td.get("next")
+        if belief is None:
+            delta = torch.nn.functional.one_hot(s * A + a, S * A).to(torch.float32)
+            before, after = segment_cumsum(delta, start.to(delta.device))
+            td.set(self.counts_key, before.reshape(*s.shape, S, A))
+            nxt.set(self.counts_key, after.reshape(*s.shape, S, A))
+            n = after.gather(-1, sa).squeeze(-1)
+        else:
+            counts = nxt.get(belief.counts_key, None)
+            if counts is None:
+                raise KeyError(f"ExplorationBonus.forward(belief=...): the data has no ('next', "
+                               f"{belief.counts_key!r}); run the belief's forward first (Compose(belief, bonus))")
+            totals = belief.posterior.group_totals(counts).flatten(-2)
+            n = totals.gather(-1, sa).squeeze(-1)
+        reward = nxt.get(self.extrinsic_reward_key, None)
+        if reward is None:
+            reward = nxt.get(self.reward_key)
+        bonus = exploration_bonus(n, self.beta, self.kind).reshape(reward.shape).to(reward.dtype)
+        nxt.set(self.extrinsic_reward_key, reward)
+        nxt.set(self.reward_key, reward + bonus)
+        return td

@@ -12,11 +12,21 @@ from torchrl.envs.transforms.utils import _get_reset
 from brl_torchrl.encoding import discrete_size, from_index, to_index
 from brl_torchrl.posteriors import REWARD_MODELS, DirichletPosterior, TransitionTying, check_reward_prior
 
-from brl_torchrl.transforms.utils import EnvCheckedTransform, add_state_specs, reset_where
+from brl_torchrl.transforms.utils import (EnvCheckedTransform, add_state_specs, data_index, next_key,
+                                          reset_where, segment_cumsum, stack_time, trial_starts)
 
-__all__ = ["TransitionTying", "DirichletBelief", "REWARD_MODELS", "BELIEF_OUTPUTS"]
+__all__ = ["TransitionTying", "DirichletBelief", "REWARD_MODELS", "BELIEF_OUTPUTS", "DenseBeliefWarning",
+           "DENSE_WARNING_BYTES"]
 
 BELIEF_OUTPUTS = ("counts", "mean", "features")
+
+#: per-frame size of the carried statistics above which :class:`DirichletBelief` warns
+DENSE_WARNING_BYTES = 1 << 20
+
+
+class DenseBeliefWarning(UserWarning):
+    """The dense statistics of a :class:`DirichletBelief` are large per frame (every frame of a
+    rollout, a collector batch or a replay buffer stores them)."""
 
 
 class DirichletBelief(EnvCheckedTransform):
@@ -33,6 +43,19 @@ class DirichletBelief(EnvCheckedTransform):
     ``_step`` from ``(s_t, a_t, r_{t+1}, s_{t+1})`` and zeroed for a sub-env only when it is reset,
     i.e. at trial start (the env's inner-episode ends are not resets). ``s_{t+1}`` is read from
     ``final_observation`` when the env provides it (the state reached before an in-step reset).
+    On a plain env wrap it in :class:`~brl_torchrl.transforms.TrialEnv` to keep the posterior across
+    the env's episodes.
+
+    On stored data (``forward``, e.g. as a replay-buffer transform) it recomputes the statistics of a
+    tensordict of trajectories ``[*B, T]`` (time last) holding ``observation``, ``action``,
+    ``("next", final_observation | observation)`` (and ``("next", reward)`` with a reward model): a
+    trial starts at ``t = 0``, wherever ``is_init`` is True and after each ``("next", "done")`` (see
+    :func:`~brl_torchrl.transforms.trial_starts`); the keys are written at the root (before the step's
+    update) and under ``"next"`` (after it), as a rollout stores them.
+
+    Dense statistics cost ``4 (G K + S A r)`` bytes per frame; above ``DENSE_WARNING_BYTES`` (1 MB) a
+    :class:`DenseBeliefWarning` suggests a tied/factored prior and excluding the keys from replay
+    buffers.
 
     The maths (posterior parameters, mean and sampled models, reward tables) is the transform's
     :attr:`posterior`, a :class:`~brl_torchrl.posteriors.DirichletPosterior` built once (from the
@@ -58,7 +81,7 @@ class DirichletBelief(EnvCheckedTransform):
 
     Paper: Dearden, Friedman & Andre (1999); Poupart et al. (2006) for tying.
 
-    Example:
+    Examples:
         >>> from torchrl.envs import TransformedEnv
         >>> from brl_envs import TabularBAMDPEnv
         >>> from brl_envs.domains import chain
@@ -140,6 +163,41 @@ class DirichletBelief(EnvCheckedTransform):
         self.posterior = DirichletPosterior(a["tying"], a["prior_counts"], num_states=self.num_states,
                                             num_actions=self.num_actions, reward_model=a["reward_model"],
                                             reward_prior=a["reward_prior"], terminal=a["terminal"])
+        self._warn_size()
+
+    def frame_bytes(self) -> int:
+        """Bytes of the carried statistics (and dense outputs) per frame (one sub-env, one step)."""
+        p = self.posterior
+        n = p.num_groups * p.num_outcomes + self.num_states * self.num_actions * p.reward_stats_size
+        if "mean" in self.outputs:
+            n += self.num_states * self.num_actions * self.num_states
+        if "features" in self.outputs:
+            n += p.feature_dim()
+        return 4 * n
+
+    def _warn_size(self) -> None:
+        size = self.frame_bytes()
+        if size <= DENSE_WARNING_BYTES:
+            return
+        p = self.posterior
+        keys = [self.counts_key] + ([self.reward_stats_key] if self.reward_model != "none" else [])
+        if "mean" in self.outputs:
+            keys.append(self.mean_key)
+        mb = size / 2**20
+        import warnings
+
+        warnings.warn(
+            f"DirichletBelief: {mb:.1f} MB of dense statistics per frame ({self.counts_key} "
+            f"[{p.num_groups}, {p.num_outcomes}] for {self.num_states} states x {self.num_actions} actions"
+            + (f", {self.reward_stats_key} [{self.num_states}, {self.num_actions}, {p.reward_stats_size}]"
+               if self.reward_model != "none" else "")
+            + f"), stored at the root and under 'next' of every frame: {2 * 50 * mb:.0f} MB per 50-frame "
+            f"batch. Use a tied or factored prior (e.g. "
+            f"DirichletBelief.from_prior(brl_envs.domains.taxi(prior='factored'))) "
+            f"and keep the statistics out of replay buffers (ExcludeTransform("
+            + ", ".join(repr(k) for k in keys) + ")).",
+            DenseBeliefWarning, stacklevel=3,
+        )
 
     @property
     def built(self) -> bool:
@@ -264,7 +322,48 @@ class DirichletBelief(EnvCheckedTransform):
         self._write_outputs(next_tensordict, counts, stats)
         return next_tensordict
 
+    # --------------------------------------------------------------- stored data
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        raise NotImplementedError(
-            "DirichletBelief is an env transform: it needs (s, a, s') pairs from env.step"
-        )
+        """Recompute the statistics of stored trajectories ``[*B, T]`` (see the class docstring):
+        counts by per-trial cumulative sums, reward statistics step by step (bitwise equal to the
+        online updates)."""
+        if not self.built:
+            raise RuntimeError("DirichletBelief.forward: give num_states/num_actions (or a posterior), or "
+                               "attach the transform to an env first")
+        td = tensordict
+        bd = td.batch_dims
+        start = trial_starts(td)
+        p = self.posterior
+        G, K = p.num_groups, p.num_outcomes
+        nk = getattr(self, "next_observation_key", None) or next_key(td, self._next_obs_key_arg,
+                                                                     self.observation_key)
+        s = data_index(td.get(self.observation_key), self.observation_encoding, bd)
+        a = data_index(td.get(self.action_key), self.action_encoding, bd)
+        s2 = data_index(td.get(("next", nk)), self.observation_encoding, bd)
+        batch = s.shape
+        try:
+            k = p.outcome(s.reshape(-1), a.reshape(-1), s2.reshape(-1))
+        except ValueError as err:
+            raise ValueError(f"DirichletBelief: {err}") from None
+        flat = p.group[s.reshape(-1), a.reshape(-1)] * K + k
+        delta = torch.nn.functional.one_hot(flat, G * K).to(torch.float32).reshape(*batch, G, K)
+        before, after = segment_cumsum(delta, start.to(delta.device))
+        nxt = td.get("next")
+        td.set(self.counts_key, before)
+        nxt.set(self.counts_key, after)
+        stats_before = stats_after = None
+        if self.reward_model != "none":
+            r = nxt.get(self.reward_key).to(torch.float32)
+            fresh = torch.zeros(*batch[:-1], *self._stats_shape(), device=r.device)
+            cur, pre, post = fresh, [], []
+            for t in range(batch[-1]):
+                cur = reset_where(start[..., t], cur, fresh)
+                pre.append(cur)
+                cur = p.update_reward_stats(cur, s[..., t].reshape(-1), a[..., t].reshape(-1), r[..., t, :])
+                post.append(cur)
+            stats_before, stats_after = stack_time(pre, td), stack_time(post, td)
+            td.set(self.reward_stats_key, stats_before)
+            nxt.set(self.reward_stats_key, stats_after)
+        self._write_outputs(td, before, stats_before)
+        self._write_outputs(nxt, after, stats_after)
+        return td

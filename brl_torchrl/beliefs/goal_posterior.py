@@ -8,7 +8,8 @@ from torchrl.envs.transforms.utils import _get_reset
 
 from brl_torchrl.priors import GoalPrior
 
-from brl_torchrl.transforms.utils import EnvCheckedTransform, add_state_specs, reset_where
+from brl_torchrl.transforms.utils import (EnvCheckedTransform, add_state_specs, next_key, reset_where,
+                                          stack_time, trial_starts)
 
 __all__ = ["GoalPosterior", "GOAL_OBSERVATION_MODES", "goal_prior_probs"]
 
@@ -65,6 +66,13 @@ class GoalPosterior(EnvCheckedTransform):
     coordinates (mapped to cells by ``prior.coords``); the reward is read as "goal" when it is closer
     to ``prior.goal_reward`` than to ``prior.step_reward``.
 
+    On stored data (``forward``, e.g. as a replay-buffer transform) it recomputes the posterior along
+    trajectories ``[*B, T]`` (time last) from ``("next", final_observation | observation)`` and
+    ``("next", reward)``, restarting from the prior where a trial starts
+    (:func:`~brl_torchrl.transforms.trial_starts`), and writes it at the root (before the step) and
+    under ``"next"`` (after it). Without an env the observation mode is read from the data (an index
+    per step, a one-hot of ``S`` cells, or ``(x, y)`` coordinates) unless ``observation_mode`` is given.
+
     Args:
         prior: the env's :class:`~brl_envs.GoalPrior`.
         observation_mode: one of ``GOAL_OBSERVATION_MODES``; inferred from the env's spec when omitted.
@@ -73,7 +81,7 @@ class GoalPosterior(EnvCheckedTransform):
 
     Paper: Zintgraf et al. (2020), variBAD (the belief of its gridworld is this posterior).
 
-    Example:
+    Examples:
         >>> from torchrl.envs import TransformedEnv
         >>> from brl_envs import TabularBAMDPEnv
         >>> from brl_envs.domains import varibad_gridworld
@@ -207,5 +215,35 @@ class GoalPosterior(EnvCheckedTransform):
         next_tensordict.set(self.posterior_key, new.reshape(*batch, self.num_states))
         return next_tensordict
 
+    def _data_mode(self, value: torch.Tensor, batch_ndim: int) -> str:
+        if self.observation_mode is not None:
+            return self.observation_mode
+        if value.ndim == batch_ndim:
+            return "index"
+        if value.shape[-1] == 2 and value.dtype.is_floating_point and self.coords.numel() \
+                and self.num_states != 2:
+            return "coords"
+        return "one_hot"
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        raise NotImplementedError("GoalPosterior is an env transform: it needs (cell, reward) from env.step")
+        """Recompute the goal posterior of stored trajectories ``[*B, T]`` (see the class docstring)."""
+        td = tensordict
+        start = trial_starts(td)
+        nk = self.next_observation_key if self._checked else next_key(td, self._next_obs_key_arg,
+                                                                      self.observation_key)
+        value = td.get(("next", nk))
+        cell = cells_from_observation(value, self._data_mode(value, td.batch_dims), self.coords)
+        reward = td.get(("next", self.reward_key)).to(torch.float32)
+        batch = cell.shape
+        fresh = self.prior_probs.to(reward.device).expand(*batch[:-1], self.num_states)
+        cur, pre, post = fresh, [], []
+        for t in range(batch[-1]):
+            cur = reset_where(start[..., t], cur, fresh)
+            pre.append(cur)
+            new = self.update(cur.reshape(-1, self.num_states), cell[..., t].reshape(-1).to(cur.device),
+                              reward[..., t, :].reshape(-1))
+            cur = new.reshape(*batch[:-1], self.num_states)
+            post.append(cur)
+        td.set(self.posterior_key, stack_time(pre, td))
+        td.set(("next", self.posterior_key), stack_time(post, td))
+        return td

@@ -1,6 +1,8 @@
 """variBAD's posterior as an env transform (Zintgraf et al., ICLR 2020)."""
 from __future__ import annotations
 
+import sys
+
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Composite, Unbounded
@@ -8,9 +10,39 @@ from torchrl.envs.transforms.utils import _get_reset
 
 from brl_torchrl.encoding import action_size, observation_size
 from brl_torchrl.modules.varibad import TrajectoryEncoder
-from brl_torchrl.transforms.utils import EnvCheckedTransform, add_state_specs, reset_where
+from brl_torchrl.transforms.utils import (EnvCheckedTransform, add_state_specs, next_key, reset_where,
+                                          stack_time, trial_starts)
 
-__all__ = ["VAEBelief"]
+__all__ = ["VAEBelief", "in_torchrl_worker"]
+
+#: TorchRL functions that run an env in a worker process (ParallelEnv workers, multi-process collectors)
+_WORKER_FUNCTIONS = frozenset({"_run_worker_pipe_shared_mem", "_run_worker_pipe_direct",
+                               "_main_async_collector", "_main_async_collector_impl"})
+
+
+def in_torchrl_worker() -> str | None:
+    """The name of the TorchRL worker function running the current call (a ``ParallelEnv`` worker or
+    a multi-process collector's worker), or ``None`` in the main process."""
+    import multiprocessing
+
+    if multiprocessing.parent_process() is None:
+        return None
+    frame = sys._getframe(1)
+    while frame is not None:
+        if frame.f_code.co_name in _WORKER_FUNCTIONS and "torchrl" in frame.f_code.co_filename:
+            return frame.f_code.co_name
+        frame = frame.f_back
+    return None
+
+
+def _refuse_worker(where: str) -> None:
+    raise RuntimeError(
+        f"VAEBelief cannot run in a worker process ({where}): a worker holds its own copy of "
+        f"the encoder, which the trainer's updates never reach (TorchRL 0.14 does not sync env-transform "
+        f"weights), so the belief would silently come from a stale encoder. Put VAEBelief on the OUTER "
+        f"env in the main process (TransformedEnv(ParallelEnv(...), VAEBelief(encoder))), or compute the "
+        f"belief policy-side with brl_torchrl.modules.VAEBeliefModule."
+    )
 
 
 class VAEBelief(EnvCheckedTransform):
@@ -20,9 +52,20 @@ class VAEBelief(EnvCheckedTransform):
     the state actually reached, when the env provides it), updates the GRU state carried in the
     tensordict under ``hidden_key`` and writes ``belief_mean`` / ``belief_logvar``. The hidden state is
     reset to ``h_0`` only when a trial starts (a reset of the sub-env), never at an inner episode end,
-    and the belief after a reset is the prior ``head(h_0)``. The transform holds the very encoder
-    module that the :class:`~brl_torchrl.losses.VariBADLoss` trains, so in a single-process loop updates
-    are seen at once; its outputs carry no gradient (the belief is detached from the RL loss).
+    and the belief after a reset is the prior ``head(h_0)``. On a plain env wrap it in
+    :class:`~brl_torchrl.transforms.TrialEnv` to keep the belief across the env's episodes. The
+    transform holds the very encoder module that the :class:`~brl_torchrl.losses.VariBADLoss` trains,
+    so in a single-process loop updates are seen at once; its outputs carry no gradient (the belief is
+    detached from the RL loss). It refuses to run in a worker process (the workers of a
+    ``ParallelEnv`` or of a multi-process collector), where it would run a stale copy of the encoder:
+    put it on the outer env in the main process, or use the policy-side
+    :class:`~brl_torchrl.modules.VAEBeliefModule`.
+
+    On stored data (``forward``, e.g. as a replay-buffer transform) it re-runs the encoder along
+    trajectories ``[*B, T]`` (time last) from ``action``, ``("next", reward)`` and
+    ``("next", final_observation | observation)``, restarting from ``h_0`` where a trial starts
+    (:func:`~brl_torchrl.transforms.trial_starts`), and writes the keys at the root (before the
+    step) and under ``"next"`` (after it).
 
     Args:
         encoder: the :class:`~brl_torchrl.modules.TrajectoryEncoder` (its input sizes are checked
@@ -31,7 +74,7 @@ class VAEBelief(EnvCheckedTransform):
             ``"final_observation"`` when the env has it, else ``observation_key``.
         hidden_key, mean_key, logvar_key: keys written.
 
-    Example:
+    Examples:
         >>> from torchrl.envs import TransformedEnv
         >>> from brl_envs import TabularBAMDPEnv
         >>> from brl_envs.domains import varibad_gridworld
@@ -67,7 +110,31 @@ class VAEBelief(EnvCheckedTransform):
         self._checked = False
 
     # ------------------------------------------------------------------ specs
+    def _check_process(self) -> None:
+        import os
+
+        pid = os.getpid()
+        if getattr(self, "_checked_pid", None) == pid:
+            return
+        where = in_torchrl_worker()
+        if where is not None:
+            _refuse_worker(where)
+        self._checked_pid = pid
+
+    def _check_batched_worker_compat(self) -> None:
+        """TorchRL's construction-time check of the transforms of a batched env's workers: refuse a
+        ``ParallelEnv`` (its workers would hold stale encoder copies); a ``SerialEnv`` shares the
+        encoder and is fine."""
+        from torchrl.envs import ParallelEnv
+
+        frame = sys._getframe(1)
+        while frame is not None:
+            if isinstance(frame.f_locals.get("self", None), ParallelEnv):
+                _refuse_worker("a ParallelEnv worker env")
+            frame = frame.f_back
+
     def _check_env(self, parent) -> None:
+        self._check_process()
         obs_specs = parent.full_observation_spec
         nk = self._next_obs_key_arg
         if nk is None:
@@ -123,6 +190,7 @@ class VAEBelief(EnvCheckedTransform):
 
     @torch.no_grad()
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        self._check_process()
         batch = tensordict_reset.batch_size
         h0 = self.encoder.initial_hidden(batch, device=tensordict_reset.device)
         old = tensordict.get(self.hidden_key, None) if tensordict is not None else None
@@ -143,5 +211,29 @@ class VAEBelief(EnvCheckedTransform):
         self._write(next_tensordict, h)
         return next_tensordict
 
+    @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        raise NotImplementedError("VAEBelief is an env transform: it needs (a, r, s') from env.step")
+        """Re-run the encoder over stored trajectories ``[*B, T]`` (see the class docstring)."""
+        td = tensordict
+        start = trial_starts(td)
+        nk = self.next_observation_key if self._checked else next_key(td, self._next_obs_key_arg,
+                                                                      self.observation_key)
+        action, nxt = td.get(self.action_key), td.get("next")
+        reward, obs2 = nxt.get(self.reward_key), nxt.get(nk)
+        bd = td.batch_dims
+        batch = td.batch_size
+        h0 = self.encoder.initial_hidden(batch[:-1], device=reward.device)
+        h, pre, post = h0, [], []
+        idx = (slice(None),) * (bd - 1)
+        for t in range(batch[-1]):
+            h = reset_where(start[..., t], h, h0)
+            pre.append(h)
+            h = self.encoder.step(h, action[idx + (t,)], reward[idx + (t,)], obs2[idx + (t,)])
+            post.append(h)
+        for out, hs in ((td, pre), (nxt, post)):
+            hidden = stack_time(hs, td)
+            mean, logvar = self.encoder.posterior(hidden)
+            out.set(self.hidden_key, hidden)
+            out.set(self.mean_key, mean)
+            out.set(self.logvar_key, logvar)
+        return td

@@ -1,7 +1,10 @@
-"""Env transforms that are not beliefs: RL²'s previous-transition inputs, and the helpers every
-stateful transform of the library shares (attach-time env checks, state-spec declaration,
-per-sub-env resets)."""
+"""Env transforms that are not beliefs: RL²'s previous-transition inputs, :class:`TrialEnv` (trial
+semantics -- k episodes per trial -- for any TorchRL env), and the helpers every stateful transform of
+the library shares (attach-time env checks, state-spec declaration, per-sub-env resets, trial starts
+and per-trial cumulative sums of stored trajectories)."""
 from .rl2 import RL2Inputs
-from .utils import EnvCheckedTransform, add_state_specs, reset_where
+from .trial import TrialEnv
+from .utils import EnvCheckedTransform, add_state_specs, reset_where, segment_cumsum, trial_starts
 
-__all__ = ["RL2Inputs", "EnvCheckedTransform", "add_state_specs", "reset_where"]
+__all__ = ["RL2Inputs", "TrialEnv", "EnvCheckedTransform", "add_state_specs", "reset_where", "trial_starts",
+           "segment_cumsum"]

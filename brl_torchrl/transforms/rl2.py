@@ -10,7 +10,7 @@ from torchrl.envs.transforms.utils import _get_reset
 
 from brl_torchrl.encoding import action_size
 
-from .utils import add_state_specs, reset_where
+from .utils import add_state_specs, reset_where, trial_starts
 
 __all__ = ["RL2Inputs"]
 
@@ -19,7 +19,12 @@ class RL2Inputs(Transform):
     """RL²'s extra policy inputs: the previous action (one-hot for discrete actions), reward and
     inner-episode-end flag, all zero when a trial starts (kept across inner episode ends).
 
-    Example:
+    On stored data (``forward``) it rebuilds the inputs of trajectories ``[*B, T]`` (time last):
+    under ``"next"`` the step's action, reward and ``inner_done`` (``done`` without it), at the root
+    the previous step's, zero where a trial starts (:func:`~brl_torchrl.transforms.trial_starts`).
+    Without an env give ``num_actions`` for index actions.
+
+    Examples:
         >>> from torchrl.envs import TransformedEnv
         >>> from brl_envs import TabularBAMDPEnv
         >>> from brl_envs.domains import varibad_gridworld
@@ -31,11 +36,12 @@ class RL2Inputs(Transform):
     """
 
     def __init__(self, *, action_key="action", reward_key="reward", inner_done_key="inner_done",
-                 prefix: str = "prev_"):
+                 prefix: str = "prev_", num_actions: int | None = None):
         super().__init__(in_keys=[], out_keys=[prefix + "action", prefix + "reward", prefix + "inner_done"])
         self.action_key, self.reward_key, self.inner_done_key = action_key, reward_key, inner_done_key
         self.prev_action_key, self.prev_reward_key, self.prev_done_key = self.out_keys
         self._size = None
+        self._num_actions = num_actions
 
     def _sizes(self):
         if self._size is None:
@@ -96,4 +102,27 @@ class RL2Inputs(Transform):
         return next_tensordict
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        raise NotImplementedError("RL2Inputs is an env transform")
+        """Rebuild the inputs of stored trajectories ``[*B, T]`` (see the class docstring)."""
+        td = tensordict
+        start = trial_starts(td)
+        action, nxt = td.get(self.action_key), td.get("next")
+        if self._size is not None or self.parent is not None:
+            n, _ = self._sizes()
+            one_hot_in = self._one_hot_in
+        else:
+            one_hot_in = action.ndim == td.batch_dims
+            n = self._num_actions if one_hot_in else action.shape[-1]
+            if n is None:
+                raise RuntimeError("RL2Inputs.forward: index actions without an env: give num_actions")
+        if one_hot_in:
+            action = torch.nn.functional.one_hot(action.long(), n)
+        flag_key = self.inner_done_key if self.inner_done_key in nxt.keys() else "done"
+        values = {self.prev_action_key: action.float(), self.prev_reward_key: nxt.get(self.reward_key).float(),
+                  self.prev_done_key: nxt.get(flag_key).float()}
+        tdim = td.batch_dims - 1
+        for key, value in values.items():
+            nxt.set(key, value)
+            shifted = torch.cat([torch.zeros_like(value.narrow(tdim, 0, 1)),
+                                 value.narrow(tdim, 0, value.shape[tdim] - 1)], tdim)
+            td.set(key, reset_where(start, shifted, torch.zeros((), device=value.device)))
+        return td

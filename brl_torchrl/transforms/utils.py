@@ -7,7 +7,8 @@ import torch
 from torchrl.data import Composite
 from torchrl.envs.transforms import Transform
 
-__all__ = ["EnvCheckedTransform", "add_state_specs", "reset_where"]
+__all__ = ["EnvCheckedTransform", "add_state_specs", "reset_where", "trial_starts", "segment_cumsum",
+           "data_index", "next_key", "stack_time"]
 
 
 def add_state_specs(input_spec: Composite, specs: Composite) -> Composite:
@@ -40,3 +41,64 @@ def reset_where(reset: torch.Tensor, old: torch.Tensor, fresh: torch.Tensor) -> 
     that were not reset)."""
     keep = (~reset).reshape(*reset.shape, *([1] * (old.ndim - reset.ndim))).to(old.device)
     return torch.where(keep, old, fresh.to(old.device))
+
+
+# ------------------------------------------------------------------ stored trajectories
+def trial_starts(tensordict, *, is_init_key="is_init", done_key="done") -> torch.Tensor:
+    """Where a trial starts in a tensordict of stored trajectories ``[*B, T]`` (time is the last batch
+    dim): ``[*B, T]`` bool, True at ``t = 0``, wherever ``is_init`` is True (``InitTracker``) and after
+    every step whose ``("next", "done")`` is True (the step a collector or ``rollout`` resets after).
+    This is where an env transform resets its statistics online; stored-data ``forward`` of the belief
+    transforms restarts there, so each stored slice is read as starting a trial at ``t = 0``."""
+    if tensordict.batch_dims < 1:
+        raise ValueError("stored-data beliefs need a tensordict of trajectories [*B, T] (time is the last "
+                         f"batch dim); got batch size {tuple(tensordict.batch_size)}")
+    batch = tensordict.batch_size
+    start = torch.zeros(batch, dtype=torch.bool, device=tensordict.device)
+    init = tensordict.get(is_init_key, None)
+    if init is not None:
+        start = start | init.reshape(*batch, -1).any(-1).to(start.device)
+    done = tensordict.get(("next", done_key), None)
+    if done is not None:
+        start[..., 1:] |= done.reshape(*batch, -1).any(-1)[..., :-1].to(start.device)
+    start[..., 0] = True
+    return start
+
+
+def segment_cumsum(delta: torch.Tensor, start: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-trial running sums of ``delta [*B, T, ...]`` restarting from zero where ``start [*B, T]``:
+    ``(before, after)`` -- the sum before step ``t``'s increment and after it. Exact for
+    integer-valued float counts (below ``2**24``)."""
+    tdim = start.ndim - 1
+    after = delta.cumsum(tdim)
+    before = after - delta
+    T = start.shape[-1]
+    steps = torch.arange(T, device=start.device).expand_as(start)
+    first = torch.where(start, steps, torch.zeros_like(steps)).cummax(-1).values
+    idx = first.reshape(*first.shape, *([1] * (delta.ndim - start.ndim)))
+    offset = torch.take_along_dim(before, idx.to(before.device), dim=tdim)
+    return before - offset, after - offset
+
+
+def data_index(value: torch.Tensor, spec, batch_ndim: int) -> torch.Tensor:
+    """Indices of stored discrete values: read with the env's ``spec`` when known, otherwise a value
+    with one more dim than the batch is one-hot and one with the batch's dims is an index."""
+    if spec is not None:
+        from brl_torchrl.encoding import to_index
+
+        return to_index(value, spec)
+    return value.argmax(-1) if value.ndim > batch_ndim else value.long()
+
+
+def next_key(tensordict, key_arg, observation_key):
+    """The key of the state reached in stored data: ``key_arg`` when given, else ``final_observation``
+    when the data has it, else ``observation_key``."""
+    if key_arg is not None:
+        return key_arg
+    nxt = tensordict.get("next")
+    return "final_observation" if "final_observation" in nxt.keys() else observation_key
+
+
+def stack_time(values, tensordict) -> torch.Tensor:
+    """Stack per-step ``[*B, ...]`` values along the tensordict's time dim."""
+    return torch.stack(values, tensordict.batch_dims - 1)
