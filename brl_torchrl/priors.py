@@ -22,6 +22,7 @@ from typing import Iterable, Sequence
 import torch
 from tensordict import TensorDict
 
+from brl_torchrl._structure import SuccessorSizes
 from brl_torchrl.planning.mdp import SparseTabularMDP
 from brl_torchrl.posteriors.sampling import sample_beta, sample_dirichlet, sample_gamma
 
@@ -44,7 +45,7 @@ def _as_batch(batch_size) -> tuple[int, ...]:
     return batch_size
 
 
-class TabularPrior:
+class TabularPrior(SuccessorSizes):
     """Base class of task distributions over MDPs with a shared successor structure.
 
     Subclasses set ``successors`` ``[S, A, K]``, ``initial`` ``[S]``, ``terminal`` ``[S]``,
@@ -60,14 +61,6 @@ class TabularPrior:
     discount: float = 0.95
     #: (x, y) coordinates of each state, for the ``"coords"`` observation mode, or None.
     coords: torch.Tensor | None = None
-
-    @property
-    def num_states(self) -> int:
-        return self.successors.shape[0]
-
-    @property
-    def num_actions(self) -> int:
-        return self.successors.shape[1]
 
     @property
     def num_successors(self) -> int:

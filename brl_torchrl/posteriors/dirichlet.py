@@ -13,6 +13,8 @@ from typing import Sequence
 
 import torch
 
+from brl_torchrl._structure import SuccessorSizes
+
 from .sampling import sample_beta, sample_dirichlet, sample_normal_gamma
 
 __all__ = ["TransitionTying", "DirichletPosterior", "REWARD_MODELS"]
@@ -21,7 +23,7 @@ REWARD_MODELS = ("none", "beta", "normal_gamma")
 
 
 @dataclass
-class TransitionTying:
+class TransitionTying(SuccessorSizes):
     """Parameter tying of Dirichlet transition models (Poupart et al. 2006).
 
     ``group[s, a]`` is the Dirichlet parameter group of ``(s, a)`` and ``successors[s, a, k]`` the
@@ -69,14 +71,6 @@ class TransitionTying:
         if dup.any():
             s, a, _ = torch.nonzero(dup)[0].tolist()
             raise ValueError(f"tying: (s={s}, a={a}) lists the same next state for two outcomes")
-
-    @property
-    def num_states(self) -> int:
-        return self.successors.shape[0]
-
-    @property
-    def num_actions(self) -> int:
-        return self.successors.shape[1]
 
     @property
     def num_outcomes(self) -> int:
@@ -164,7 +158,7 @@ def check_reward_prior(model: str, prior) -> tuple[float, ...] | None:
     return prior
 
 
-class DirichletPosterior(torch.nn.Module):
+class DirichletPosterior(SuccessorSizes, torch.nn.Module):
     """Posterior over tabular MDPs with tied Dirichlet transitions and an optional reward posterior.
 
     Transitions: ``θ_g | n ~ Dirichlet(α_g + n_g)`` for each parameter group ``g``; ``(s, a)`` in
@@ -271,14 +265,6 @@ class DirichletPosterior(torch.nn.Module):
         return cls(tying, alpha, **kwargs)
 
     # ------------------------------------------------------------------ sizes
-    @property
-    def num_states(self) -> int:
-        return self.successors.shape[0]
-
-    @property
-    def num_actions(self) -> int:
-        return self.successors.shape[1]
-
     @property
     def num_groups(self) -> int:
         return self.prior_alpha.shape[0]
