@@ -15,6 +15,7 @@ import os
 import platform
 import sys
 import tempfile
+import time
 
 import torch
 
@@ -41,9 +42,10 @@ def main():
         for agent in args.agents:
             recipe = "rl2" if agent == "rl2" else "varibad"
             for n in args.num_envs:
-                cfg = load_config(recipe, [f"agent={agent}", f"num_envs={n}", f"frames={args.frames}",
-                                           f"threads={args.threads}", "logger.backend=none", "progress=false",
-                                           "plot=false", f"output_dir={out}"])
+                cfg = load_config(recipe, [f"agent={agent}", f"env.num_envs={n}",
+                                           f"collector.total_frames={args.frames}", f"threads={args.threads}",
+                                           "logger.backend=none", "progress=false", "plot=false",
+                                           f"output_dir={out}"])
                 res = run(cfg)
                 print(f"{agent:10s} {n:8d} {res['frames']:9.3g} {res['wall']:8.1f} {res['fps']:9.0f} "
                       f"{res['fps'] / REFERENCE_FPS:11.0f}")
@@ -52,30 +54,22 @@ def main():
 
 
 def breakdown(threads: int, iterations: int = 40) -> None:
-    """Milliseconds per iteration of each phase of the variBAD loop (after 5 warm-up iterations)."""
-    import time
+    """Milliseconds per iteration of each phase of the variBAD loop (after 5 warm-up iterations), with
+    the recipe's own collector and buffers."""
+    from brl_recipes.varibad.utils import trials_of
+    from brl_recipes.varibad.varibad import build, make_collector, ppo_update, vae_update
 
-    from torchrl.envs.utils import ExplorationType, set_exploration_type
-
-    from brl_recipes.varibad.utils import make_agent, make_env, make_prior, make_vae_buffer, trials_of
-    from brl_recipes.varibad.varibad import ppo_update, vae_update
-
-    cfg = load_config("varibad", [f"threads={threads}"])
-    torch.set_num_threads(threads)
-    torch.manual_seed(0)
-    prior = make_prior(cfg)
-    agent = make_agent(cfg, prior, "cpu")
-    env = agent.attach(make_env(cfg, cfg.num_envs, cfg.env.episodes, 0, "cpu"))
-    buffer = make_vae_buffer(cfg, "cpu")
-    T = cfg.env.horizon * cfg.env.episodes
+    cfg = load_config("varibad", [f"threads={threads}", "logger.backend=none"])
+    setup = build(cfg)
+    agent, buffer = setup.agent, setup.buffer
+    batches = iter(make_collector(setup, iterations + 5))
     spent = {"collection": 0.0, "PPO": 0.0, "VAE": 0.0}
     for it in range(iterations + 5):
         t0 = time.perf_counter()
-        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-            batch = env.rollout(T, agent.policy, auto_reset=True, break_when_any_done=False)
+        batch = next(batches)
         buffer.extend(trials_of(batch))
         t1 = time.perf_counter()
-        ppo_update(agent, batch, cfg, it)
+        ppo_update(agent, batch, cfg, it, setup.ppo_buffer)
         t2 = time.perf_counter()
         vae_update(agent, buffer, cfg, it)
         t3 = time.perf_counter()
@@ -83,8 +77,8 @@ def breakdown(threads: int, iterations: int = 40) -> None:
             for k, dt in zip(spent, (t1 - t0, t2 - t1, t3 - t2), strict=True):
                 spent[k] += dt
     total = sum(spent.values())
-    print(f"per iteration ({cfg.num_envs} envs x {T} steps, {cfg.ppo.epochs}x{cfg.ppo.minibatches} PPO steps, "
-          f"{cfg.vae.updates} VAE updates): " + ", ".join(
+    print(f"per iteration ({cfg.env.num_envs} envs x {setup.trial_steps} steps, "
+          f"{cfg.loss.ppo_epochs}x{cfg.loss.minibatches} PPO steps, {cfg.vae.updates} VAE updates): " + ", ".join(
               f"{k} {1e3 * v / iterations:.0f} ms ({100 * v / total:.0f}%)" for k, v in spent.items()))
 
 

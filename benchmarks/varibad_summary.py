@@ -2,8 +2,9 @@
 
     .venv/bin/python benchmarks/varibad_summary.py RUN_DIR [RUN_DIR ...] [--png docs/img/varibad_curves.png]
 
-Each RUN_DIR is an ``output_dir/<agent>-<env>-seed<S>`` folder written by ``brl run varibad`` /
-``brl run rl2`` (its ``eval.csv``). Runs are grouped by agent; the table shows each episode's final
+Each RUN_DIR is a run directory ``output_dir/<exp_name>`` written by ``brl run varibad`` /
+``brl run rl2`` (its ``eval.csv``; agent, grid and seed come from its ``.hydra/config.yaml``).
+Runs are grouped by agent; the table shows each episode's final
 evaluation return averaged over the group's seeds, beside the exact Bayes-optimal, oracle and
 posterior-sampling values computed from the env definition.
 """
@@ -25,11 +26,20 @@ from brl_recipes.varibad.references import reference_values  # noqa: E402
 
 
 def read(run_dir: Path):
+    """(agent, grid size, seed, eval rows) of a run directory: from its ``.hydra/config.yaml`` snapshot,
+    or, for run folders written before the snapshot, from the folder's name."""
     with open(run_dir / "eval.csv") as f:
         rows = [{k: float(v) for k, v in row.items() if v != ""} for row in csv.DictReader(f)]
-    m = re.match(r"(?P<agent>[a-z_0-9]+)-gridworld(?P<size>\d+)-seed(?P<seed>\d+)$", run_dir.name)
+    snap = run_dir / ".hydra" / "config.yaml"
+    if snap.exists():
+        from omegaconf import OmegaConf
+
+        cfg = OmegaConf.load(snap)
+        return str(cfg.agent), int(cfg.env.size), int(cfg.seed), rows
+    m = re.search(r"(?P<agent>[a-z_0-9]+)-gridworld(?P<size>\d+)-seed(?P<seed>\d+)", run_dir.name)
     if m is None:
-        raise ValueError(f"{run_dir}: not a run folder name like varibad-gridworld5-seed0")
+        raise ValueError(f"{run_dir}: no .hydra/config.yaml and not a run folder name like "
+                         "varibad-gridworld5-seed0")
     return m["agent"], int(m["size"]), int(m["seed"]), rows
 
 

@@ -1,16 +1,20 @@
-"""Logger construction for recipes: wandb (offline by default), CSV, TensorBoard, or none.
+"""Loggers for recipes, built by TorchRL's :func:`~torchrl.record.loggers.get_logger`: wandb (offline by
+default), CSV, TensorBoard, or none.
 
-wandb is always given its mode explicitly (never through the process-wide ``WANDB_MODE`` that
-``WandbLogger(offline=True)`` sets), so an offline run never waits on the network.
+Every logger writes inside the run's own directory (see :func:`brl_torchrl.results.make_run_dir`), so a
+run's scalars, pictures, tables and checkpoints sit together and a rerun never appends to an earlier
+run's files. wandb is always given its mode explicitly (never through the process-wide ``WANDB_MODE``
+that ``WandbLogger(offline=True)`` sets), so an offline run never waits on the network.
 """
 from __future__ import annotations
 
 import os
 import re
+from pathlib import Path
 from typing import Any, Mapping
 
-__all__ = ["LOGGER_BACKENDS", "WANDB_MODES", "make_logger", "check_logger_config", "metric_key", "log_image",
-           "finish_logger"]
+__all__ = ["LOGGER_BACKENDS", "WANDB_MODES", "make_logger", "check_logger_config", "metric_key", "log_metrics",
+           "log_image", "finish_logger"]
 
 LOGGER_BACKENDS = ("wandb", "csv", "tensorboard", "none")
 WANDB_MODES = ("offline", "online", "disabled")
@@ -31,36 +35,36 @@ def check_logger_config(cfg: Mapping[str, Any]) -> None:
             raise ValueError("logger.backend=tensorboard needs the tensorboard package (pip install tensorboard)")
 
 
-def make_logger(cfg: Mapping[str, Any], exp_name: str, config: Mapping[str, Any] | None = None):
-    """A :mod:`torchrl.record.loggers` logger from a recipe's ``logger`` config group, or None.
+def make_logger(cfg: Mapping[str, Any], run_dir: str | os.PathLike, config: Mapping[str, Any] | None = None):
+    """A :mod:`torchrl.record.loggers` logger writing inside ``run_dir``, or None (``backend: none``).
 
-    ``cfg`` keys: ``backend`` (one of ``LOGGER_BACKENDS``), ``dir`` (local folder), ``project``
-    and ``mode`` (wandb only; ``offline`` by default).
+    ``cfg``: a recipe's ``logger`` group: ``backend`` (one of ``LOGGER_BACKENDS``), and for wandb
+    ``mode`` (``offline`` by default) and ``project_name``. The experiment name is the run directory's
+    name (a :func:`~torchrl.record.loggers.generate_exp_name` name). The files go to ``run_dir/scalars``
+    (csv), ``run_dir/tensorboard`` (TensorBoard event files) or ``run_dir/wandb`` (wandb's run folder).
     """
     check_logger_config(cfg)
     backend = cfg.get("backend", "none")
-    log_dir = os.fspath(cfg.get("dir", "runs"))
     if backend == "none":
         return None
-    if backend == "csv":
-        from torchrl.record.loggers import CSVLogger
+    from torchrl.record.loggers import get_logger
 
-        return CSVLogger(exp_name, log_dir=log_dir)
-    if backend == "tensorboard":
-        from torchrl.record.loggers import TensorboardLogger
-
-        return TensorboardLogger(exp_name, log_dir=log_dir)
-    from torchrl.record.loggers import WandbLogger
-
-    return WandbLogger(
-        exp_name,
-        offline=False,  # the mode below is passed to wandb.init directly
-        save_dir=log_dir,
-        project=cfg.get("project", "brl-torchrl"),
-        mode=cfg.get("mode", "offline"),
-        config=dict(config) if config is not None else None,
-        log_env_packages=False,
-    )
+    run_dir = Path(run_dir)
+    exp_name = run_dir.name
+    if backend == "csv":  # CSVLogger writes to <logger_name>/<exp_name>/scalars
+        return get_logger("csv", logger_name=str(run_dir.parent), experiment_name=exp_name)
+    if backend == "tensorboard":  # TensorboardLogger writes to <logger_name>/<exp_name>
+        return get_logger("tensorboard", logger_name=str(run_dir), experiment_name="tensorboard")
+    wandb_kwargs = {
+        "offline": False,  # the mode below goes to wandb.init itself, not to the process environment
+        "mode": cfg.get("mode", "offline"),
+        "project": cfg.get("project_name", "brl-torchrl"),
+        "config": dict(config) if config is not None else None,
+        "log_env_packages": False,
+    }
+    if cfg.get("group_name"):
+        wandb_kwargs["group"] = cfg.get("group_name")
+    return get_logger("wandb", logger_name=str(run_dir), experiment_name=exp_name, wandb_kwargs=wandb_kwargs)
 
 
 def metric_key(*parts: str) -> str:
@@ -69,16 +73,25 @@ def metric_key(*parts: str) -> str:
     return "/".join(re.sub(r"[^A-Za-z0-9_.-]+", "_", str(p)).strip("_") for p in parts)
 
 
+def log_metrics(logger, metrics: Mapping[str, Any], step: int) -> None:
+    """``logger.log_metrics(metrics, step)`` (every backend: the same keys on the same step axis); no-op
+    without a logger."""
+    if logger is not None and metrics:
+        logger.log_metrics({k: float(v) for k, v in metrics.items()}, step=int(step))
+
+
 def finish_logger(logger) -> None:
-    """Close the logger's run (wandb: write the offline run folder) if it has one."""
+    """Close the logger's run (wandb: write the offline run folder; TensorBoard: flush) if it has one."""
     exp = getattr(logger, "experiment", None) if logger is not None else None
     if hasattr(exp, "finish"):
         exp.finish()
+    elif hasattr(exp, "close"):
+        exp.close()
 
 
-def log_image(logger, name: str, path, step: int | None = None) -> None:
-    """Log a saved PNG to the run's dashboard (wandb image, TensorBoard image); the CSV logger and no
-    logger keep only the file."""
+def log_image(logger, name: str, path, step: int = 0) -> None:
+    """Log a saved PNG to every backend that shows images: a wandb image, a TensorBoard image; the CSV
+    logger records the file's path (``texts/<name>``) next to its scalars. No-op without a logger."""
     if logger is None:
         return
     exp = getattr(logger, "experiment", None)
@@ -86,9 +99,11 @@ def log_image(logger, name: str, path, step: int | None = None) -> None:
     if kind == "WandbLogger":
         import wandb
 
-        exp.log({name: wandb.Image(str(path))}, step=step)
+        logger.log_metrics({name: wandb.Image(str(path))}, step=int(step))
     elif kind == "TensorboardLogger":
         import matplotlib.image as mpimg
 
         img = mpimg.imread(str(path))[..., :3]
-        exp.add_image(name, img, global_step=step, dataformats="HWC")
+        exp.add_image(name, img, global_step=int(step), dataformats="HWC")
+    elif kind == "CSVLogger":
+        exp.add_text(name, os.fspath(path), global_step=int(step))

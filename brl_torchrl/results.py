@@ -1,4 +1,5 @@
-"""Result tables for recipes: mean ± 95% intervals, aligned text tables, atomic CSV files."""
+"""Result tables for recipes: mean ± 95% intervals, aligned text tables, atomic CSV files, and the
+run directory every run writes into (results, logger files and the ``.hydra`` config snapshot)."""
 from __future__ import annotations
 
 import csv
@@ -10,7 +11,8 @@ from typing import Sequence
 
 import torch
 
-__all__ = ["mean_ci95", "format_table", "write_csv_atomic"]
+__all__ = ["mean_ci95", "format_table", "write_csv_atomic", "make_run_dir", "save_config_snapshot",
+           "register_resolvers"]
 
 
 def mean_ci95(values: torch.Tensor) -> tuple[float, float]:
@@ -47,3 +49,63 @@ def write_csv_atomic(path: Path | str, header: Sequence[str], rows: Sequence[Seq
         os.unlink(tmp)
         raise
     return path
+
+
+def register_resolvers() -> None:
+    """Register ``${generate_exp_name:recipe,name}`` (TorchRL's unique ``generate_exp_name``) for the
+    recipes' ``hydra.run.dir`` / ``hydra.sweep.subdir``; idempotent."""
+    from omegaconf import OmegaConf
+    from torchrl.record.loggers import generate_exp_name
+
+    if not OmegaConf.has_resolver("generate_exp_name"):
+        OmegaConf.register_new_resolver("generate_exp_name", lambda recipe, name="": generate_exp_name(
+            str(recipe), str(name)), use_cache=True)
+
+
+def _hydra_output_dir() -> Path | None:
+    """The output directory of the running ``@hydra.main`` job, or None (``brl run``, tests)."""
+    try:
+        from hydra.core.hydra_config import HydraConfig
+    except ImportError:  # pragma: no cover
+        return None
+    if not HydraConfig.initialized():
+        return None
+    out = HydraConfig.get().runtime.output_dir
+    return Path(out) if out else None
+
+
+def save_config_snapshot(run_dir: Path | str, cfg, overrides: Sequence[str] | None = None) -> Path:
+    """Write ``run_dir/.hydra/config.yaml`` (the composed config) and ``overrides.yaml``, as Hydra's
+    ``@hydra.main`` does for its output directory."""
+    from omegaconf import OmegaConf
+
+    snap = Path(run_dir) / ".hydra"
+    snap.mkdir(parents=True, exist_ok=True)
+    OmegaConf.save(cfg, snap / "config.yaml")
+    OmegaConf.save(OmegaConf.create(list(overrides or [])), snap / "overrides.yaml")
+    return snap
+
+
+def make_run_dir(cfg, recipe: str, overrides: Sequence[str] | None = None) -> Path:
+    """The run's own directory, created now: ``<output_dir>/<exp_name>`` with ``exp_name`` from
+    TorchRL's ``generate_exp_name(recipe, logger.exp_name)`` (unique: a rerun never appends to an
+    earlier run's files). Under ``@hydra.main`` it is Hydra's output directory (the recipes' configs set
+    ``hydra.run.dir`` / ``hydra.sweep.dir`` to it; Hydra writes ``.hydra/`` there); otherwise
+    (``brl run``, direct ``run(cfg)`` calls) the config snapshot is saved into ``<run_dir>/.hydra/``."""
+    hydra_dir = _hydra_output_dir()
+    if hydra_dir is not None:
+        hydra_dir.mkdir(parents=True, exist_ok=True)
+        return hydra_dir
+    from torchrl.record.loggers import generate_exp_name
+
+    name = cfg.logger.get("exp_name") or ""
+    out = Path(str(cfg.output_dir))
+    while True:
+        run_dir = out / generate_exp_name(recipe, str(name))
+        try:
+            run_dir.mkdir(parents=True, exist_ok=False)
+            break
+        except FileExistsError:  # pragma: no cover - a uuid collision
+            continue
+    save_config_snapshot(run_dir, cfg, overrides)
+    return run_dir

@@ -1,5 +1,7 @@
 """The ``brl`` command: ``brl list`` shows the recipes, ``brl run NAME [key=value ...]`` runs one
-with Hydra-style overrides (``brl run`` alone runs the default recipe). It lives with the recipes
+with Hydra-style overrides (``brl run`` alone runs the default recipe). A thin front over the
+recipes' ``@hydra.main`` scripts (``python recipes/NAME/NAME.py``): the same config, and the same run
+directory with its ``.hydra/`` snapshot (``config.yaml``, ``overrides.yaml``). It lives with the recipes
 (``brl_recipes``): the library ``brl_torchrl`` never imports them."""
 from __future__ import annotations
 
@@ -44,7 +46,7 @@ def load_config(name: str, overrides: list[str] | None = None):
 def run_recipe(name: str, overrides: list[str] | None = None):
     cfg = load_config(name, overrides)
     module = importlib.import_module(f"brl_recipes.{name}.{name}")
-    return module.run(cfg)
+    return module.run(cfg, overrides=list(overrides or []))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -17,17 +17,18 @@ def test_list_shows_the_planning_recipe(capsys):
 
 def test_planning_recipe_reproduces_the_anchors(tmp_path, capsys):
     code = main(["run", "planning", "domains=[chain,double_loop,riverswim,varibad_gridworld]",
-                 f"output_dir={tmp_path}", "logger.backend=csv", f"logger.dir={tmp_path}/logs"])
+                 f"output_dir={tmp_path}", "logger.backend=csv"])
     assert code == 0
     out = capsys.readouterr().out
     assert "0 mismatch(es)" in out
-    with open(tmp_path / "planning.csv") as f:
+    (run_dir,) = tmp_path.iterdir()  # results and the logger's files share the run's directory
+    with open(run_dir / "planning.csv") as f:
         rows = list(csv.DictReader(f))
     values = {(r["domain"], r["criterion"]): float(r["value"]) for r in rows}
     assert values[("chain", "1000-step total from s0")] == pytest.approx(3665.83, abs=5e-3)
     assert values[("riverswim", "gain per step")] == pytest.approx(0.42862, abs=5e-6)
     assert all(r["status"] == "ok" for r in rows)
-    assert any((tmp_path / "logs").rglob("*.csv"))
+    assert any((run_dir / "scalars").rglob("*.csv"))
 
 
 def test_bad_config_values_fail_before_writing(tmp_path, capsys):
@@ -41,17 +42,17 @@ def test_bad_config_values_fail_before_writing(tmp_path, capsys):
     assert main(["run", "planning", "no_such_key=1", f"output_dir={tmp_path}"]) == 2
     assert main(["run", "atlantis"]) == 2
     assert "unknown recipe 'atlantis'" in capsys.readouterr().err
-    assert not (tmp_path / "planning.csv").exists()
+    assert not list(tmp_path.rglob("planning.csv"))
 
 
 def test_wandb_offline_run_needs_no_network(tmp_path):
     """The default logger: wandb in offline mode writes a local run folder and never waits."""
     cmd = [sys.executable, "-m", "brl_recipes.cli", "run", "planning", "domains=[chain,grid5]",
-           f"output_dir={tmp_path}", f"logger.dir={tmp_path}/wb"]
+           f"output_dir={tmp_path}/out"]
     env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path), "WANDB_SILENT": "true"}
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env)
     assert res.returncode == 0, res.stderr
-    assert list((tmp_path / "wb").rglob("offline-run-*"))
+    assert list((tmp_path / "out").glob("planning_*/wandb/offline-run-*"))
 
 
 def _short_classical(tmp_path, preset="classical", steps=40):
@@ -60,8 +61,7 @@ def _short_classical(tmp_path, preset="classical", steps=40):
     from brl_recipes.cli import load_config
 
     cfg = load_config("classical", [f"preset={preset}", "runs=4", "progress=false",
-                                    f"output_dir={tmp_path}", "logger.backend=csv",
-                                    f"logger.dir={tmp_path}/logs"])
+                                    f"output_dir={tmp_path}", "logger.backend=csv"])
     OmegaConf.set_struct(cfg, False)
     for exp in cfg.preset.experiments:
         exp.steps = min(exp.steps, steps)
@@ -76,15 +76,16 @@ def test_classical_recipe_writes_its_table_plot_and_logs(tmp_path, capsys):
     rows = run(_short_classical(tmp_path))
     out = capsys.readouterr().out
     assert "bayes_optimal" in out and "Poupart et al. 2006" in out
-    with open(tmp_path / "classical.csv") as f:
+    (run_dir,) = tmp_path.iterdir()
+    with open(run_dir / "classical.csv") as f:
         table = list(csv.DictReader(f))
     assert len(table) == len(rows) == 14
     by = {(r["experiment"], r["agent"]): r for r in table}
     # a bandit over 10 pulls earns between 0 and 10; regrets are finite; totals below the optimum + noise
     assert 0 <= float(by[("bandit-2arm-T10", "bayes_optimal")]["mean"]) <= 10
     assert float(by[("chain-full", "beb")]["optimum"]) > 0
-    assert (tmp_path / "classical.png").stat().st_size > 10_000
-    assert any((tmp_path / "logs").rglob("*.csv"))
+    assert (run_dir / "classical.png").stat().st_size > 10_000
+    assert any((run_dir / "scalars").rglob("*.csv"))
 
 
 @pytest.mark.parametrize("preset", ["poupart2006", "guez2012", "osband2013", "bbrl", "bandit"])
@@ -106,4 +107,4 @@ def test_classical_bad_inputs_fail_before_any_run(tmp_path, capsys):
     assert main(["run", "classical", "preset.experiments.0.domain=atlantis", f"output_dir={tmp_path}"]) == 2
     assert "domain must be one of" in capsys.readouterr().err
     assert main(["run", "classical", "runs=1", f"output_dir={tmp_path}"]) == 2
-    assert not list(tmp_path.glob("*.csv"))
+    assert not list(tmp_path.rglob("*.csv"))

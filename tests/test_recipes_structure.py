@@ -16,6 +16,22 @@ def test_every_recipe_has_run_and_a_hydra_main(name):
     assert module.main.__wrapped__.__name__ == "main"  # hydra.main keeps the function (functools.wraps)
 
 
+@pytest.mark.parametrize("name", RECIPES)
+def test_every_recipe_config_puts_hydra_output_in_the_run_directory(name):
+    """``@hydra.main`` writes ``.hydra/`` into the run directory, named as ``brl run`` names it."""
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    import brl_recipes
+
+    hydra = OmegaConf.to_container(OmegaConf.load(Path(brl_recipes.__path__[0]) / name / "config.yaml").hydra)
+    expected = f"${{generate_exp_name:{name},${{logger.exp_name}}}}"
+    assert hydra["run"]["dir"] == f"${{output_dir}}/{expected}"
+    assert hydra["sweep"] == {"dir": "${output_dir}", "subdir": expected}
+    assert hydra["job"]["chdir"] is False
+
+
 def _experiment(*agents):
     return {"name": "tiny", "domain": "chain", "steps": 10, "runs": 2, "discount": 0.95, "agents": list(agents)}
 

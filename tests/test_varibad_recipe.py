@@ -7,7 +7,7 @@ from brl_envs.domains import varibad_gridworld
 from brl_recipes.cli import load_config, main
 from brl_recipes.varibad.varibad import run
 
-QUICK = ["env=gridworld3", "logger.backend=none", "progress=false", "plot=false", "num_envs=32",
+QUICK = ["env=gridworld3", "logger.backend=none", "progress=false", "plot=false", "env.num_envs=32",
          "eval.final_trials=200"]
 
 
@@ -20,13 +20,16 @@ def _random_policy_return(size=3, horizon=8, episodes=2, n=4000):
 
 def test_short_varibad_run_on_3x3_beats_the_uniform_random_policy(tmp_path):
     random_return = _random_policy_return()  # ≈ −0.34 per episode
-    cfg = load_config("varibad", QUICK + ["frames=6.0e4", "eval.interval=1000", f"output_dir={tmp_path}"])
+    cfg = load_config("varibad", QUICK + ["collector.total_frames=6.0e4", "eval.interval=1000",
+                                          f"output_dir={tmp_path}"])
     out = run(cfg)
     final = out["history"][-1]
     for e in (1, 2):
         assert final[f"episode_{e}"] > random_return + 0.5, (final, random_return)
     assert out["references"]["oracle"][0] == pytest.approx(6.02, abs=1e-9)  # from the env definition
-    assert (tmp_path / "varibad-gridworld3-seed0" / "eval.csv").exists()
+    run_dir = out["out_dir"]
+    assert run_dir.parent == tmp_path and run_dir.name.startswith("varibad_varibad-gridworld3-seed0_")
+    assert (run_dir / "eval.csv").exists() and (run_dir / ".hydra" / "config.yaml").exists()
 
 
 @pytest.mark.parametrize("agent", ["varibad", "rl2"])
@@ -34,11 +37,14 @@ def test_checkpoint_then_resume_gives_the_same_next_losses(tmp_path, agent):
     recipe = "rl2" if agent == "rl2" else "varibad"
     per_iter = 32 * 16
     common = QUICK + ["eval.interval=1", "eval.trials=16", "checkpoint.interval=1", "vae.batch_trials=8"]
-    straight = run(load_config(recipe, common + [f"frames={3 * per_iter}", f"output_dir={tmp_path / 'a'}"]))
-    run(load_config(recipe, common + [f"frames={2 * per_iter}", f"output_dir={tmp_path / 'b'}"]))
-    ckpt = tmp_path / "b" / f"{agent}-gridworld3-seed0" / "checkpoint.pt"
+    total = "collector.total_frames"
+    straight = run(load_config(recipe, common + [f"{total}={3 * per_iter}", f"output_dir={tmp_path / 'a'}"]))
+    first = run(load_config(recipe, common + [f"{total}={2 * per_iter}", f"output_dir={tmp_path / 'b'}"]))
+    ckpt = first["out_dir"] / "checkpoint.pt"
     assert torch.load(ckpt, weights_only=False)["iteration"] == 2
-    resumed = run(load_config(recipe, common + [f"frames={3 * per_iter}", f"resume={ckpt}"]))
+    resumed = run(load_config(recipe, common + [f"{total}={3 * per_iter}", f"resume={ckpt}",
+                                                f"output_dir={tmp_path / 'b'}"]))
+    assert resumed["out_dir"] != first["out_dir"]  # a resumed run writes into its own run directory
     assert resumed["frames"] == straight["frames"] == 3 * per_iter
     assert resumed["losses"].keys() == straight["losses"].keys() and straight["losses"]
     for k, v in straight["losses"].items():
@@ -84,9 +90,10 @@ def test_a_non_finite_loss_stops_the_run_naming_the_term_and_keeps_the_last_chec
         return out
 
     monkeypatch.setattr(VariBADLoss, "forward", poisoned)
-    cfg = load_config("varibad", QUICK + ["frames=5000", "checkpoint.interval=1", "vae.batch_trials=8",
-                                          f"output_dir={tmp_path}"])
+    cfg = load_config("varibad", QUICK + ["collector.total_frames=5000", "checkpoint.interval=1",
+                                          "vae.batch_trials=8", f"output_dir={tmp_path}"])
     with pytest.raises(RuntimeError, match="VAE loss term 'loss_reward' is nan at iteration 1"):
         run(cfg)
-    ckpt = torch.load(tmp_path / "varibad-gridworld3-seed0" / "checkpoint.pt", weights_only=False)
+    (run_dir,) = tmp_path.iterdir()
+    ckpt = torch.load(run_dir / "checkpoint.pt", weights_only=False)
     assert ckpt["iteration"] == 1

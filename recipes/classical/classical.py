@@ -4,8 +4,12 @@
 
 Each experiment of the preset runs every agent on ``runs`` independent sub-envs of one batched
 env (one trial per run), prints mean ± 95% interval next to the exact optimum and the published
-values, writes ``<preset>.csv`` and ``<preset>.png`` (reward or regret over time) to
-``output_dir``, and logs both to the configured logger (wandb offline by default).
+values, and writes ``<preset>.csv`` and ``<preset>.png`` (reward or regret over time) into the run's
+own directory ``output_dir/<exp_name>`` (a TorchRL ``generate_exp_name`` name; ``.hydra/`` holds the
+config). The configured logger (wandb offline by default, csv, tensorboard) gets every agent's learning
+curve against the step axis, the table's values and the picture.
+
+    python recipes/classical/classical.py -m seed=0,1 preset=bandit   # Hydra multirun, one run dir each
 """
 from __future__ import annotations
 
@@ -18,11 +22,13 @@ from omegaconf import OmegaConf
 from torchrl.collectors import Collector
 from tqdm import tqdm
 
-from brl_torchrl.loggers import check_logger_config, finish_logger, make_logger, metric_key
-from brl_torchrl.results import format_table, mean_ci95, write_csv_atomic
+from brl_torchrl.loggers import check_logger_config, finish_logger, log_image, log_metrics, make_logger, metric_key
+from brl_torchrl.results import format_table, make_run_dir, mean_ci95, register_resolvers, write_csv_atomic
 
 # Absolute imports: the recipe runs the same through `brl run classical` and as a script.
 from brl_recipes.classical.utils import check_experiment, make_agent, make_env, optimum
+
+register_resolvers()  # ${generate_exp_name:...} in config.yaml's hydra.run.dir
 
 PRESETS = ("classical", "poupart2006", "guez2012", "osband2013", "bbrl", "bandit")
 
@@ -128,13 +134,30 @@ def plot(curves, preset_name, path: Path) -> Path:
     return path
 
 
-def run(cfg):
+CURVE_NAMES = {"total": "cumulative_reward", "regret": "cumulative_regret", "discounted": "discounted_return"}
+CURVE_POINTS = 100  # logged points of each learning curve
+
+
+def log_curve(logger, exp_name: str, label: str, crit: str, curve: torch.Tensor) -> None:
+    """The agent's learning curve (mean over runs) at every ``T / CURVE_POINTS`` steps and at ``T``."""
+    if logger is None:
+        return
+    T = len(curve)
+    every = max(1, T // CURVE_POINTS)
+    key = metric_key(exp_name, label, CURVE_NAMES[crit])
+    for t in sorted(set(range(every, T + 1, every)) | {T}):
+        logger.log_metrics({key: float(curve[t - 1])}, step=t)
+
+
+def run(cfg, overrides=None):
+    """Run the preset; ``overrides`` (the command line's, for the run's ``.hydra/overrides.yaml``)."""
     check_config(cfg)
     preset = OmegaConf.to_container(cfg.preset, resolve=True)
     if cfg.experiments is not None:
         preset["experiments"] = [e for e in preset["experiments"] if e["name"] in cfg.experiments]
         preset["references"] = [r for r in preset.get("references") or [] if r["experiment"] in cfg.experiments]
-    logger = make_logger(cfg.logger, f"classical-{preset['name']}", OmegaConf.to_container(cfg, resolve=True))
+    run_dir = make_run_dir(cfg, "classical", overrides)
+    logger = make_logger(cfg.logger, run_dir, OmegaConf.to_container(cfg, resolve=True))
     rows, table, curves = [], [], {}
     jobs = [(exp, spec) for exp in preset["experiments"] for spec in exp["agents"]]
     bar = tqdm(jobs, desc=f"classical/{preset['name']}", disable=not cfg.progress)
@@ -155,9 +178,9 @@ def run(cfg):
         info["agents"][label] = curve
         if crit == "total":
             info["optimum_curve"] = [opt_mean * (t + 1) / exp["steps"] for t in range(exp["steps"])]
-        if logger is not None:
-            logger.log_scalar(metric_key(exp["name"], label, f"{crit}_mean"), mean)
-            logger.log_scalar(metric_key(exp["name"], label, f"{crit}_ci95"), ci)
+        log_curve(logger, exp["name"], label, crit, curve)
+        log_metrics(logger, {metric_key(exp["name"], label, f"{crit}_mean"): mean,
+                             metric_key(exp["name"], label, f"{crit}_ci95"): ci}, exp["steps"])
     # published values of methods that are not (yet) among the agents
     refs = list(preset.get("references") or [])
     for exp in preset["experiments"]:
@@ -171,16 +194,14 @@ def run(cfg):
     header = ("experiment", "agent", "criterion", "ours (mean ± 95%)", "optimum", "published",
               "source", "steps/s")
     print(format_table(header, table))
-    out = Path(cfg.output_dir)
+    out = run_dir
     csv_path = write_csv_atomic(out / f"{preset['name']}.csv",
                                 ["experiment", "agent", "criterion", "runs", "steps", "mean", "ci95",
                                  "optimum", "published", "source", "seconds"], rows)
     png = plot(curves, preset["name"], out / f"{preset['name']}.png") if cfg.plot else None
     print(f"wrote {csv_path}" + (f" and {png}" if png else ""))
-    if logger is not None and png is not None and cfg.logger.backend == "wandb":
-        import wandb
-
-        logger.experiment.log({"curves": wandb.Image(str(png))})
+    if png is not None:
+        log_image(logger, "curves", png, step=max(exp["steps"] for exp in preset["experiments"]))
     finish_logger(logger)
     return rows
 

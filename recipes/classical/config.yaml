@@ -1,4 +1,5 @@
 # brl run classical [preset=NAME] [key=value ...]
+#   or: python recipes/classical/classical.py [-m] [key=value ...]   (Hydra: --help, --cfg job, multirun)
 defaults:
   - preset: classical
   - _self_
@@ -8,9 +9,17 @@ seed: 0
 device: cpu
 progress: true           # tqdm progress bar
 plot: true               # <preset>.png with the reward / regret curves
-output_dir: runs/classical
+output_dir: runs/classical  # each run writes into its own <output_dir>/<exp_name>/
 logger:
   backend: wandb         # wandb | csv | tensorboard | none
-  mode: offline
-  project: brl-torchrl
-  dir: runs
+  mode: offline          # wandb only: offline | online | disabled
+  project_name: brl-torchrl
+  exp_name: ${preset.name}  # run directory: generate_exp_name("classical", exp_name), unique per run
+hydra:
+  run:
+    dir: ${output_dir}/${generate_exp_name:classical,${logger.exp_name}}
+  sweep:
+    dir: ${output_dir}
+    subdir: ${generate_exp_name:classical,${logger.exp_name}}
+  job:
+    chdir: false

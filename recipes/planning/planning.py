@@ -3,7 +3,10 @@
     brl run planning [domains=[chain,grid5]] [epsilon=1e-8] [logger.backend=csv]
 
 Prints a table (domain, criterion, our exact value, the reference value and its source), writes
-``planning.csv`` to ``output_dir`` and logs the values to the configured logger.
+``planning.csv`` into the run's own directory ``output_dir/<exp_name>`` (with ``.hydra/``, the config)
+and logs the values to the configured logger (step 1: the values do not depend on training).
+
+    python recipes/planning/planning.py --cfg job      # the composed config (Hydra), also --help, -m
 """
 from __future__ import annotations
 
@@ -15,9 +18,11 @@ import hydra
 import torch
 
 from brl_envs.domains import DOMAINS
-from brl_torchrl.loggers import check_logger_config, finish_logger, make_logger, metric_key
+from brl_torchrl.loggers import check_logger_config, finish_logger, log_metrics, make_logger, metric_key
 from brl_torchrl.planning import average_reward, finite_horizon, value_iteration
-from brl_torchrl.results import format_table, mean_ci95, write_csv_atomic
+from brl_torchrl.results import format_table, make_run_dir, mean_ci95, register_resolvers, write_csv_atomic
+
+register_resolvers()  # ${generate_exp_name:...} in config.yaml's hydra.run.dir
 
 
 @dataclass
@@ -161,11 +166,13 @@ def check_config(cfg) -> None:
     check_logger_config(cfg.logger)
 
 
-def run(cfg) -> list[Row]:
+def run(cfg, overrides=None) -> list[Row]:
+    """Solve ``cfg.domains``; ``overrides`` (the command line's, for the run's ``.hydra/overrides.yaml``)."""
     from omegaconf import OmegaConf
 
     check_config(cfg)
-    logger = make_logger(cfg.logger, "planning", OmegaConf.to_container(cfg, resolve=True))
+    run_dir = make_run_dir(cfg, "planning", overrides)
+    logger = make_logger(cfg.logger, run_dir, OmegaConf.to_container(cfg, resolve=True))
     gen = torch.Generator().manual_seed(int(cfg.seed))
     rows: list[Row] = []
     t0 = time.perf_counter()
@@ -175,13 +182,11 @@ def run(cfg) -> list[Row]:
     print(format_table(HEADER, table_rows(rows)))
     bad = [r for r in rows if r.status == "MISMATCH"]
     print(f"\n{len(rows)} values in {elapsed:.2f} s; {len(bad)} mismatch(es) with the references.")
-    path = Path(cfg.output_dir) / "planning.csv"
+    path = run_dir / "planning.csv"
     write_csv(rows, path)
     print(f"wrote {path}")
-    if logger is not None:
-        for r in rows:
-            logger.log_scalar(metric_key(r.domain, r.criterion), r.value)
-        finish_logger(logger)
+    log_metrics(logger, {metric_key(r.domain, r.criterion): r.value for r in rows}, step=1)
+    finish_logger(logger)
     return rows
 
 

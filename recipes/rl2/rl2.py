@@ -1,6 +1,7 @@
 """RL² (Duan et al. 2016; Wang et al. 2016) with PPO on the gridworld: a GRU policy trained end to end.
 
-    brl run rl2 [env=gridworld|gridworld3] [seed=S] [frames=N] [key=value ...]
+    brl run rl2 [env=gridworld|gridworld3] [seed=S] [collector.total_frames=N] [key=value ...]
+    python recipes/rl2/rl2.py [-m] [key=value ...]
 
 The policy's recurrent encoder reads the state, the previous action, reward and inner-episode flag
 (``RL2Inputs``); its hidden state is reset only when a trial starts. Same loop, evaluation, logging and
@@ -13,9 +14,9 @@ import hydra
 from brl_recipes.varibad import varibad
 
 
-def run(cfg):
+def run(cfg, overrides=None):
     """The variBAD recipe's run; this recipe's config sets ``agent: rl2``."""
-    return varibad.run(cfg)
+    return varibad.run(cfg, overrides, recipe="rl2")
 
 
 @hydra.main(config_path=".", config_name="config", version_base=None)

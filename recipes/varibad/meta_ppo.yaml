@@ -2,6 +2,8 @@
 # implementation's gridworld configuration (anchors.md), with 32 parallel sub-envs instead of 16
 # (cheaper per frame on this machine) and 8 PPO minibatches instead of 4, so that minibatches keep
 # the reference's size (240 frames) and PPO takes as many steps per frame as the reference.
+# Names follow TorchRL's sota-implementations/ppo configs where they mean the same
+# (collector.total_frames, loss.clip_epsilon, loss.gamma, optim.lr, logger.exp_name, ...).
 defaults:
   - env: gridworld
   - _self_
@@ -9,24 +11,28 @@ agent: varibad            # varibad | rl2 | oracle | belief_oracle
 seed: 0
 device: cpu
 threads: 1                # torch intra-op threads (small nets: 1 is fastest)
-num_envs: 32              # parallel sub-envs; one trial each per update
-frames: 2.0e7             # training frame budget (reference: 2e7)
+env:
+  num_envs: 32            # parallel sub-envs; one whole trial each per collected batch
+collector:
+  total_frames: 2.0e7     # training frame budget (reference: 2e7); frames_per_batch = env.num_envs x trial length
 time_limit_minutes: null  # stop training (and evaluate) after this wall time
-ppo:
+network:
+  layers: [32, 32]        # actor and critic hidden layers
+  activation: tanh
+optim:
   lr: 7.0e-4
   eps: 1.0e-8
-  epochs: 2
-  minibatches: 8            # per epoch (reference: 4 of 16 envs x 60 steps = 240 frames each)
-  clip: 0.05
-  entropy: 0.01
-  value_coeff: 0.5
+  max_grad_norm: 0.5
+loss:
+  ppo_epochs: 2
+  minibatches: 8            # minibatches per epoch (reference: 4 of 16 envs x 60 steps = 240 frames each)
+  clip_epsilon: 0.05
+  entropy_coef: 0.01
+  critic_coef: 0.5
   loss_critic_type: smooth_l1
   normalize_advantage: true
-  max_grad_norm: 0.5
   gamma: 0.95
   gae_lambda: 0.95
-  layers: [32, 32]
-  activation: tanh
 vae:
   lr: 1.0e-3
   latent_dim: 5
@@ -58,12 +64,12 @@ eval:
   exploration: deterministic  # deterministic (mode) | random (sampled actions)
 checkpoint:
   interval: 500               # iterations between checkpoints (and one at the end)
-resume: null                  # path of a checkpoint to continue from
+resume: null                  # path of a checkpoint to continue from (the resumed run gets its own run dir)
 progress: true
 plot: true
-output_dir: runs/varibad
+output_dir: runs/varibad      # each run writes into its own <output_dir>/<exp_name>/
 logger:
   backend: wandb              # wandb | csv | tensorboard | none
-  mode: offline
-  project: brl-torchrl
-  dir: runs
+  mode: offline               # wandb only: offline | online | disabled
+  project_name: brl-torchrl
+  exp_name: ${agent}-${env.name}${env.size}-seed${seed}  # run dir: generate_exp_name(recipe, exp_name)

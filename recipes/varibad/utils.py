@@ -46,25 +46,25 @@ def check_config(cfg) -> None:
         raise ValueError(f"agent must be one of {AGENTS}, got {cfg.agent!r}")
     if cfg.env.name not in ENVS:
         raise ValueError(f"env.name must be one of {ENVS}, got {cfg.env.name!r}")
-    for name in ("num_envs", "eval.trials", "eval.final_trials", "eval.interval", "checkpoint.interval"):
+    for name in ("env.num_envs", "eval.trials", "eval.final_trials", "eval.interval", "checkpoint.interval"):
         v = _get(cfg, name)
         if not isinstance(v, int) or isinstance(v, bool) or v < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
-    if not float(cfg.frames) > 0:
-        raise ValueError(f"frames must be > 0, got {cfg.frames!r}")
+    if not float(cfg.collector.total_frames) > 0:
+        raise ValueError(f"collector.total_frames must be > 0, got {cfg.collector.total_frames!r}")
     if not isinstance(cfg.vae.latent_dim, int) or cfg.vae.latent_dim <= 0:
         raise ValueError(f"vae.latent_dim must be an integer > 0, got {cfg.vae.latent_dim!r}")
     if cfg.vae.reward_decoder not in REWARD_DECODERS:
         raise ValueError(f"vae.reward_decoder must be one of {REWARD_DECODERS}, got {cfg.vae.reward_decoder!r}")
     if cfg.vae.kl_to not in KL_TARGETS:
         raise ValueError(f"vae.kl_to must be one of {KL_TARGETS}, got {cfg.vae.kl_to!r}")
-    if cfg.ppo.activation not in ACTIVATIONS:
-        raise ValueError(f"ppo.activation must be one of {tuple(ACTIVATIONS)}, got {cfg.ppo.activation!r}")
+    if cfg.network.activation not in ACTIVATIONS:
+        raise ValueError(f"network.activation must be one of {tuple(ACTIVATIONS)}, got {cfg.network.activation!r}")
     if cfg.eval.exploration not in EXPLORATION:
         raise ValueError(f"eval.exploration must be one of {EXPLORATION}, got {cfg.eval.exploration!r}")
-    mb = cfg.ppo.minibatches
-    if not isinstance(mb, int) or mb < 1 or (cfg.agent == "rl2" and cfg.num_envs % mb):
-        raise ValueError(f"ppo.minibatches must be an integer >= 1 (dividing num_envs for rl2), got {mb!r}")
+    mb = cfg.loss.minibatches
+    if not isinstance(mb, int) or mb < 1 or (cfg.agent == "rl2" and cfg.env.num_envs % mb):
+        raise ValueError(f"loss.minibatches must be an integer >= 1 (dividing env.num_envs for rl2), got {mb!r}")
     if cfg.resume is not None and not Path(str(cfg.resume)).is_file():
         raise ValueError(f"resume must be the path of a checkpoint file, got {cfg.resume!r} (no such file)")
 
@@ -156,8 +156,8 @@ class Concat(nn.Module):
 
 
 def _heads(cfg, in_dim, num_actions, in_key):
-    act = ACTIVATIONS[cfg.ppo.activation]
-    layers = list(cfg.ppo.layers)
+    act = ACTIVATIONS[cfg.network.activation]
+    layers = list(cfg.network.layers)
     actor_net = TensorDictModule(mlp(in_dim, layers, num_actions, act), in_keys=[in_key], out_keys=["logits"])
     critic = ValueOperator(mlp(in_dim, layers, 1, act), in_keys=[in_key])
     return actor_net, critic
@@ -216,12 +216,13 @@ def make_agent(cfg, prior, device) -> Agent:
         actor_head, critic_head = _heads(cfg, r.hidden_size + obs_dim, A, "hyper_state")
         actor = _actor(embed_in, gru, hyper, actor_head).to(device)
         critic = TensorDictSequential(embed_in, gru, hyper, critic_head).to(device)
-    p = cfg.ppo
-    ppo = ClipPPOLoss(actor, critic, clip_epsilon=p.clip, entropy_coeff=p.entropy, critic_coeff=p.value_coeff,
-                      loss_critic_type=p.loss_critic_type, normalize_advantage=p.normalize_advantage)
+    p = cfg.loss
+    ppo = ClipPPOLoss(actor, critic, clip_epsilon=p.clip_epsilon, entropy_coeff=p.entropy_coef,
+                      critic_coeff=p.critic_coef, loss_critic_type=p.loss_critic_type,
+                      normalize_advantage=p.normalize_advantage)
     advantage = GAE(gamma=p.gamma, lmbda=p.gae_lambda, value_network=critic, average_gae=False,
                     shifted=recurrent)
-    ppo_optim = torch.optim.Adam(ppo.parameters(), lr=p.lr, eps=p.eps)
+    ppo_optim = torch.optim.Adam(ppo.parameters(), lr=cfg.optim.lr, eps=cfg.optim.eps)
     modules["actor"], modules["critic"] = actor, critic
     return Agent(actor=actor, critic=critic, ppo=ppo, advantage=advantage, ppo_optim=ppo_optim,
                  encoder=encoder, vae_loss=vae_loss, vae_optim=vae_optim, recurrent=recurrent, modules=modules,

@@ -1,14 +1,20 @@
 """variBAD (and RL², oracle, belief-oracle) with PPO on the gridworld, against exact Bayes-optimal values.
 
     brl run varibad [agent=varibad|rl2|oracle|belief_oracle] [env=gridworld|gridworld3] [seed=S]
-                    [frames=N] [time_limit_minutes=M] [resume=PATH] [logger.backend=wandb|csv|tensorboard|none]
+                    [collector.total_frames=N] [time_limit_minutes=M] [resume=PATH]
+                    [logger.backend=wandb|csv|tensorboard|none]
+    python recipes/varibad/varibad.py -m seed=0,1,2 env=gridworld3     # Hydra multirun
 
-Each iteration collects one whole trial (k episodes of H steps) in each of ``num_envs`` sub-envs, runs
-PPO (TorchRL's ``ClipPPOLoss`` with GAE) on the hyper-state, then ``vae.updates`` ELBO steps on trials
-sampled from a TorchRL replay buffer of whole trials. Evaluation logs the undiscounted return of each
-episode 1..k (and ``eval.extra_episodes`` beyond k) next to the exact Bayes-optimal and oracle values
-computed from the env definition; results go to ``output_dir/<run>/`` (eval.csv, curves.png,
-belief.png, checkpoint.pt) and to the logger.
+Each iteration takes one batch from a TorchRL ``Collector`` of ``frames_per_batch = env.num_envs × T``
+frames: one whole trial (k episodes of H steps, T = kH) in each sub-env (the collector resets the env
+at each batch, so every trial draws its task at the start of its batch), runs PPO (TorchRL's
+``ClipPPOLoss`` with GAE) on minibatches drawn from a ``ReplayBuffer`` with a
+``SamplerWithoutReplacement`` (``loss.ppo_epochs`` × ``loss.minibatches``), then ``vae.updates`` ELBO
+steps on trials sampled from a replay buffer of whole trials. Evaluation logs the undiscounted return
+of each episode 1..k (and ``eval.extra_episodes`` beyond k) next to the exact Bayes-optimal and oracle
+values computed from the env definition; results go to the run's own directory
+``output_dir/<exp_name>/`` (eval.csv, curves.png, belief.png, checkpoint.pt, ``.hydra/``, the logger's
+files) and to the logger.
 """
 from __future__ import annotations
 
@@ -20,14 +26,16 @@ from pathlib import Path
 import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
-from torchrl.data import ReplayBuffer
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import ExplorationType
 from torchrl.modules import set_recurrent_mode
 from tqdm import tqdm
 
-from brl_torchrl.loggers import check_logger_config, finish_logger, log_image, make_logger
-from brl_torchrl.results import write_csv_atomic
+from brl_torchrl.loggers import check_logger_config, finish_logger, log_image, log_metrics, make_logger
+from brl_torchrl.results import make_run_dir, register_resolvers, write_csv_atomic
 
 # Absolute imports: the recipe runs the same through `brl run varibad` and as a script.
 from brl_recipes.varibad.references import reference_values
@@ -48,8 +56,10 @@ from brl_recipes.varibad.utils import (
 )
 from brl_recipes.varibad.visualise import belief_figure, curves_figure
 
+register_resolvers()  # ${generate_exp_name:...} in config.yaml's hydra.run.dir
+
 # Options of a run that a resumed run may change; everything else comes from the checkpoint.
-RESUMABLE = ("frames", "time_limit_minutes", "progress", "plot", "resume", "logger")
+RESUMABLE = ("collector", "time_limit_minutes", "progress", "plot", "resume", "logger", "output_dir")
 # Seeds of the evaluation envs, offset from the training env's ``seed`` (distinct streams of tasks).
 EVAL_SEED_OFFSET, FINAL_EVAL_SEED_OFFSET = 7919, 15485863
 
@@ -63,12 +73,13 @@ class Setup:
     device: torch.device
     prior: object
     agent: Agent
-    env: TransformedEnv  # training: one trial of k episodes per sub-env and iteration
+    env: TransformedEnv  # training: one trial of k episodes per sub-env and iteration (via the collector)
     eval_env: TransformedEnv  # periodic evaluation: k + eval.extra_episodes episodes
     buffer: ReplayBuffer | None  # whole trials for the ELBO (variBAD only)
+    ppo_buffer: ReplayBuffer  # the current batch, drawn in minibatches without replacement
     refs: dict  # exact per-episode reference values
     name: str
-    out_dir: Path
+    out_dir: Path | None = None  # the run directory (``make_run_dir``), set by ``run``
 
     @property
     def ckpt_path(self) -> Path:
@@ -79,12 +90,16 @@ class Setup:
         return self.cfg.env.horizon * self.cfg.env.episodes
 
     @property
+    def frames_per_batch(self) -> int:
+        return self.cfg.env.num_envs * self.trial_steps
+
+    @property
     def eval_episodes(self) -> int:
         return self.cfg.env.episodes + self.cfg.eval.extra_episodes
 
     @property
     def iterations(self) -> int:
-        return max(1, math.ceil(float(self.cfg.frames) / (self.cfg.num_envs * self.trial_steps)))
+        return max(1, math.ceil(float(self.cfg.collector.total_frames) / self.frames_per_batch))
 
 
 @dataclass
@@ -105,12 +120,39 @@ def build(cfg) -> Setup:
     prior = make_prior(cfg)
     agent = make_agent(cfg, prior, device)
     eval_episodes = cfg.env.episodes + cfg.eval.extra_episodes
-    env = make_env(cfg, cfg.num_envs, cfg.env.episodes, cfg.seed, device, agent)
+    env = make_env(cfg, cfg.env.num_envs, cfg.env.episodes, cfg.seed, device, agent)
     eval_env = make_env(cfg, cfg.eval.trials, eval_episodes, cfg.seed + EVAL_SEED_OFFSET, device, agent)
     buffer = make_vae_buffer(cfg, device) if agent.vae_loss is not None else None
+    ppo_buffer = make_ppo_buffer(cfg, env.batch_size[0] * cfg.env.horizon * cfg.env.episodes, agent.recurrent,
+                                 device)
     refs = reference_values(prior, cfg.env.horizon, cfg.env.episodes, eval_episodes)
     name = f"{cfg.agent}-{cfg.env.name}{cfg.env.size}-seed{cfg.seed}"
-    return Setup(cfg, device, prior, agent, env, eval_env, buffer, refs, name, Path(cfg.output_dir) / name)
+    return Setup(cfg, device, prior, agent, env, eval_env, buffer, ppo_buffer, refs, name)
+
+
+def make_ppo_buffer(cfg, frames_per_batch: int, recurrent: bool, device) -> ReplayBuffer:
+    """The PPO minibatch buffer, as in TorchRL's sota PPO scripts: one collected batch at a time, drawn
+    without replacement; RL² draws whole trials (items ``[T]``) to keep the recurrence, the others frames."""
+    items = cfg.env.num_envs if recurrent else frames_per_batch
+    return ReplayBuffer(storage=LazyTensorStorage(items, device=device), sampler=SamplerWithoutReplacement(),
+                        batch_size=max(1, items // cfg.loss.minibatches))
+
+
+def make_collector(setup: Setup, iterations: int) -> Collector:
+    """A ``Collector`` of ``iterations`` batches of one whole trial per sub-env (``reset_at_each_iter``:
+    each batch's trials draw their tasks at the batch start, from the env's RNG as it stands then).
+
+    Building it resets the env and may run the policy once; the env's and torch's RNG states are put back
+    afterwards, so the collector's construction draws nothing and a resumed run (which builds a new
+    collector after restoring the checkpoint's RNG states) collects the same trials as a straight run."""
+    env_rng, torch_rng = env_rng_state(setup.env), torch.get_rng_state()
+    collector = Collector(setup.env, setup.agent.policy, frames_per_batch=setup.frames_per_batch,
+                          total_frames=iterations * setup.frames_per_batch, reset_at_each_iter=True,
+                          exploration_type=ExplorationType.RANDOM, auto_register_policy_transforms=False,
+                          device=setup.device, trust_policy=True)
+    set_env_rng_state(setup.env, env_rng)
+    torch.set_rng_state(torch_rng)
+    return collector
 
 
 # ---------------------------------------------------------------------------------------------- resume
@@ -161,27 +203,32 @@ def _check_finite(losses: dict, where: str, iteration: int) -> None:
                                 f"stopping (the last good checkpoint is kept)")
 
 
-def ppo_update(agent, batch, cfg, iteration: int) -> dict:
-    """``ppo.epochs`` passes of ``ppo.minibatches`` clipped-PPO steps over the batch ``[N, T]``."""
-    p = cfg.ppo
+def ppo_update(agent, batch, cfg, iteration: int, buffer: ReplayBuffer | None = None) -> dict:
+    """``loss.ppo_epochs`` passes of clipped-PPO steps over the batch ``[N, T]``, on minibatches drawn
+    without replacement from ``buffer`` (``make_ppo_buffer``; built here if not given)."""
     with torch.no_grad(), set_recurrent_mode(agent.recurrent):
         agent.advantage(batch)
-    data = batch.exclude("next")
+    data = batch.exclude("next", "collector")
     if not agent.recurrent:  # frames are independent samples; RL² keeps whole trials for BPTT
         data = data.reshape(-1)
+    if buffer is None:
+        buffer = make_ppo_buffer(cfg, batch.numel(), agent.recurrent, data.device)
+    buffer.empty()
+    buffer.extend(data)
+    per_epoch = math.ceil(len(buffer) / buffer.batch_size)
     params = list(agent.ppo.parameters())
     sums = {}
     n = 0
-    for _ in range(p.epochs):
-        for idx in torch.randperm(data.shape[0]).chunk(p.minibatches):
+    for _ in range(cfg.loss.ppo_epochs):
+        for _ in range(per_epoch):
             with set_recurrent_mode(agent.recurrent):
-                loss = agent.ppo(data[idx])
+                loss = agent.ppo(buffer.sample())
             terms = {k: loss[k] for k in ("loss_objective", "loss_critic", "loss_entropy")}
             _check_finite(terms, "PPO", iteration)
             total = sum(terms.values())
             agent.ppo_optim.zero_grad(set_to_none=True)
             total.backward()
-            torch.nn.utils.clip_grad_norm_(params, p.max_grad_norm)
+            torch.nn.utils.clip_grad_norm_(params, cfg.optim.max_grad_norm)
             agent.ppo_optim.step()
             for k, v in terms.items():
                 sums[k] = sums.get(k, 0.0) + float(v.detach())
@@ -206,44 +253,58 @@ def vae_update(agent, buffer, cfg, iteration: int) -> dict:
     return {f"vae/{k}": v / cfg.vae.updates for k, v in sums.items()}
 
 
-def train_iteration(setup: Setup, progress: Progress) -> tuple[dict, float]:
-    """Collect one trial in every sub-env, then PPO and ELBO updates; returns the mean losses and the
-    mean trial return."""
+def train_iteration(setup: Setup, progress: Progress, batches) -> tuple[dict, float]:
+    """Take the collector's next batch (one trial in every sub-env), then PPO and ELBO updates; returns
+    the mean losses and the mean trial return."""
     cfg, agent = setup.cfg, setup.agent
     t0 = time.perf_counter()
-    batch = rollout_trial(setup.env, agent.policy, setup.trial_steps, ExplorationType.RANDOM)
+    batch = next(batches)
     if setup.buffer is not None:
         setup.buffer.extend(trials_of(batch))
-    losses = ppo_update(agent, batch, cfg, progress.iteration)
+    losses = ppo_update(agent, batch, cfg, progress.iteration, setup.ppo_buffer)
     losses.update(vae_update(agent, setup.buffer, cfg, progress.iteration))
     progress.iteration += 1
-    progress.frames += cfg.num_envs * setup.trial_steps
+    progress.frames += setup.frames_per_batch
     progress.wall += time.perf_counter() - t0
     return losses, float(batch["next", "reward"].sum((1, 2)).mean())
 
 
 def train(setup: Setup, progress: Progress, logger) -> dict:
-    """Iterate until ``frames`` (or ``time_limit_minutes``), logging, evaluating and checkpointing at
-    their intervals; returns the last iteration's losses."""
+    """Iterate until ``collector.total_frames`` (or ``time_limit_minutes``), logging, evaluating and
+    checkpointing at their intervals; returns the last iteration's losses."""
     cfg = setup.cfg
     limit_s = None if cfg.time_limit_minutes is None else 60.0 * float(cfg.time_limit_minutes)
     losses = {}
-    with tqdm(total=setup.iterations, initial=progress.iteration, disable=not cfg.progress,
-              desc=setup.name) as bar:
-        while progress.iteration < setup.iterations and (limit_s is None or progress.wall < limit_s):
-            losses, train_return = train_iteration(setup, progress)
-            it = progress.iteration
-            if it % 10 == 0 or it == setup.iterations:
-                log_metrics(logger, {**losses, "train/trial_return": train_return,
-                                     "train/fps": progress.frames / max(progress.wall, 1e-9)}, progress.frames)
-            if it % cfg.eval.interval == 0:
-                returns = record_evaluation(setup, progress, logger, setup.eval_env)
-                bar.set_postfix(ep=" ".join(f"{float(r):.2f}" for r in returns[: cfg.env.episodes]))
-            if it % cfg.checkpoint.interval == 0:
-                checkpoint(setup, progress)
-            bar.update(1)
+    if progress.iteration >= setup.iterations:
+        return losses
+    collector = make_collector(setup, setup.iterations - progress.iteration)
+    batches = iter(collector)
+    try:
+        with tqdm(total=setup.iterations, initial=progress.iteration, disable=not cfg.progress,
+                  desc=setup.name) as bar:
+            while progress.iteration < setup.iterations and (limit_s is None or progress.wall < limit_s):
+                losses, train_return = _train_step(setup, progress, logger, batches, bar)
+    finally:
+        batches.close()
+        collector.shutdown(close_env=False)
     return losses
 
+
+def _train_step(setup: Setup, progress: Progress, logger, batches, bar) -> tuple[dict, float]:
+    """One iteration, then its logging, evaluation and checkpoint at their intervals."""
+    cfg = setup.cfg
+    losses, train_return = train_iteration(setup, progress, batches)
+    it = progress.iteration
+    if it % 10 == 0 or it == setup.iterations:
+        log_metrics(logger, {**losses, "train/trial_return": train_return,
+                             "train/fps": progress.frames / max(progress.wall, 1e-9)}, progress.frames)
+    if it % cfg.eval.interval == 0:
+        returns = record_evaluation(setup, progress, logger, setup.eval_env)
+        bar.set_postfix(ep=" ".join(f"{float(r):.2f}" for r in returns[: cfg.env.episodes]))
+    if it % cfg.checkpoint.interval == 0:
+        checkpoint(setup, progress)
+    bar.update(1)
+    return losses, train_return
 
 # ---------------------------------------------------------------------------------------------- evaluation
 def evaluate(agent, eval_env, cfg, goals: torch.Tensor | None = None) -> torch.Tensor:
@@ -279,12 +340,6 @@ def final_evaluation(setup: Setup, progress: Progress, logger) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------- outputs
-def log_metrics(logger, metrics: dict, step: int) -> None:
-    if logger is not None:
-        for k, v in metrics.items():
-            logger.log_scalar(k, float(v), step=step)
-
-
 def summary(setup: Setup, progress: Progress, final: dict, fps: float) -> str:
     """The final evaluation per episode next to the exact references."""
     refs = setup.refs
@@ -306,7 +361,7 @@ def write_outputs(setup: Setup, progress: Progress, logger) -> None:
     write_csv_atomic(out_dir / "eval.csv", header, [[row.get(h, "") for h in header] for row in history])
     if cfg.plot:
         curves = curves_figure(history, setup.refs, cfg.env.episodes, title=setup.name)
-        curves.savefig(out_dir / "curves.png", dpi=110)
+        curves.savefig(out_dir / "curves.png", dpi=110, bbox_inches="tight")
         log_image(logger, "eval/curves", out_dir / "curves.png", progress.frames)
         if setup.agent.kind == "varibad":
             fig = belief_figure(setup.agent, cfg, seed=cfg.seed)
@@ -315,12 +370,16 @@ def write_outputs(setup: Setup, progress: Progress, logger) -> None:
 
 
 # ---------------------------------------------------------------------------------------------- the recipe
-def run(cfg):
+def run(cfg, overrides=None, recipe: str = "varibad"):
+    """Train and evaluate; ``overrides`` (the command line's, for the run's ``.hydra/overrides.yaml``)."""
     setup, progress = start(cfg)
     cfg = setup.cfg  # on resume: the checkpoint's options
-    logger = make_logger(cfg.logger, setup.name, OmegaConf.to_container(cfg, resolve=True))
-    log_metrics(logger, {f"reference/{name}/episode_{e + 1}": v for name, vals in setup.refs.items()
-                         for e, v in enumerate(vals)}, 0)
+    setup.out_dir = make_run_dir(cfg, recipe, overrides)
+    logger = make_logger(cfg.logger, setup.out_dir, OmegaConf.to_container(cfg, resolve=True))
+    # the exact references, as flat lines over the training axis (first and last frame)
+    refs = {f"reference/{name}/episode_{e + 1}": v for name, vals in setup.refs.items()
+            for e, v in enumerate(vals)}
+    log_metrics(logger, refs, max(progress.frames, 1))
     try:
         losses = train(setup, progress, logger)
     except NonFiniteLoss as err:
@@ -334,6 +393,7 @@ def run(cfg):
     write_outputs(setup, progress, logger)
     log_metrics(logger, {"final/fps": fps, **{f"final/episode_{e + 1}": final[f"episode_{e + 1}"]
                                               for e in range(setup.eval_episodes)}}, progress.frames)
+    log_metrics(logger, refs, progress.frames)
     finish_logger(logger)
     return {"history": progress.history, "fps": fps, "frames": progress.frames, "wall": progress.wall,
             "losses": losses, "references": setup.refs, "out_dir": setup.out_dir}

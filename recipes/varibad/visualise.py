@@ -13,24 +13,47 @@ from brl_torchrl.beliefs import GoalPosterior  # noqa: E402
 __all__ = ["curves_figure", "belief_figure", "belief_trajectory"]
 
 
+def _same(a, b, tol: float = 1e-9) -> bool:
+    return len(a) == len(b) and all(abs(float(x) - float(y)) <= tol for x, y in zip(a, b, strict=True))
+
+
 def curves_figure(history, refs, episodes: int, title: str = ""):
-    """Evaluation return of each episode against training frames, with the exact reference values."""
-    fig, ax = plt.subplots(figsize=(7, 4.2))
+    """Evaluation return of each episode against training frames, with the exact reference values: one
+    labelled Bayes-optimal line per trained episode and the oracle line. A curve or line that coincides
+    with one drawn before is drawn dashed on top and its label says which one it hides."""
+    fig, ax = plt.subplots(figsize=(7.5, 5.4))
     frames = [row["frames"] for row in history]
     n_eval = len(refs["bayes_optimal"])
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    drawn = []  # (label, values) of the evaluation curves drawn so far
     for e in range(n_eval):
         c = colors[e % len(colors)]
+        ys = [row[f"episode_{e + 1}"] for row in history]
+        label = f"episode {e + 1}" + ("" if e < episodes else " (beyond k)")
+        same = [name for name, prev in drawn if _same(prev, ys)]
         style = "-" if e < episodes else ":"
-        ax.plot(frames, [row[f"episode_{e + 1}"] for row in history], style, color=c, label=f"episode {e + 1}")
-        if e < episodes:
-            ax.axhline(refs["bayes_optimal"][e], color=c, ls="--", lw=0.8)
-    ax.axhline(refs["oracle"][0], color="k", ls="-.", lw=0.8, label="oracle (exact)")
-    ax.plot([], [], "k--", lw=0.8, label="Bayes-optimal (exact)")
+        if same:
+            label += f" (= {same[0]}, drawn over it)"
+            style = (0, (2, 2))
+        ax.plot(frames, ys, ls=style, color=c, marker="o" if len(ys) < 30 else None, ms=3, label=label)
+        drawn.append((f"episode {e + 1}", ys))
+    lines = []  # (label, value) of the reference lines drawn so far
+    oracle = float(refs["oracle"][0])
+    ax.axhline(oracle, color="k", ls="-.", lw=0.9, label=f"oracle (exact, every episode) {oracle:.3f}")
+    lines.append(("oracle", oracle))
+    for e in range(episodes):
+        c = colors[e % len(colors)]
+        v = float(refs["bayes_optimal"][e])
+        label = f"Bayes-optimal, episode {e + 1} (exact) {v:.3f}"
+        same = [name for name, prev in lines if abs(prev - v) <= 1e-9]
+        if same:
+            label += f" (= {same[0]}: the lines coincide)"
+        ax.axhline(v, color=c, ls="--", lw=0.9, label=label)
+        lines.append((f"Bayes-optimal ep {e + 1}", v))
     ax.set_xlabel("training frames")
-    ax.set_ylabel("undiscounted return")
+    ax.set_ylabel("undiscounted return per episode")
     ax.set_title(title)
-    ax.legend(fontsize=7, ncol=2)
+    ax.legend(fontsize=6.5, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.13))  # below: hides no curve
     fig.tight_layout()
     return fig
 
@@ -55,17 +78,24 @@ def belief_trajectory(agent, cfg, seed: int = 0):
 
 def belief_figure(agent, cfg, seed: int = 0, columns: int = 12):
     """A grid of pictures of one evaluation trial: row 1 the decoder's goal probabilities, row 2 the
-    exact posterior, at ``columns`` steps spread over the trial, with the path so far and the goal."""
+    exact posterior, at ``columns`` steps spread over the trial, with the path so far and the goal. All
+    panels share one colour scale (a square-root scale, so that small probabilities show), drawn beside
+    them; a legend names every mark."""
+    from matplotlib.colors import PowerNorm
+    from matplotlib.lines import Line2D
+
     pos, probs, exact, goal = belief_trajectory(agent, cfg, seed)
     L = cfg.env.size
     T = probs.shape[0] - 1
     steps = sorted({round(i * T / (columns - 1)) for i in range(columns)})
-    fig, axes = plt.subplots(2, len(steps), figsize=(1.35 * len(steps), 3.0), squeeze=False)
+    fig, axes = plt.subplots(2, len(steps), figsize=(1.35 * len(steps) + 1.0, 3.6), squeeze=False)
+    norm = PowerNorm(gamma=0.5, vmin=0.0, vmax=1.0)
     gx, gy = divmod(goal, L)
+    image = None
     for j, t in enumerate(steps):
         for i, (grid, name) in enumerate(((probs, "variBAD"), (exact, "exact"))):
             ax = axes[i][j]
-            ax.imshow(grid[t].reshape(L, L).T, origin="lower", cmap="Blues", vmin=0, vmax=grid[t].max().item())
+            image = ax.imshow(grid[t].reshape(L, L).T, origin="lower", cmap="Blues", norm=norm)
             e0 = max(t - 1, 0) // cfg.env.horizon * cfg.env.horizon  # first step of t's inner episode
             path = torch.cat([pos[:1], pos[e0 + 1: t + 1]]) if e0 else pos[: t + 1]
             ax.plot(path[:, 0], path[:, 1], "-", color="orange", lw=1)
@@ -77,6 +107,14 @@ def belief_figure(agent, cfg, seed: int = 0, columns: int = 12):
                 ax.set_ylabel(name, fontsize=8)
             if i == 0:
                 ax.set_title(f"t={t} (ep {min(t // cfg.env.horizon + 1, cfg.env.episodes)})", fontsize=7)
-    fig.suptitle("goal belief: decoder (top) vs exact posterior (bottom); path in orange, goal ★", fontsize=8)
-    fig.tight_layout()
+    fig.suptitle("goal belief: decoder (top) vs exact posterior (bottom)", fontsize=8)
+    handles = [Line2D([], [], color="orange", lw=1, label="path in the current episode"),
+               Line2D([], [], ls="", marker="o", color="red", ms=4, label="agent's position at t"),
+               Line2D([], [], ls="", marker="*", color="gold", mec="k", mew=0.4, ms=8, label="goal (true task)")]
+    fig.legend(handles=handles, loc="lower center", ncol=3, fontsize=7, frameon=False)
+    fig.tight_layout(rect=(0, 0.07, 0.93, 1))
+    cax = fig.add_axes((0.945, 0.15, 0.012, 0.7))
+    bar = fig.colorbar(image, cax=cax)
+    bar.set_label("P(goal = cell)", fontsize=7)
+    bar.ax.tick_params(labelsize=6)
     return fig
