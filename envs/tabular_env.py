@@ -280,9 +280,17 @@ class TabularBAMDPEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get("action")
-        if self.action_encoding == "one_hot":
-            action = action.long().argmax(-1)
         N, A, K = self.batch_size[0], self.num_actions, self.num_successors
+        if self.action_encoding == "one_hot":
+            hot = action.long()
+            if hot.shape[-1] != A or bool(((hot != 0) & (hot != 1)).any()) or bool((hot.sum(-1) != 1).any()):
+                raise ValueError(f"TabularBAMDPEnv: a one-hot action must have {A} entries with exactly one 1, "
+                                 f"got {action.tolist() if action.numel() <= 64 else tuple(action.shape)}")
+            action = hot.argmax(-1)
+        elif bool(((action < 0) | (action >= A)).any()):
+            bad = action.reshape(-1)[((action < 0) | (action >= A)).reshape(-1)]
+            raise ValueError(f"TabularBAMDPEnv: action must lie in [0, {A}) (the action spec), got "
+                             f"{bad[:8].tolist()}")
         s = self._state
         sa = s * A + action.reshape(N)
         row = self._task_index * (self.num_states * A) + sa

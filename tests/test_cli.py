@@ -103,7 +103,7 @@ def test_classical_bad_inputs_fail_before_any_run(tmp_path, capsys):
     assert "unknown agent 'wizard'" in capsys.readouterr().err
     assert main(["run", "classical", "preset.experiments.0.agents.1.beta=-1", f"output_dir={tmp_path}",
                  "progress=false"]) == 2
-    assert "beta must be a number >= 0" in capsys.readouterr().err
+    assert "beta must be a finite number >= 0" in capsys.readouterr().err
     assert main(["run", "classical", "preset.experiments.0.domain=atlantis", f"output_dir={tmp_path}"]) == 2
     assert "domain must be one of" in capsys.readouterr().err
     assert main(["run", "classical", "runs=1", f"output_dir={tmp_path}"]) == 2

@@ -27,8 +27,8 @@ def exploration_bonus(counts: torch.Tensor, beta: float, kind: str = "beb") -> t
 
 
 def check_beta(beta) -> float:
-    if not isinstance(beta, (int, float)) or isinstance(beta, bool) or beta < 0 or beta != beta:
-        raise ValueError(f"beta must be a number >= 0, got {beta!r}")
+    if not isinstance(beta, (int, float)) or isinstance(beta, bool) or not 0 <= beta < float("inf"):
+        raise ValueError(f"beta must be a finite number >= 0, got {beta!r}")
     return float(beta)
 
 

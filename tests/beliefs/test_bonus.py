@@ -49,9 +49,15 @@ def test_bonus_reads_the_belief_counts():
 
 
 def test_bad_bonus_arguments():
-    with pytest.raises(ValueError, match="beta must be a number >= 0"):
+    with pytest.raises(ValueError, match="beta must be a finite number >= 0"):
         ExplorationBonus(-0.5)
     with pytest.raises(ValueError, match="kind must be one of"):
         ExplorationBonus(1.0, "ucb")
     with pytest.raises(TypeError, match="belief must be a DirichletBelief"):
         ExplorationBonus(1.0, belief="counts")
+
+
+@pytest.mark.parametrize("beta", [float("inf"), float("nan"), -1.0, True, "2"])
+def test_a_bonus_scale_that_is_not_a_finite_non_negative_number_is_refused(beta):
+    with pytest.raises(ValueError, match="beta must be a finite number >= 0"):
+        ExplorationBonus(beta=beta)

@@ -227,3 +227,21 @@ def test_set_tasks_puts_sub_envs_on_given_goals_until_their_next_trial():
     fixed = TabularBAMDPEnv(chain(), num_envs=2, tasks="true")
     with pytest.raises(ValueError, match="tasks='prior'"):
         fixed.set_tasks(chain().sample(2))
+
+
+# ---------------------------------------------------------------- bad input where it enters
+@pytest.mark.parametrize("bad", [2, 7, -1])
+def test_an_action_outside_the_spec_is_refused_not_executed(bad):
+    env = TabularBAMDPEnv(chain(), 3, seed=0)
+    td = env.reset()
+    td["action"] = torch.tensor([0, bad, 1])
+    with pytest.raises(ValueError, match=r"action must lie in \[0, 2\)"):
+        env.step(td)
+
+
+def test_a_one_hot_action_that_is_not_one_hot_is_refused():
+    env = TabularBAMDPEnv(chain(), 2, action_encoding="one_hot", seed=0)
+    td = env.reset()
+    td["action"] = torch.tensor([[1, 1], [0, 0]])
+    with pytest.raises(ValueError, match="one-hot"):
+        env.step(td)

@@ -27,9 +27,9 @@ def belief():
 
 def test_bad_agent_arguments(belief):
     b, r = belief
-    with pytest.raises(ValueError, match="beta must be a number >= 0"):
+    with pytest.raises(ValueError, match="beta must be a finite number >= 0"):
         BEBPolicy(b, -1.0, rewards=r)
-    with pytest.raises(ValueError, match="beta must be a number >= 0"):
+    with pytest.raises(ValueError, match="beta must be a finite number >= 0"):
         MBIEEBPolicy(b, "big", rewards=r)
     with pytest.raises(ValueError, match="schedule must be one of"):
         PSRLPolicy(b, schedule="weekly", rewards=r)
