@@ -4,7 +4,8 @@ default), CSV, TensorBoard, or none.
 Every logger writes inside the run's own directory (see :func:`brl_torchrl.results.make_run_dir`), so a
 run's scalars, pictures, tables and checkpoints sit together and a rerun never appends to an earlier
 run's files. wandb is always given its mode explicitly (never through the process-wide ``WANDB_MODE``
-that ``WandbLogger(offline=True)`` sets), so an offline run never waits on the network.
+that ``WandbLogger(offline=True)`` sets), and an offline run's telemetry has no exporter, so an offline run
+makes no network request at all (no DNS query, no connection).
 """
 from __future__ import annotations
 
@@ -64,7 +65,30 @@ def make_logger(cfg: Mapping[str, Any], run_dir: str | os.PathLike, config: Mapp
     }
     if cfg.get("group_name"):
         wandb_kwargs["group"] = cfg.get("group_name")
-    return get_logger("wandb", logger_name=str(run_dir), experiment_name=exp_name, wandb_kwargs=wandb_kwargs)
+    logger = get_logger("wandb", logger_name=str(run_dir), experiment_name=exp_name, wandb_kwargs=wandb_kwargs)
+    if wandb_kwargs["mode"] == "offline":
+        _offline_telemetry(logger.experiment)
+    return logger
+
+
+def _offline_telemetry(run) -> None:
+    """Keep an offline wandb run off the network.
+
+    wandb (0.31) times every ``run.log`` with a telemetry recorder that it takes from its process-wide
+    settings, not from the run's: those stay online unless the process-wide ``WANDB_MODE`` says
+    otherwise, so the recorder's OpenTelemetry exporter would resolve wandb's server name
+    (``settings.base_url``) and post to it, from an offline run. The run's own interface is given a
+    recorder without an exporter instead, which records nothing; wandb's settings, the environment and
+    every other run stay as they were. No-op where wandb has no such recorder.
+    """
+    interface = getattr(run, "_interface", None)
+    if interface is None or not hasattr(interface, "_telemetry_recorder"):
+        return
+    try:
+        from wandb.analytics import TelemetryRecorder
+    except ImportError:
+        return
+    interface._telemetry_recorder = TelemetryRecorder(open_telemetry_proxy=None)
 
 
 def metric_key(*parts: str) -> str:
