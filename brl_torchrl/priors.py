@@ -184,6 +184,62 @@ def successor_form(
     return succ, probs, rewards
 
 
+def _check_prior_discount(discount) -> float:
+    if isinstance(discount, torch.Tensor) and discount.numel() == 1:
+        discount = discount.item()
+    if isinstance(discount, bool) or not isinstance(discount, (int, float)):
+        raise ValueError(f"discount must be a number in [0, 1], got {discount!r}")
+    if not 0 <= discount <= 1:  # also refuses NaN
+        raise ValueError(f"discount must lie in [0, 1], got {discount!r}")
+    return float(discount)
+
+
+def _initial_distribution(initial, num_states: int) -> torch.Tensor:
+    """An int start state in [0, S) or a distribution of length S summing to 1, as ``[S]``."""
+    if isinstance(initial, torch.Tensor) and initial.ndim == 0 and not initial.is_floating_point():
+        initial = int(initial)
+    if isinstance(initial, bool):
+        raise ValueError(f"initial must be a state index or a distribution, got {initial!r}")
+    if isinstance(initial, int):
+        if not 0 <= initial < num_states:
+            raise ValueError(f"initial: start state {initial} is not a state in [0, {num_states})")
+        init = torch.zeros(num_states, dtype=torch.float64)
+        init[initial] = 1
+        return init
+    init = torch.as_tensor(initial, dtype=torch.float64)
+    if init.shape != (num_states,):
+        raise ValueError(f"initial must be a state index or a distribution of shape [{num_states}], "
+                         f"got shape {tuple(init.shape)}")
+    if not bool(torch.isfinite(init).all()) or (init < 0).any():
+        raise ValueError("initial: the start distribution must be finite and non-negative")
+    if abs(init.sum().item() - 1) > 1e-6:
+        raise ValueError(f"initial: the start distribution must sum to 1, got a sum of {init.sum().item():.6g}")
+    return init
+
+
+def _check_known_probs(known: torch.Tensor, group: torch.Tensor, shape) -> None:
+    """Rows of ``known_probs`` used by known pairs (``group == -1``) must be distributions."""
+    if known.shape != tuple(shape):
+        raise ValueError(f"known_probs must be [S, A, K] = {list(shape)}, got {tuple(known.shape)}")
+    rows = group == -1
+    if not rows.any():
+        return
+    if not bool(torch.isfinite(known).all()):
+        raise ValueError("known_probs must be finite (no inf or NaN)")
+    neg = (known < 0) & rows[..., None]
+    if neg.any():
+        s, a, k = torch.nonzero(neg)[0].tolist()
+        raise ValueError(f"known_probs: negative probability {known[s, a, k].item():.4g} at (s={s}, a={a}, k={k})")
+    sums = known.sum(-1)
+    bad = ((sums - 1).abs() > 1e-6) & rows
+    if bad.any():
+        s, a = torch.nonzero(bad)[0].tolist()
+        raise ValueError(
+            f"known_probs: the known next-state distribution of (s={s}, a={a}) (group -1) sums to "
+            f"{sums[s, a].item():.6g}, expected 1"
+        )
+
+
 class DirichletMDPPrior(TabularPrior):
     """Dirichlet priors over transition outcomes with parameter tying.
 
@@ -221,12 +277,21 @@ class DirichletMDPPrior(TabularPrior):
         if self.successors.ndim != 3:
             raise ValueError(f"successors must be [S, A, K], got {tuple(self.successors.shape)}")
         S, A, K = self.successors.shape
+        bad = (self.successors < 0) | (self.successors >= S)
+        if bad.any():
+            s_, a_, k_ = torch.nonzero(bad)[0].tolist()
+            raise ValueError(
+                f"successors: entry {self.successors[s_, a_, k_].item()} at (s={s_}, a={a_}, k={k_}) "
+                f"is not a state in [0, {S})"
+            )
         self.group = torch.as_tensor(group).long()
         if self.group.shape != (S, A):
             raise ValueError(f"group must be [S, A] = [{S}, {A}], got {tuple(self.group.shape)}")
         self.alpha = torch.as_tensor(alpha, dtype=torch.float64).reshape(-1, K)
         G = self.alpha.shape[0]
-        if (self.alpha < 0).any() or torch.isnan(self.alpha).any():
+        if not bool(torch.isfinite(self.alpha).all()):
+            raise ValueError("alpha: Dirichlet pseudo-counts must be finite (no inf or NaN)")
+        if (self.alpha < 0).any():
             raise ValueError("alpha: Dirichlet pseudo-counts must be >= 0 (0 = impossible outcome)")
         if G and not (self.alpha.sum(-1) > 0).all():
             raise ValueError("alpha: every parameter group needs a positive pseudo-count")
@@ -239,6 +304,7 @@ class DirichletMDPPrior(TabularPrior):
             torch.zeros(S, A, K, dtype=torch.float64) if known_probs is None
             else torch.as_tensor(known_probs, dtype=torch.float64)
         )
+        _check_known_probs(self.known_probs, self.group, (S, A, K))
         self.rewards = torch.as_tensor(rewards, dtype=torch.float64).expand(S, A, K).clone()
         self.reward_prior = reward_prior
         self.reward_noise = "none" if reward_prior is None else reward_prior.noise
@@ -247,15 +313,12 @@ class DirichletMDPPrior(TabularPrior):
             None if true_reward_means is None
             else torch.as_tensor(true_reward_means, dtype=torch.float64)
         )
-        init = torch.zeros(S, dtype=torch.float64)
-        if isinstance(initial, int):
-            init[initial] = 1
-        else:
-            init = torch.as_tensor(initial, dtype=torch.float64)
-        self.initial = init
+        self.initial = _initial_distribution(initial, S)
         self.terminal = (torch.zeros(S, dtype=torch.bool) if terminal is None
                          else torch.as_tensor(terminal, dtype=torch.bool))
-        self.discount = discount
+        if self.terminal.shape != (S,):
+            raise ValueError(f"terminal must be a bool mask of shape [{S}], got {tuple(self.terminal.shape)}")
+        self.discount = _check_prior_discount(discount)
         self.name = name
         self.coords = coords
         # Structural validation: the truth (or the known part) must be a proper MDP.

@@ -136,18 +136,37 @@ class VariBADLoss(LossModule):
             return None
         return torch.rand(B, n_total, device=device).argsort(-1)[:, :n].sort(-1).values
 
+    def _check_batch(self, tensordict: TensorDictBase, keys) -> None:
+        """Refuse, with the key named, a batch that lacks a key, is empty, or holds NaN/inf."""
+        if tensordict.ndim != 2:
+            raise ValueError(f"VariBADLoss expects whole trials of shape [B, T], "
+                             f"got batch {tuple(tensordict.shape)}")
+        present = set(tensordict.keys(include_nested=True, leaves_only=True))
+        for key in keys:
+            if key not in present:
+                raise KeyError(f"VariBADLoss: the batch has no entry {key!r} (expected keys: "
+                               f"{self.in_keys}; set them with loss.set_keys(...))")
+        if 0 in tuple(tensordict.shape):
+            raise ValueError(f"VariBADLoss: empty batch of shape {tuple(tensordict.shape)}; "
+                             "it needs at least one trial with at least one step")
+        for key in keys:
+            value = tensordict.get(key)
+            if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+                idx = tuple(torch.nonzero(~torch.isfinite(value))[0].tolist())
+                raise ValueError(f"VariBADLoss: {key!r} is not finite (value {value[idx].item()} "
+                                 f"at index {idx}); NaN/inf inputs would give NaN losses")
+
     def posteriors(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
         """``(μ, logvar)`` of ``q_0 … q_T`` for trials ``[B, T]``: two ``[B, T+1, L]`` tensors."""
         k = self.tensor_keys
+        self._check_batch(tensordict, [k.action, k.reward, k.next_observation])
         hidden = self.encoder(tensordict.get(k.action), tensordict.get(k.reward),
                               tensordict.get(k.next_observation))
         return self.encoder.posterior(hidden)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         k = self.tensor_keys
-        if tensordict.ndim != 2:
-            raise ValueError(f"VariBADLoss expects whole trials of shape [B, T], "
-                             f"got batch {tuple(tensordict.shape)}")
+        self._check_batch(tensordict, self.in_keys)
         B, T = tensordict.shape
         dev = tensordict.device if tensordict.device is not None else self.encoder.fc_mean.weight.device
         mean, logvar = self.posteriors(tensordict)  # [B, T+1, L]

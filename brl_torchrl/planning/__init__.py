@@ -17,6 +17,7 @@ from .mdp import MDPLike, SparseTabularMDP, TabularMDP
 from .optimistic import exploration_value_iteration, extended_value_iteration
 from .solvers import (
     AverageRewardResult,
+    ConvergenceError,
     FiniteHorizonResult,
     PlanningResult,
     average_reward,
@@ -36,6 +37,7 @@ __all__ = [
     "PlanningResult",
     "FiniteHorizonResult",
     "AverageRewardResult",
+    "ConvergenceError",
     "value_iteration",
     "policy_iteration",
     "policy_evaluation",

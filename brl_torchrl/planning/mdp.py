@@ -19,7 +19,13 @@ import torch
 
 __all__ = ["TabularMDP", "SparseTabularMDP", "MDPLike"]
 
-_ATOL = 1e-6
+# Absolute tolerance on each probability row's sum (independent of the number of states: a
+# correctly normalised row is off by a few ulps, whatever S is).
+_ROW_ATOL = {torch.float64: 1e-6, torch.float32: 1e-4, torch.float16: 1e-2, torch.bfloat16: 1e-2}
+
+
+def _row_atol(dtype: torch.dtype) -> float:
+    return _ROW_ATOL.get(dtype, 1e-6)
 
 
 def _check_finite_nonneg(name: str, t: torch.Tensor) -> None:
@@ -36,21 +42,46 @@ def _check_finite_nonneg(name: str, t: torch.Tensor) -> None:
 
 def _check_rows(name: str, probs: torch.Tensor, batch_ndim: int) -> None:
     sums = probs.sum(-1)
-    bad = (sums - 1).abs() > _ATOL * max(1, probs.shape[-1])
+    bad = (sums - 1).abs() > _row_atol(probs.dtype)
     if bad.any():
         idx = torch.nonzero(bad)[0].tolist()
         b, (s, a) = idx[:batch_ndim], idx[batch_ndim:]
         where = f"batch index {tuple(b)}, " if b else ""
         raise ValueError(
             f"{name}: the next-state distribution of {where}(s={s}, a={a}) sums to "
-            f"{sums[tuple(idx)].item():.6g}, expected 1"
+            f"{sums[tuple(idx)].item():.6g}, expected 1 (within {_row_atol(probs.dtype):g})"
         )
 
 
-def _check_discount(discount) -> None:
-    d = torch.as_tensor(discount)
-    if torch.isnan(d).any() or (d < 0).any() or (d > 1).any():
+def _check_discount(discount, batch_shape: torch.Size | None = None):
+    """Validate γ: a real number or tensor in [0, 1] whose shape broadcasts to the MDP batch
+    (a batched ``[...]`` discount is supported by every solver). Returns the value to store."""
+    if isinstance(discount, (str, bytes, bool)) or discount is None:
+        raise ValueError(f"discount must be a number in [0, 1] (or a tensor of them), got {discount!r}")
+    try:
+        d = torch.as_tensor(discount, dtype=torch.float64) if not isinstance(discount, torch.Tensor) \
+            else discount.detach()
+    except (TypeError, ValueError, RuntimeError) as err:
+        raise ValueError(f"discount must be a number in [0, 1] (or a tensor of them), got {discount!r}") from err
+    if d.dtype == torch.bool or d.is_complex():
+        raise ValueError(f"discount must be a real number in [0, 1], got dtype {d.dtype}")
+    if not bool(torch.isfinite(d).all()):
+        raise ValueError(f"discount must be finite and lie in [0, 1], got {discount}")
+    if (d < 0).any() or (d > 1).any():
         raise ValueError(f"discount must lie in [0, 1], got {discount}")
+    if batch_shape is not None and d.ndim:
+        try:
+            ok = torch.broadcast_shapes(d.shape, batch_shape) == batch_shape
+        except RuntimeError:
+            ok = False
+        if not ok:
+            raise ValueError(
+                f"discount has shape {tuple(d.shape)}, which does not broadcast to the MDP batch "
+                f"shape {tuple(batch_shape)} (use a scalar or a tensor of the batch shape)"
+            )
+    if isinstance(discount, torch.Tensor):
+        return discount
+    return float(discount) if d.ndim == 0 else d
 
 
 class _MDPBase:
@@ -58,7 +89,17 @@ class _MDPBase:
     rewards: torch.Tensor
     initial: torch.Tensor
     terminal: torch.Tensor
-    discount: float | torch.Tensor
+
+    @property
+    def discount(self) -> float | torch.Tensor:
+        """γ in [0, 1]: a float, or a tensor broadcastable to ``batch_shape``. Assignments are
+        validated (``ValueError`` otherwise)."""
+        return self._discount
+
+    @discount.setter
+    def discount(self, value) -> None:
+        batch = self.batch_shape if hasattr(self, "_batch_ndim") and hasattr(self, "rewards") else None
+        self._discount = _check_discount(value, batch)
 
     @property
     def num_states(self) -> int:
@@ -94,9 +135,9 @@ class _MDPBase:
         if rewards.ndim >= 3 and rewards.shape[-3:] == (*sa, width) and (
             rewards.ndim == probs.ndim or rewards.shape[-2:] != sa
         ):
-            rewards = rewards.expand(probs.shape)
+            rewards = _expand("rewards", rewards, probs.shape, len(batch))
         elif rewards.shape[-2:] == sa:
-            rewards = rewards.expand(*batch, *sa)
+            rewards = _expand("rewards", rewards, (*batch, *sa), len(batch))
         else:
             raise ValueError(
                 f"rewards must have shape [..., {num_states}, {num_actions}] or "
@@ -139,6 +180,21 @@ class _MDPBase:
         return backup
 
 
+def _expand(name: str, t: torch.Tensor, shape, batch_ndim: int) -> torch.Tensor:
+    """``t.expand(shape)`` with a ValueError naming ``name`` when its batch does not match."""
+    try:
+        if t.ndim > len(shape):
+            raise RuntimeError
+        return t.expand(shape)
+    except RuntimeError:
+        event = len(shape) - batch_ndim
+        raise ValueError(
+            f"{name} has batch shape {tuple(t.shape[:-event]) if t.ndim > event else ()}, which does "
+            f"not broadcast to the MDP batch shape {tuple(shape[:batch_ndim])} (full shape "
+            f"{tuple(t.shape)}, expected [{', '.join(map(str, shape))}] or a broadcastable shape)"
+        ) from None
+
+
 def _broadcast_terminal(terminal, shape, device) -> torch.Tensor:
     if terminal is None:
         return torch.zeros(shape, dtype=torch.bool, device=device)
@@ -147,7 +203,7 @@ def _broadcast_terminal(terminal, shape, device) -> torch.Tensor:
         raise ValueError(f"terminal must be a bool mask over states, got dtype {terminal.dtype}")
     if terminal.shape[-1:] != shape[-1:]:
         raise ValueError(f"terminal has shape {tuple(terminal.shape)}, expected [..., {shape[-1]}]")
-    return terminal.expand(shape)
+    return _expand("terminal", terminal, shape, len(shape) - 1)
 
 
 def _initial(initial, shape, dtype, device) -> torch.Tensor:
@@ -156,7 +212,7 @@ def _initial(initial, shape, dtype, device) -> torch.Tensor:
         init = torch.zeros(num_states, dtype=dtype, device=device)
         init[0] = 1
         return init.expand(shape)
-    if isinstance(initial, int):
+    if isinstance(initial, int) and not isinstance(initial, bool):
         if not 0 <= initial < num_states:
             raise ValueError(f"initial state {initial} out of range [0, {num_states})")
         init = torch.zeros(num_states, dtype=dtype, device=device)
@@ -166,9 +222,11 @@ def _initial(initial, shape, dtype, device) -> torch.Tensor:
     if init.shape[-1:] != shape[-1:]:
         raise ValueError(f"initial has shape {tuple(init.shape)}, expected [..., {num_states}]")
     _check_finite_nonneg("initial", init)
-    if ((init.sum(-1) - 1).abs() > _ATOL * num_states).any():
-        raise ValueError("initial: the initial-state distribution must sum to 1")
-    return init.expand(shape)
+    sums = init.sum(-1)
+    if ((sums - 1).abs() > _row_atol(dtype)).any():
+        bad = sums[(sums - 1).abs() > _row_atol(dtype)].flatten()[0].item()
+        raise ValueError(f"initial: the initial-state distribution must sum to 1, got a sum of {bad:.6g}")
+    return _expand("initial", init, shape, len(shape) - 1)
 
 
 @dataclass(init=False, repr=False)
@@ -219,7 +277,7 @@ class TabularMDP(_MDPBase):
         _check_finite_nonneg("transitions", self.transitions)
         _check_finite_nonneg("rewards", self.rewards)
         _check_rows("transitions", self.transitions, self._batch_ndim)
-        _check_discount(self.discount)
+        _check_discount(self.discount, self.batch_shape)
 
     def expected_rewards(self) -> torch.Tensor:
         """``r̄(s, a) = Σ_s' P(s'|s,a) r(s,a,s')`` as ``[..., S, A]``."""
@@ -319,7 +377,8 @@ class SparseTabularMDP(_MDPBase):
         successors = successors.long()
         if probs.ndim < 3:
             raise ValueError(f"probs must have shape [..., S, A, K], got {tuple(probs.shape)}")
-        successors = successors.expand(probs.shape) if successors.shape != probs.shape else successors
+        if successors.shape != probs.shape:
+            successors = _expand("successors", successors, probs.shape, probs.ndim - 3)
         self.successors = successors
         self.probs = probs
         self.transitions = None
@@ -342,7 +401,7 @@ class SparseTabularMDP(_MDPBase):
                 f"not a state in [0, {self.num_states})"
             )
         _check_rows("probs", self.probs, self._batch_ndim)
-        _check_discount(self.discount)
+        _check_discount(self.discount, self.batch_shape)
 
     def expected_rewards(self) -> torch.Tensor:
         if self.rewards_depend_on_next_state:

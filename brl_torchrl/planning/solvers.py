@@ -13,6 +13,7 @@ import torch
 from .mdp import MDPLike, _policy_probs
 
 __all__ = [
+    "ConvergenceError",
     "PlanningResult",
     "FiniteHorizonResult",
     "AverageRewardResult",
@@ -27,6 +28,58 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
+
+ON_CAP = ("raise", "warn")
+#: The stopping threshold of an iterative solver must be at least this many machine epsilons of the
+#: problem's value scale (see :func:`value_iteration`): values are bounded by that scale, so a
+#: sweep-to-sweep change smaller than ``eps * scale`` is below their float resolution and the rule
+#: could only be met by luck (an exact floating-point fixed point).
+RESOLUTION_ULPS = 1
+
+
+class ConvergenceError(RuntimeError):
+    """An iterative solver reached its sweep cap (``max_iterations``) without meeting its stopping
+    rule. Pass ``on_cap="warn"`` to get the best-effort result (with ``converged`` False) instead."""
+
+
+def _check_on_cap(on_cap) -> str:
+    if on_cap not in ON_CAP:
+        raise ValueError(f"on_cap must be one of {ON_CAP}, got {on_cap!r}")
+    return on_cap
+
+
+def _check_resolution(solver: str, epsilon: float, factor: torch.Tensor, scale: torch.Tensor,
+                      dtype: torch.dtype) -> None:
+    """Refuse ``epsilon`` when the stopping threshold ``epsilon * factor`` is below
+    ``RESOLUTION_ULPS * eps(dtype) * scale`` for some MDP of the batch."""
+    floor = RESOLUTION_ULPS * torch.finfo(dtype).eps * scale
+    bad = epsilon * factor < floor
+    if bool(bad.any()):
+        smallest = float((floor / factor).max())
+        raise ValueError(
+            f"{solver}: epsilon={epsilon:g} gives a stopping threshold below what {dtype} can "
+            f"resolve for this problem's value scale ({float(scale.max()):.3g}); the smallest "
+            f"allowed epsilon is {smallest:.3g} (threshold >= {RESOLUTION_ULPS} * eps * scale)"
+        )
+
+
+def _on_cap(solver: str, on_cap: str, done: torch.Tensor, err: torch.Tensor, threshold,
+            max_iterations: int) -> None:
+    if bool(done.all()):
+        return
+    todo = ~done
+    n = int(todo.sum())
+    remaining = float(err[todo].max()) if err.ndim else float(err)
+    thr = torch.as_tensor(threshold).expand(done.shape)
+    thr_s = float(thr[todo].min()) if thr.ndim else float(thr)
+    msg = (f"{solver}: {n} of {done.numel()} MDP(s) did not converge in max_iterations="
+           f"{max_iterations} sweeps (remaining error {remaining:.3g}, stopping threshold "
+           f"{thr_s:.3g})")
+    if on_cap == "warn":
+        logger.warning(msg)
+        return
+    raise ConvergenceError(msg + "; raise max_iterations, loosen epsilon, or pass on_cap='warn' "
+                           "for the best-effort result")
 
 
 @dataclass
@@ -100,6 +153,7 @@ def value_iteration(
     stop: str = "span",
     max_iterations: int = 100_000,
     initial_values: torch.Tensor | None = None,
+    on_cap: str = "raise",
 ) -> PlanningResult:
     """Value iteration ``V_{n+1} = max_a [r̄ + γ P V_n]`` for a batch of MDPs.
 
@@ -116,6 +170,15 @@ def value_iteration(
     Each MDP of the batch is frozen once it has converged, so its result is the one a single solve
     would give.
 
+    Bounds: at most ``max_iterations`` sweeps. Reaching that cap without meeting the rule raises
+    :class:`ConvergenceError` (``on_cap="raise"``, the default) or logs a warning and returns the
+    last iterate with ``converged`` False (``on_cap="warn"``). An ``epsilon`` whose threshold is
+    below float resolution is refused up front with a :class:`ValueError`: the threshold must be
+    at least ``RESOLUTION_ULPS · eps(dtype) · max(1, R/(1-γ))`` with ``RESOLUTION_ULPS = 1`` and
+    ``R = max |r̄|`` (``max(1, R)`` when γ = 1): a bound on the values, below whose float resolution
+    sweeps differ by rounding only. In float64 with γ = 0.95 and ``R = 1`` the sup rule thus needs
+    ``epsilon >= 1.7e-13``.
+
     Examples:
         >>> from brl_envs.domains import chain
         >>> res = value_iteration(chain().true_mdp(discount=0.95), stop="sup", epsilon=1e-9)
@@ -124,15 +187,21 @@ def value_iteration(
     """
     epsilon = _check_epsilon(epsilon)
     _check_positive_int("max_iterations", max_iterations)
+    _check_on_cap(on_cap)
     if stop not in ("span", "sup"):
         raise ValueError(f"stop must be 'span' or 'sup', got {stop!r}")
     gamma = torch.as_tensor(mdp.discount, dtype=mdp.dtype, device=mdp.device)
     gamma_b = gamma.expand(mdp.batch_shape)
     safe = torch.where(gamma_b > 0, gamma_b, torch.ones_like(gamma_b))
+    one = torch.ones_like(gamma_b)
     if stop == "span":
-        threshold = torch.where(gamma_b < 1, epsilon * (1 - gamma_b) / safe, epsilon)
+        factor = torch.where(gamma_b < 1, (1 - gamma_b) / safe, one)
     else:
-        threshold = torch.where(gamma_b < 1, epsilon * (1 - gamma_b) / (2 * safe), epsilon)
+        factor = torch.where(gamma_b < 1, (1 - gamma_b) / (2 * safe), one)
+    threshold = epsilon * factor
+    r_max = mdp.mask_terminal(mdp.expected_rewards()).abs().amax((-2, -1))
+    scale = torch.where(gamma_b < 1, r_max / torch.where(gamma_b < 1, 1 - gamma_b, one), r_max)
+    _check_resolution("value_iteration", epsilon, factor, scale.clamp_min(1), mdp.dtype)
     shape = (*mdp.batch_shape, mdp.num_states)
     v = (
         torch.zeros(shape, dtype=mdp.dtype, device=mdp.device)
@@ -146,6 +215,7 @@ def value_iteration(
     hi = torch.zeros_like(lo)
     batched = len(mdp.batch_shape) > 0
     backup = mdp.q_operator()
+    last_err = torch.full(mdp.batch_shape, float("inf"), dtype=mdp.dtype, device=mdp.device)
     for _ in range(max_iterations):
         v_new = backup(v).max(-1).values
         diff = v_new - v
@@ -154,19 +224,18 @@ def value_iteration(
         if batched:
             v = torch.where(done.unsqueeze(-1), v, v_new)
             lo, hi = torch.where(done, lo, d_lo), torch.where(done, hi, d_hi)
+            last_err = torch.where(done, last_err, err)
             iterations = iterations + (~done).long()
             done = done | (err < threshold)
             if bool(done.all()):
                 break
         else:
-            v, lo, hi = v_new, d_lo, d_hi
+            v, lo, hi, last_err = v_new, d_lo, d_hi, err
             iterations += 1
             if bool(err < threshold):
                 done = err < threshold
                 break
-    if not bool(done.all()):
-        logger.warning("value_iteration: %d MDP(s) did not converge in %d sweeps",
-                       int((~done).sum()), max_iterations)
+    _on_cap("value_iteration", on_cap, done, last_err, threshold, max_iterations)
     if stop == "span":
         # V* lies in V + γ/(1-γ)·[lo, hi]: return the midpoint (the γ = 1 threshold is ε itself)
         shift = torch.where(gamma_b < 1, gamma_b / torch.where(gamma_b < 1, 1 - gamma_b, 1.0) * (lo + hi) / 2,
@@ -210,13 +279,16 @@ def policy_iteration(
     *,
     initial_policy: torch.Tensor | None = None,
     max_iterations: int = 10_000,
+    on_cap: str = "raise",
 ) -> PlanningResult:
     """Howard's policy iteration: exact evaluation by linear solve, then greedy improvement,
     until the policy is stable (for every MDP of the batch).
 
     Sparse MDPs are densified for the ``[S, S]`` solve. The default initial policy is greedy with
     respect to the immediate reward. Improvement keeps the current action unless another is strictly
-    better (up to 1e-12 relative), so the loop terminates.
+    better (up to 1e-12 relative), so the loop terminates; should it still reach
+    ``max_iterations`` improvement steps, :class:`ConvergenceError` is raised (``on_cap="warn"``:
+    a warning and the current policy, ``converged`` False).
 
     Examples:
         >>> from brl_envs.domains import chain
@@ -225,6 +297,7 @@ def policy_iteration(
         [0, 0, 0, 0, 0]
     """
     _check_positive_int("max_iterations", max_iterations)
+    _check_on_cap(on_cap)
     dense = mdp.to_dense()
     if initial_policy is None:
         policy = greedy_policy(dense.mask_terminal(dense.expected_rewards()))
@@ -244,6 +317,9 @@ def policy_iteration(
         policy = torch.where(stable.unsqueeze(-1), policy, new_policy)
         if bool(stable.all()):
             break
+    if not bool(stable.all()):
+        n_better = better.sum(-1).to(mdp.dtype)
+        _on_cap("policy_iteration", on_cap, stable, n_better, 0.0, max_iterations)
     v = policy_evaluation(dense, policy)
     q = dense.bellman_q(v)
     return PlanningResult(v, q, policy, iterations, stable)
@@ -288,6 +364,7 @@ def average_reward(
     max_iterations: int = 1_000_000,
     aperiodicity: float = 0.5,
     reference_state: int = 0,
+    on_cap: str = "raise",
 ) -> AverageRewardResult:
     """Relative value iteration for the optimal gain ``g* = max_π lim (1/T) E Σ r`` (unichain or
     communicating MDPs).
@@ -298,19 +375,27 @@ def average_reward(
     bracket ``[min, max] (V_{n+1} - V_n)`` (divided by τ, as the iteration runs on ``τ r``).
     Discount factors are ignored.
 
+    Bounds: at most ``max_iterations`` sweeps; at the cap :class:`ConvergenceError` is raised
+    (``on_cap="warn"``: a warning and the best-effort result, ``converged`` False). ``epsilon`` is
+    refused when ``ε·τ < RESOLUTION_ULPS · eps(dtype) · max(1, max |r̄|)``.
+
     Examples:
         >>> from brl_envs.domains import chain
         >>> round(average_reward(chain().true_mdp()).gain.item(), 4)
         3.6768
     """
-    _check_epsilon(epsilon)
+    epsilon = _check_epsilon(epsilon)
     _check_positive_int("max_iterations", max_iterations)
+    _check_on_cap(on_cap)
     if not 0 < aperiodicity <= 1:
         raise ValueError(f"aperiodicity τ must lie in (0, 1], got {aperiodicity}")
     if not 0 <= reference_state < mdp.num_states:
         raise ValueError(f"reference_state must be a state in [0, {mdp.num_states})")
     tau = aperiodicity
     r = mdp.expected_rewards()
+    scale = r.abs().amax((-2, -1)).clamp_min(1)
+    _check_resolution("average_reward", epsilon, torch.full_like(scale, tau), scale, mdp.dtype)
+    last_err = torch.full(mdp.batch_shape, float("inf"), dtype=mdp.dtype, device=mdp.device)
     shape = (*mdp.batch_shape, mdp.num_states)
     h = torch.zeros(shape, dtype=mdp.dtype, device=mdp.device)
     done = torch.zeros(mdp.batch_shape, dtype=torch.bool, device=mdp.device)
@@ -325,12 +410,12 @@ def average_reward(
         new_h = v - v[..., reference_state : reference_state + 1]
         h = torch.where(done.unsqueeze(-1), h, new_h)
         gain = torch.where(done, gain, (lo + hi) / (2 * tau))
+        last_err = torch.where(done, last_err, hi - lo)
         iterations = iterations + (~done).long()
         done = done | converged_now
         if bool(done.all()):
             break
-    if not bool(done.all()):
-        logger.warning("average_reward: %d MDP(s) did not converge", int((~done).sum()))
+    _on_cap("average_reward", on_cap, done, last_err, epsilon * tau, max_iterations)
     # h is the relative value of (τ r, P_τ), which equals the bias of (r, P).
     bias = h
     q = r + mdp.expected_next(bias)

@@ -121,8 +121,9 @@ class BeliefPlanningPolicy(StatefulPolicy):
         """Batched VI on ``(probs, rewards)`` warm-started from ``values``; returns ``(Q [m, S, A], V [m, S])``."""
         mdp = SparseTabularMDP(self.posterior.successors.to(probs.device), probs, rewards,
                                discount=self.discount, validate=False)
+        # a per-step, warm-started solve: a best-effort plan at the sweep cap (logged), not an error
         res = value_iteration(mdp, epsilon=self.epsilon, max_iterations=self.max_iterations,
-                              initial_values=values)
+                              initial_values=values, on_cap="warn")
         return res.q_values, res.values
 
     def plan(self, counts: torch.Tensor, stats: torch.Tensor | None, td: TensorDictBase, state: dict,
