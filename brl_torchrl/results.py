@@ -1,17 +1,21 @@
-"""Result tables for recipes: mean ± 95% intervals, aligned text tables, atomic CSV files, and the
-run directory every run writes into (results, logger files and the ``.hydra`` config snapshot)."""
+"""Result tables for recipes: mean ± 95% intervals, aligned text tables, atomic result files (CSV,
+figures, checkpoints: all with the default file mode) and the run directory every run writes into
+(results, logger files and the ``.hydra`` config snapshot)."""
 from __future__ import annotations
 
 import csv
+import io
 import math
 import os
 import tempfile
+from contextlib import contextmanager, suppress
 from pathlib import Path
-from typing import Sequence
+from typing import Iterator, Sequence
 
 import torch
 
-__all__ = ["mean_ci95", "format_table", "write_csv_atomic", "make_run_dir", "save_config_snapshot",
+__all__ = ["mean_ci95", "format_table", "write_csv_atomic", "write_bytes_atomic", "atomic_file",
+           "save_figure_atomic", "default_file_mode", "make_run_dir", "save_config_snapshot",
            "register_resolvers"]
 
 
@@ -34,21 +38,56 @@ def format_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     return "\n".join(out)
 
 
-def write_csv_atomic(path: Path | str, header: Sequence[str], rows: Sequence[Sequence]) -> Path:
-    """Write a CSV through a temporary file and a rename: a crash never leaves half a file."""
+def default_file_mode() -> int:
+    """The mode ``open(path, "w")`` gives a new file: ``0o666`` less the process's umask."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+@contextmanager
+def atomic_file(path: Path | str, mode: str = "wb", **open_kwargs) -> Iterator:
+    """Open a temporary file next to ``path`` for writing; on a clean exit flush, fsync, give it the
+    default file mode (``default_file_mode``: as a plain ``open`` would, not ``mkstemp``'s 0600) and
+    rename it onto ``path``. On any error the temporary file is removed and ``path`` (an earlier good
+    version included) is left as it was: a crash never leaves half a file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}-", suffix=".csv")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}-", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(header)
-            w.writerows(rows)
+        with os.fdopen(fd, mode, **open_kwargs) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, default_file_mode())
         os.replace(tmp, path)
     except BaseException:
-        os.unlink(tmp)
+        with suppress(FileNotFoundError):
+            os.unlink(tmp)
         raise
-    return path
+
+
+def write_bytes_atomic(path: Path | str, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (``atomic_file``)."""
+    with atomic_file(path, "wb") as f:
+        f.write(data)
+    return Path(path)
+
+
+def write_csv_atomic(path: Path | str, header: Sequence[str], rows: Sequence[Sequence]) -> Path:
+    """Write a CSV atomically (``atomic_file``: a temporary file and a rename)."""
+    with atomic_file(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(header)
+        w.writerows(rows)
+    return Path(path)
+
+
+def save_figure_atomic(fig, path: Path | str, **savefig_kwargs) -> Path:
+    """``fig.savefig`` into memory, then ``write_bytes_atomic``: a figure file is never half written."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format=Path(path).suffix.lstrip(".") or "png", **savefig_kwargs)
+    return write_bytes_atomic(path, buf.getvalue())
 
 
 def register_resolvers() -> None:

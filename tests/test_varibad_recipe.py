@@ -1,10 +1,10 @@
 """The variBAD / RL² recipe: learning on a 3×3 variant, exact resume, clear start-up errors."""
 import pytest
-import torch
 
 from brl_envs import TabularBAMDPEnv
 from brl_envs.domains import varibad_gridworld
 from brl_recipes.cli import load_config, main
+from brl_recipes.varibad.utils import load_checkpoint
 from brl_recipes.varibad.varibad import run
 
 QUICK = ["env=gridworld3", "logger.backend=none", "progress=false", "plot=false", "env.num_envs=32",
@@ -41,9 +41,10 @@ def test_checkpoint_then_resume_gives_the_same_next_losses(tmp_path, agent):
     straight = run(load_config(recipe, common + [f"{total}={3 * per_iter}", f"output_dir={tmp_path / 'a'}"]))
     first = run(load_config(recipe, common + [f"{total}={2 * per_iter}", f"output_dir={tmp_path / 'b'}"]))
     ckpt = first["out_dir"] / "checkpoint.pt"
-    assert torch.load(ckpt, weights_only=False)["iteration"] == 2
-    resumed = run(load_config(recipe, common + [f"{total}={3 * per_iter}", f"resume={ckpt}",
-                                                f"output_dir={tmp_path / 'b'}"]))
+    assert load_checkpoint(ckpt)["iteration"] == 2
+    # the options restated on the command line (``overrides``): only the budget differs from the checkpoint's
+    overrides = common + [f"{total}={3 * per_iter}", f"resume={ckpt}", f"output_dir={tmp_path / 'b'}"]
+    resumed = run(load_config(recipe, overrides), overrides)
     assert resumed["out_dir"] != first["out_dir"]  # a resumed run writes into its own run directory
     assert resumed["frames"] == straight["frames"] == 3 * per_iter
     assert resumed["losses"].keys() == straight["losses"].keys() and straight["losses"]
@@ -95,5 +96,5 @@ def test_a_non_finite_loss_stops_the_run_naming_the_term_and_keeps_the_last_chec
     with pytest.raises(RuntimeError, match="VAE loss term 'loss_reward' is nan at iteration 1"):
         run(cfg)
     (run_dir,) = tmp_path.iterdir()
-    ckpt = torch.load(run_dir / "checkpoint.pt", weights_only=False)
+    ckpt = load_checkpoint(run_dir / "checkpoint.pt")
     assert ckpt["iteration"] == 1

@@ -1,7 +1,8 @@
 """Builders of the variBAD / RL² / oracle recipes: envs, networks, losses, evaluation, checkpoints."""
 from __future__ import annotations
 
-import os
+import hashlib
+import io
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,6 +21,7 @@ from torchrl.objectives.value import GAE
 from brl_envs import TabularBAMDPEnv
 from brl_envs.domains import varibad_gridworld
 from brl_torchrl.beliefs import GoalPosterior, VAEBelief
+from brl_torchrl.results import write_bytes_atomic
 from brl_torchrl.transforms import RL2Inputs
 from brl_torchrl.losses import KL_TARGETS, VariBADLoss
 from brl_torchrl.modules import (
@@ -295,12 +297,61 @@ def per_episode_returns(td: TensorDict, episodes: int) -> torch.Tensor:
 
 
 # ---------------------------------------------------------------------------------------------- checkpoints
+CHECKPOINT_FORMAT = "brl-checkpoint"
+CHECKPOINT_VERSION = 1
+
+
 def save_checkpoint(path: Path, state: dict) -> None:
-    """Write atomically: a crash while saving never leaves a half-written checkpoint."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    """Save ``state`` as ``{"format", "version", "sha256", "payload"}`` (the payload: ``state``'s
+    ``torch.save`` bytes; sha256: their digest), atomically (``write_bytes_atomic``: a temporary file,
+    then a rename): a crash or failure while saving leaves the previous checkpoint as it was."""
+    payload = io.BytesIO()
+    torch.save(state, payload)
+    payload = payload.getvalue()
+    envelope = io.BytesIO()
+    torch.save({"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
+                "sha256": hashlib.sha256(payload).hexdigest(), "payload": payload}, envelope)
+    write_bytes_atomic(path, envelope.getvalue())
+
+
+def load_checkpoint(path: Path | str) -> dict:
+    """The state ``save_checkpoint`` saved at ``path``, after checking its format, version and checksum;
+    a ``ValueError`` naming the file and the fault for an empty, truncated, damaged or foreign file."""
+    path = Path(path)
+
+    def bad(what: str) -> ValueError:
+        return ValueError(f"checkpoint {path}: {what}")
+    try:
+        size = path.stat().st_size
+    except OSError as err:
+        raise bad(f"cannot be read ({err.strerror or err})") from None
+    if size == 0:
+        raise bad("the file is empty")
+    try:
+        raw = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # truncated, random bytes, a damaged zip, a pickle of other objects
+        first = (str(err).splitlines() or [""])[0].split(". ")[0][:120]
+        if "Weights only load failed" in first:
+            first = "it holds objects other than tensors and plain data"
+        raise bad(f"not a readable checkpoint file, damaged or truncated ({type(err).__name__}: "
+                  f"{first})") from None
+    if not isinstance(raw, dict) or raw.get("format") != CHECKPOINT_FORMAT:
+        raise bad(f"not a brl checkpoint (a torch file without the {CHECKPOINT_FORMAT!r} format tag)")
+    version = raw.get("version")
+    if not isinstance(version, int) or isinstance(version, bool) or not 1 <= version <= CHECKPOINT_VERSION:
+        raise bad(f"checkpoint format version {version!r}; this code reads versions 1..{CHECKPOINT_VERSION}")
+    payload, digest = raw.get("payload"), raw.get("sha256")
+    if not isinstance(payload, bytes) or not isinstance(digest, str):
+        raise bad("the payload or its checksum is missing")
+    if hashlib.sha256(payload).hexdigest() != digest:
+        raise bad("checksum mismatch: the file is damaged (sha256 of the payload differs from the stored one)")
+    try:  # our own bytes (checksum verified): RNG states and numpy arrays need the full unpickler
+        state = torch.load(io.BytesIO(payload), map_location="cpu", weights_only=False)
+    except Exception as err:  # pragma: no cover - a verified payload that does not load
+        raise bad(f"the payload does not load ({type(err).__name__}: {err})") from None
+    if not isinstance(state, dict):  # pragma: no cover
+        raise bad("the payload is not a dict")
+    return state
 
 
 def env_rng_state(env: TransformedEnv) -> dict:

@@ -14,7 +14,9 @@ steps on trials sampled from a replay buffer of whole trials. Evaluation logs th
 of each episode 1..k (and ``eval.extra_episodes`` beyond k) next to the exact Bayes-optimal and oracle
 values computed from the env definition; results go to the run's own directory
 ``output_dir/<exp_name>/`` (eval.csv, curves.png, belief.png, checkpoint.pt, ``.hydra/``, the logger's
-files) and to the logger.
+files) and to the logger. ``resume=PATH`` continues a run from its checkpoint (verified: format, version,
+sha256) with the checkpoint's whole config; only the options named on the command line change, and only
+the ``RESUMABLE`` ones (``collector.total_frames``, ``time_limit_minutes``, ``logger``, ``output_dir``, ...).
 """
 from __future__ import annotations
 
@@ -35,7 +37,7 @@ from torchrl.modules import set_recurrent_mode
 from tqdm import tqdm
 
 from brl_torchrl.loggers import check_logger_config, finish_logger, log_image, log_metrics, make_logger
-from brl_torchrl.results import make_run_dir, register_resolvers, write_csv_atomic
+from brl_torchrl.results import make_run_dir, register_resolvers, save_figure_atomic, write_csv_atomic
 
 # Absolute imports: the recipe runs the same through `brl run varibad` and as a script.
 from brl_recipes.varibad.references import reference_values
@@ -50,6 +52,7 @@ from brl_recipes.varibad.utils import (
     make_vae_buffer,
     per_episode_returns,
     rollout_trial,
+    load_checkpoint,
     save_checkpoint,
     set_env_rng_state,
     trials_of,
@@ -58,7 +61,7 @@ from brl_recipes.varibad.visualise import belief_figure, curves_figure
 
 register_resolvers()  # ${generate_exp_name:...} in config.yaml's hydra.run.dir
 
-# Options of a run that a resumed run may change; everything else comes from the checkpoint.
+# Options a resumed run may change on its command line; everything else comes from the checkpoint.
 RESUMABLE = ("collector", "time_limit_minutes", "progress", "plot", "resume", "logger", "output_dir")
 # Seeds of the evaluation envs, offset from the training env's ``seed`` (distinct streams of tasks).
 EVAL_SEED_OFFSET, FINAL_EVAL_SEED_OFFSET = 7919, 15485863
@@ -156,19 +159,75 @@ def make_collector(setup: Setup, iterations: int) -> Collector:
 
 
 # ---------------------------------------------------------------------------------------------- resume
-def start(cfg) -> tuple[Setup, Progress]:
+def command_line_overrides(overrides=None) -> list[str]:
+    """The run's command-line overrides: ``overrides`` if given (``brl run``), else those of the running
+    ``@hydra.main`` job, else none (a direct ``run(cfg)`` call)."""
+    if overrides is not None:
+        return [str(o) for o in overrides]
+    try:
+        from hydra.core.hydra_config import HydraConfig
+    except ImportError:  # pragma: no cover
+        return []
+    if not HydraConfig.initialized():
+        return []
+    return [str(o) for o in HydraConfig.get().overrides.task]
+
+
+def _override_key(override: str) -> str:
+    """``collector.total_frames`` of ``collector.total_frames=1e5`` (also ``+key=``, ``++key=``, ``~key``,
+    and a config group's ``env=gridworld3`` → ``env``)."""
+    return override.split("=", 1)[0].lstrip("+~").strip()
+
+
+def _resumable(key: str) -> bool:
+    return any(key == r or key.startswith(r + ".") for r in RESUMABLE)
+
+
+def _plain(value):
+    return OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
+
+
+def resumed_config(cfg, saved: dict, overrides: list[str]) -> tuple[DictConfig, list[str]]:
+    """The checkpoint's whole config ``saved`` (options added to the recipe since then take the current
+    defaults), with ``resume`` and the command line's ``overrides`` of ``RESUMABLE`` options from ``cfg``;
+    restating another option's value is allowed, changing it is a ``ValueError``. Returns the config
+    and the applied overrides."""
+    out = OmegaConf.merge(cfg, OmegaConf.create(saved))
+    out.resume = cfg.resume
+    applied, refused = [], []
+    for override in overrides:
+        key = _override_key(override)
+        if key == "resume" or key.startswith("hydra.") or key == "hydra":
+            continue
+        ours, theirs = OmegaConf.select(cfg, key, default=None), OmegaConf.select(out, key, default=None)
+        if _resumable(key):
+            OmegaConf.update(out, key, ours, merge=False, force_add=True)
+            applied.append(override)
+        elif _plain(ours) != _plain(theirs):
+            refused.append(f"{key} (checkpoint: {_plain(theirs)!r}, command line: {_plain(ours)!r})")
+    if refused:
+        raise ValueError(f"resume={cfg.resume}: the checkpoint fixes {', '.join(refused)}; a resumed run "
+                         f"may change only {', '.join(RESUMABLE)}")
+    return out, applied
+
+
+def start(cfg, overrides=None) -> tuple[Setup, Progress]:
     """Check ``cfg`` and build the run: fresh, or, with ``resume=PATH``, restored from that checkpoint
-    (whose options win, except the ``RESUMABLE`` ones) exactly where it stopped."""
+    exactly where it stopped, with the checkpoint's whole config except the command line's overrides
+    (``overrides``, see ``command_line_overrides``) of ``RESUMABLE`` options (see ``resumed_config``)."""
     check_config(cfg)
     check_logger_config(cfg.logger)
     if cfg.resume is None:
         return build(cfg), Progress()
-    ckpt = torch.load(str(cfg.resume), map_location="cpu", weights_only=False)
-    # The checkpoint's options win; options added to the recipe since then take the current defaults.
-    saved = OmegaConf.merge(cfg, OmegaConf.create(ckpt["config"]))
-    for key in RESUMABLE:
-        saved[key] = cfg[key]
+    ckpt = load_checkpoint(str(cfg.resume))
+    try:
+        saved, applied = resumed_config(cfg, ckpt["config"], command_line_overrides(overrides))
+    except KeyError as err:  # pragma: no cover - a verified checkpoint of another layout
+        raise ValueError(f"checkpoint {cfg.resume}: no {err} entry") from None
+    print(f"resume from {cfg.resume} (iteration {ckpt['iteration']}, {ckpt['frames']} frames): the checkpoint's "
+          f"config, " + (f"overrides: {' '.join(applied)}" if applied else "no overrides"), flush=True)
     check_config(saved)
+    check_logger_config(saved.logger)
     setup = build(saved)
     setup.agent.load_state_dict(ckpt["agent"])
     if setup.buffer is not None:
@@ -361,18 +420,19 @@ def write_outputs(setup: Setup, progress: Progress, logger) -> None:
     write_csv_atomic(out_dir / "eval.csv", header, [[row.get(h, "") for h in header] for row in history])
     if cfg.plot:
         curves = curves_figure(history, setup.refs, cfg.env.episodes, title=setup.name)
-        curves.savefig(out_dir / "curves.png", dpi=110, bbox_inches="tight")
+        save_figure_atomic(curves, out_dir / "curves.png", dpi=110, bbox_inches="tight")
         log_image(logger, "eval/curves", out_dir / "curves.png", progress.frames)
         if setup.agent.kind == "varibad":
             fig = belief_figure(setup.agent, cfg, seed=cfg.seed)
-            fig.savefig(out_dir / "belief.png", dpi=110)
+            save_figure_atomic(fig, out_dir / "belief.png", dpi=110)
             log_image(logger, "eval/belief", out_dir / "belief.png", progress.frames)
 
 
 # ---------------------------------------------------------------------------------------------- the recipe
 def run(cfg, overrides=None, recipe: str = "varibad"):
-    """Train and evaluate; ``overrides`` (the command line's, for the run's ``.hydra/overrides.yaml``)."""
-    setup, progress = start(cfg)
+    """Train and evaluate; ``overrides``: the command line's (for the run's ``.hydra/overrides.yaml`` and,
+    with ``resume=PATH``, the options that differ from the checkpoint's; see ``start``)."""
+    setup, progress = start(cfg, overrides)
     cfg = setup.cfg  # on resume: the checkpoint's options
     setup.out_dir = make_run_dir(cfg, recipe, overrides)
     logger = make_logger(cfg.logger, setup.out_dir, OmegaConf.to_container(cfg, resolve=True))
