@@ -43,10 +43,14 @@ def load_config(name: str, overrides: list[str] | None = None):
         return compose(config_name="config", overrides=list(overrides or []))
 
 
-def run_recipe(name: str, overrides: list[str] | None = None):
+def run_recipe(name: str, overrides: list[str] | None = None) -> int:
+    """Run recipe ``name``; returns its exit status (non-zero: a reproduced value mismatched its
+    reference, for the recipes that check one)."""
     cfg = load_config(name, overrides)
     module = importlib.import_module(f"brl_recipes.{name}.{name}")
-    return module.run(cfg, overrides=list(overrides or []))
+    result = module.run(cfg, overrides=list(overrides or []))
+    status = getattr(module, "exit_status", None)
+    return int(status(result)) if status is not None else 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -69,11 +73,26 @@ def main(argv: list[str] | None = None) -> int:
     from omegaconf.errors import OmegaConfBaseException
 
     try:
-        run_recipe(args.name, args.overrides)
+        status = run_recipe(args.name, args.overrides)
     except (ValueError, HydraException, OmegaConfBaseException) as err:
-        sys.stderr.write(f"brl run {args.name}: error: {err}\n")
+        sys.stderr.write(f"brl run {args.name}: error: {_one_paragraph(err)}\n")
         return 2
-    return 0
+    if status:
+        sys.stderr.write(f"brl run {args.name}: {status and 'a reproduced value mismatches its reference'}"
+                         f" (exit status {status})\n")
+    return status
+
+
+def _one_paragraph(err: Exception) -> str:
+    """Hydra / OmegaConf messages carry a key / object-type / search-path trailer: keep the first
+    paragraph, and a missing group option's list of the available ones."""
+    text = str(err)
+    head = text.split("\n\n")[0].strip()
+    if "\n\nAvailable options in " in text:
+        block = text.split("\n\nAvailable options in ", 1)[1].split("Config search path:")[0]
+        group, _, options = block.partition(":")
+        head += f"; available in {group}: " + ", ".join(o.strip() for o in options.split() if o.strip())
+    return head
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -34,10 +34,10 @@ def test_planning_recipe_reproduces_the_anchors(tmp_path, capsys):
 def test_bad_config_values_fail_before_writing(tmp_path, capsys):
     assert main(["run", "planning", "domains=[chain,atlantis]", f"output_dir={tmp_path}"]) == 2
     err = capsys.readouterr().err
-    assert "domains: unknown ['atlantis']" in err
+    assert "domains.1='atlantis': must be one of chain" in err
     assert main(["run", "planning", "domains=[chain]", "logger.backend=mlflow",
                  f"output_dir={tmp_path}"]) == 2
-    assert "logger.backend must be one of" in capsys.readouterr().err
+    assert "logger.backend='mlflow': must be one of" in capsys.readouterr().err
     assert main(["run", "planning", "epsilon=-1", f"output_dir={tmp_path}"]) == 2
     assert main(["run", "planning", "no_such_key=1", f"output_dir={tmp_path}"]) == 2
     assert main(["run", "atlantis"]) == 2
@@ -103,8 +103,8 @@ def test_classical_bad_inputs_fail_before_any_run(tmp_path, capsys):
     assert "unknown agent 'wizard'" in capsys.readouterr().err
     assert main(["run", "classical", "preset.experiments.0.agents.1.beta=-1", f"output_dir={tmp_path}",
                  "progress=false"]) == 2
-    assert "beta must be a finite number >= 0" in capsys.readouterr().err
+    assert "preset.experiments.0.agents.1.beta=-1.0: must be a number >= 0" in capsys.readouterr().err
     assert main(["run", "classical", "preset.experiments.0.domain=atlantis", f"output_dir={tmp_path}"]) == 2
-    assert "domain must be one of" in capsys.readouterr().err
+    assert "preset.experiments.0.domain='atlantis': must be one of" in capsys.readouterr().err
     assert main(["run", "classical", "runs=1", f"output_dir={tmp_path}"]) == 2
     assert not list(tmp_path.rglob("*.csv"))

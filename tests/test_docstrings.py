@@ -12,7 +12,7 @@ import pkgutil
 
 import pytest
 
-PACKAGES = ("brl_torchrl", "brl_envs")
+PACKAGES = ("brl_torchrl", "brl_envs", "brl_recipes")
 
 # Modules whose examples are known to fail, with the reason; the owner of the module removes the entry
 # once its docstrings are fixed.

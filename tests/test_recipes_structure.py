@@ -41,8 +41,9 @@ def test_agent_names_are_the_registry():
 
     assert agent_names() == tuple(AGENTS)
     assert {"exploit", "beb", "psrl", "ucrl2", "q_learning", "bql", "bamcp", "random", "ucb1"} <= set(AGENTS)
-    assert AGENTS["psrl"].params == ("schedule", "every")
-    assert AGENTS["exploit"].params == ()
+    assert tuple(AGENTS["psrl"].params) == ("schedule", "every")
+    assert AGENTS["psrl"].params["every"].ge == 1
+    assert dict(AGENTS["exploit"].params) == {}
 
 
 def test_check_experiment_validates_agent_names_and_parameters_without_building(monkeypatch):
@@ -55,16 +56,16 @@ def test_check_experiment_validates_agent_names_and_parameters_without_building(
     for name, builder in utils.AGENTS.items():
         monkeypatch.setitem(utils.AGENTS, name, utils.AgentBuilder(never, builder.params))
     utils.check_experiment(_experiment("exploit", {"name": "psrl", "schedule": "steps", "every": 5, "label": "p"}))
-    with pytest.raises(ValueError, match="experiment 'tiny': unknown agent 'wizard'; choose one of"):
+    with pytest.raises(ValueError, match="experiment.agents.1: unknown agent 'wizard'; choose one of"):
         utils.check_experiment(_experiment("exploit", "wizard"))
-    with pytest.raises(ValueError, match=r"experiment 'tiny': agent 'beb': unknown parameter\(s\) \['gamma'\]; "
-                                         r"allowed: \['beta'\]"):
+    with pytest.raises(ValueError, match=r"experiment.agents.0: agent 'beb' has no parameter 'gamma'; "
+                                         r"its parameters: beta"):
         utils.check_experiment(_experiment({"name": "beb", "gamma": 0.9}))
-    with pytest.raises(ValueError, match=r"agent 'exploit': unknown parameter\(s\) \['beta'\]"):
+    with pytest.raises(ValueError, match=r"agent 'exploit' has no parameter 'beta'; its parameters: none"):
         utils.check_experiment(_experiment({"name": "exploit", "beta": 1.0}))
     with pytest.raises(ValueError, match="a name or a mapping"):
         utils.check_experiment(_experiment(3))
-    with pytest.raises(ValueError, match="agents must be a non-empty list"):
+    with pytest.raises(ValueError, match=r"experiment.agents=\[\]: must be a non-empty list"):
         utils.check_experiment(_experiment())
 
 

@@ -55,13 +55,13 @@ def test_checkpoint_then_resume_gives_the_same_next_losses(tmp_path, agent):
 
 
 @pytest.mark.parametrize("override, message", [
-    ("vae.latent_dim=0", "vae.latent_dim must be an integer > 0"),
-    ("vae.latent_dim=-2", "vae.latent_dim must be an integer > 0"),
-    ("env.name=maze", "env.name must be one of"),
-    ("logger.backend=mlflow", "logger.backend must be one of"),
-    ("agent=pearl", "agent must be one of"),
-    ("vae.kl_to=next", "vae.kl_to must be one of"),
-    ("resume=/nonexistent/checkpoint.pt", "resume must be the path of a checkpoint"),
+    ("vae.latent_dim=0", "vae.latent_dim=0: must be an integer >= 1"),
+    ("vae.latent_dim=-2", "vae.latent_dim=-2: must be an integer >= 1"),
+    ("env.name=maze", "env.name='maze': must be one of gridworld"),
+    ("logger.backend=mlflow", "logger.backend='mlflow': must be one of"),
+    ("agent=pearl", "agent='pearl': must be one of"),
+    ("vae.kl_to=next", "vae.kl_to='next': must be one of"),
+    ("resume=/nonexistent/checkpoint.pt", "no such checkpoint file"),
 ])
 def test_bad_config_fails_at_start_up_and_writes_nothing(tmp_path, capsys, override, message):
     out = tmp_path / "out"

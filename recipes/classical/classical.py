@@ -14,6 +14,7 @@ curve against the step axis, the table's values and the picture.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import hydra
@@ -26,11 +27,10 @@ from brl_torchrl.loggers import check_logger_config, finish_logger, log_image, l
 from brl_torchrl.results import format_table, make_run_dir, mean_ci95, register_resolvers, write_csv_atomic
 
 # Absolute imports: the recipe runs the same through `brl run classical` and as a script.
-from brl_recipes.classical.utils import check_experiment, make_agent, make_env, optimum
+from brl_recipes.classical.utils import PRESETS, PresetConfig, check_experiment, make_agent, make_env, optimum
+from brl_recipes.schema import ConfigError, RunConfig, check_output_dir, config_dict, recipe_main, setting, validate
 
 register_resolvers()  # ${generate_exp_name:...} in config.yaml's hydra.run.dir
-
-PRESETS = ("classical", "poupart2006", "guez2012", "osband2013", "bbrl", "bandit")
 
 
 def run_agent(exp, spec, runs, seed, device):
@@ -81,27 +81,41 @@ def _published(exp, label):
     return float(pub["value"]), str(pub.get("source", ""))
 
 
-def check_config(cfg) -> None:
-    preset = cfg.preset
-    if preset.get("name") not in PRESETS:
-        raise ValueError(f"preset must be one of {PRESETS}, got {preset.get('name')!r}")
-    if cfg.runs is not None and (not isinstance(cfg.runs, int) or cfg.runs < 2):
-        raise ValueError(f"runs must be an integer >= 2 (or null for the preset's), got {cfg.runs!r}")
-    if not preset.get("experiments"):
-        raise ValueError("preset.experiments must be a non-empty list")
-    if cfg.experiments is not None:
-        names = [e.name for e in preset.experiments]
-        unknown = [n for n in cfg.experiments if n not in names]
-        if unknown or not cfg.experiments:
-            raise ValueError(f"experiments: unknown {unknown}; the preset has {names}")
-    for exp in preset.experiments:
-        exp = OmegaConf.to_container(exp, resolve=True)
-        check_experiment(exp)
-        # build every agent once on a 2-run env: bad agent parameters fail before any run
-        for spec in exp["agents"]:
+@dataclass
+class ClassicalConfig(RunConfig):
+    """``brl run classical``: a preset (its experiments and agents), optionally fewer runs or experiments."""
+
+    preset: PresetConfig = setting(PresetConfig)
+    runs: int | None = setting(None, ge=2)  # every experiment's number of runs (null: the preset's)
+    experiments: list[str] | None = setting(None, nonempty=True)  # the preset's experiments to run (null: all)
+    progress: bool = setting(True)
+    plot: bool = setting(True)
+    output_dir: str = setting("runs/classical", check=check_output_dir)
+
+
+def check_config(cfg) -> dict:
+    """The config checked against :class:`ClassicalConfig`, every experiment and agent parameter included,
+    and every agent built once on a 2-run env (``ConfigError`` names the field)."""
+    data = config_dict(cfg)
+    preset = data.get("preset")
+    if isinstance(preset, dict) and "name" not in preset:
+        raise ConfigError(f"preset: must be one of {', '.join(PRESETS)} (preset=NAME)")
+    out = validate(data, ClassicalConfig)
+    names = [e["name"] for e in out["preset"]["experiments"]]
+    if out.get("experiments") is not None:
+        unknown = [n for n in out["experiments"] if n not in names]
+        if unknown:
+            raise ConfigError(f"experiments={out['experiments']}: unknown {unknown}; the preset has {names}")
+    for i, exp in enumerate(data["preset"]["experiments"]):
+        exp = check_experiment(exp, where=f"preset.experiments.{i}")
+        # build every agent once on a 2-run env: what only a constructor can check fails before any run
+        for j, spec in enumerate(exp["agents"]):
             env, belief, rewards, _ = make_env(exp, 2, 0, "cpu")
-            make_agent(spec, env, belief, rewards, exp, 0)
-    check_logger_config(cfg.logger)
+            try:
+                make_agent(spec, env, belief, rewards, exp, 0)
+            except (TypeError, ValueError) as err:
+                raise ConfigError(f"preset.experiments.{i}.agents.{j}: {err}") from None
+    return out
 
 
 def plot(curves, preset_name, path: Path) -> Path:
@@ -207,6 +221,7 @@ def run(cfg, overrides=None):
 
 
 @hydra.main(config_path=".", config_name="config", version_base=None)
+@recipe_main
 def main(cfg) -> None:
     run(cfg)
 

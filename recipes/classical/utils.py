@@ -1,6 +1,7 @@
 """Builders of the classical comparison recipe: envs, beliefs, agents, criteria."""
 from __future__ import annotations
 
+import difflib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
@@ -17,7 +18,10 @@ from brl_torchrl.losses import BayesianQLearningLoss, QLearningLoss
 from brl_torchrl.modules import BoltzmannActionSelector, NormalGammaQTable, TabularQFunction
 from brl_torchrl.planning import average_reward, finite_horizon
 from brl_torchrl.planning import BeetleSolver
+
+from brl_recipes.schema import Allowed, ConfigError, check_value, setting, validate
 from brl_torchrl.policies import (
+    PSRL_SCHEDULES,
     BAMCPPolicy,
     BayesOptimalBanditPolicy,
     BeetlePolicy,
@@ -36,6 +40,7 @@ from brl_torchrl.policies import (
     known_rewards,
 )
 
+PRESETS = ("classical", "poupart2006", "guez2012", "osband2013", "bbrl", "bandit")
 CRITERIA = ("total", "regret", "discounted")
 BELIEFS = ("prior", "full")
 
@@ -69,22 +74,38 @@ class Setting:
 
 
 @dataclass(frozen=True)
+class P:
+    """One agent parameter: its type and allowed values (checked before any agent is built)."""
+
+    type: type
+    ge: float | None = None
+    gt: float | None = None
+    le: float | None = None
+    lt: float | None = None
+    choices: tuple | None = None
+
+    def check(self, where: str, value):
+        allowed = Allowed(self.ge, self.gt, self.le, self.lt, self.choices)
+        return check_value(where, value, self.type, allowed)
+
+
+@dataclass(frozen=True)
 class AgentBuilder:
-    """``build(setting, **params)`` returns ``(policy, learn)``; ``params``: the parameter names an
-    experiment may give the agent (besides ``name`` and ``label``)."""
+    """``build(setting, **params)`` returns ``(policy, learn)``; ``params``: the parameters an
+    experiment may give the agent (besides ``name`` and ``label``), with their types and ranges."""
 
     build: Callable
-    params: tuple[str, ...] = ()
+    params: Mapping[str, P] = field(default_factory=dict)
 
 
 AGENTS: dict[str, AgentBuilder] = {}
 
 
-def agent(name: str, params: tuple[str, ...] = ()):
+def agent(name: str, params: Mapping[str, P] | None = None):
     """Register the decorated builder as agent ``name`` with the allowed ``params``."""
 
     def register(build):
-        AGENTS[name] = AgentBuilder(build, tuple(params))
+        AGENTS[name] = AgentBuilder(build, dict(params or {}))
         return build
 
     return register
@@ -95,32 +116,33 @@ def _exploit(s):
     return ExploitPolicy(s.belief, **s.common), None
 
 
-@agent("beb", params=("beta",))
+@agent("beb", params={"beta": P(float, ge=0.0)})
 def _beb(s, **kw):
     return BEBPolicy(s.belief, **kw, **s.common), None
 
 
-@agent("mbie_eb", params=("beta",))
+@agent("mbie_eb", params={"beta": P(float, ge=0.0)})
 def _mbie_eb(s, **kw):
     return MBIEEBPolicy(s.belief, **kw, **s.common), None
 
 
-@agent("psrl", params=("schedule", "every"))
+@agent("psrl", params={"schedule": P(str, choices=PSRL_SCHEDULES), "every": P(int, ge=1)})
 def _psrl(s, **kw):
     return PSRLPolicy(s.belief, **kw, **s.common), None
 
 
-@agent("ucrl2", params=("delta",))
+@agent("ucrl2", params={"delta": P(float, gt=0.0, lt=1.0)})
 def _ucrl2(s, **kw):  # undiscounted: no discount argument
     return UCRL2Policy(s.belief, **kw, rewards=s.rewards, seed=s.seed), None
 
 
-@agent("adp", params=("r_plus", "n_e"))
+@agent("adp", params={"r_plus": P(float), "n_e": P(int, ge=1)})
 def _adp(s, **kw):
     return OptimisticADPPolicy(s.belief, **kw, **s.common), None
 
 
-@agent("q_learning", params=("epsilon", "temperature", "lr", "gamma", "init"))
+@agent("q_learning", params={"epsilon": P(float, ge=0.0, le=1.0), "temperature": P(float, gt=0.0),
+                             "lr": P(float, gt=0.0, le=1.0), "gamma": P(float, ge=0.0, le=1.0), "init": P(float)})
 def _q_learning(s, **kw):
     env = s.env
     runs = env.batch_size[0]
@@ -145,7 +167,9 @@ def _q_learning(s, **kw):
     return policy, learn
 
 
-@agent("bql", params=("selection", "mu0", "lam0", "alpha0", "beta0", "gamma"))
+@agent("bql", params={"selection": P(str, choices=("vpi", "sampling")), "mu0": P(float),
+                      "lam0": P(float, gt=0.0), "alpha0": P(float, gt=1.0), "beta0": P(float, gt=0.0),
+                      "gamma": P(float, ge=0.0, le=1.0)})
 def _bql(s, **kw):
     runs = s.env.batch_size[0]
     S, A = s.env.base_env.num_states, s.env.base_env.num_actions
@@ -160,17 +184,20 @@ def _bql(s, **kw):
     return policy, lambda batch: loss(batch)
 
 
-@agent("bamcp", params=("num_simulations", "exploration", "max_depth", "rollout_epsilon", "backend"))
+@agent("bamcp", params={"num_simulations": P(int, ge=1), "exploration": P(float, ge=0.0),
+                        "max_depth": P(int, ge=1), "rollout_epsilon": P(float, ge=0.0, le=1.0),
+                        "backend": P(str, choices=("auto", "numba", "torch"))})
 def _bamcp(s, **kw):
     return BAMCPPolicy(s.belief, **kw, **s.common), None
 
 
-@agent("bfs3", params=("depth", "branching", "budget"))
+@agent("bfs3", params={"depth": P(int, ge=1), "branching": P(int, ge=1), "budget": P(int, ge=1)})
 def _bfs3(s, **kw):
     return BFS3Policy(s.belief, **kw, **s.common), None
 
 
-@agent("beetle", params=("max_degree", "num_points", "points_horizon", "num_iterations"))
+@agent("beetle", params={"max_degree": P(int, ge=1), "num_points": P(int, ge=1),
+                         "points_horizon": P(int, ge=1), "num_iterations": P(int, ge=1)})
 def _beetle(s, **kw):
     solver = BeetleSolver(s.belief.posterior, s.rewards, discount=s.exp["discount"], seed=s.seed, **kw)
     return BeetlePolicy(solver, s.belief), None  # solved offline at its first step
@@ -186,7 +213,7 @@ def _bayes_optimal(s):
     return BayesOptimalBanditPolicy(s.belief, s.exp["steps"], seed=s.seed), None
 
 
-@agent("gittins", params=("gamma",))
+@agent("gittins", params={"gamma": P(float, gt=0.0, lt=1.0)})
 def _gittins(s, **kw):
     return GittinsPolicy(s.belief, max_pulls=s.exp["steps"], seed=s.seed, **kw), None
 
@@ -205,22 +232,31 @@ def agent_names() -> tuple[str, ...]:
     return tuple(AGENTS)
 
 
-def parse_agent(spec) -> tuple[str, AgentBuilder, str, dict]:
+def parse_agent(spec, where: str = "agent") -> tuple[str, AgentBuilder, str, dict]:
     """``spec``: an agent name or a mapping ``{name: ..., label: ..., param: value}`` → its name, its
-    registry entry, its label and its parameters; unknown names and parameters raise ``ValueError``."""
+    registry entry, its label and its checked parameters; an unknown name or parameter, or a value of
+    the wrong type or range, raises ``ConfigError`` naming ``where``."""
     if not isinstance(spec, str | Mapping):
-        raise ValueError(f"an agent is a name or a mapping with a name, got {spec!r}")
+        raise ConfigError(f"{where}={spec!r}: an agent is a name or a mapping with a name")
     spec = {"name": spec} if isinstance(spec, str) else dict(spec)
     name = spec.pop("name", None)
     label = spec.pop("label", None) or name
     if name not in AGENTS:
-        raise ValueError(f"unknown agent {name!r}; choose one of {agent_names()}")
+        near = difflib.get_close_matches(str(name), list(AGENTS), n=1)
+        raise ConfigError(f"{where}: unknown agent {name!r}" + (f" (did you mean {near[0]!r}?)" if near else "")
+                          + f"; choose one of {', '.join(agent_names())}")
+    if not isinstance(label, str):
+        raise ConfigError(f"{where}.label={label!r}: must be a string")
     builder = AGENTS[name]
-    unknown = set(spec) - set(builder.params)
-    if unknown:
-        raise ValueError(f"agent {name!r}: unknown parameter(s) {sorted(unknown)}; "
-                         f"allowed: {sorted(builder.params)}")
-    return name, builder, label, spec
+    params = {}
+    for key, value in spec.items():
+        if key not in builder.params:
+            near = difflib.get_close_matches(str(key), list(builder.params), n=1)
+            raise ConfigError(f"{where}: agent {name!r} has no parameter {key!r}"
+                              + (f" (did you mean {near[0]!r}?)" if near else "")
+                              + f"; its parameters: {', '.join(builder.params) or 'none'}")
+        params[key] = builder.params[key].check(f"{where}.{key}", value)
+    return name, builder, label, params
 
 
 def make_agent(spec, env, belief, rewards, exp, seed) -> Agent:
@@ -230,30 +266,69 @@ def make_agent(spec, env, belief, rewards, exp, seed) -> Agent:
     return Agent(label, policy, learn)
 
 
-def check_experiment(exp) -> None:
-    where = f"experiment {exp.get('name')!r}"
-    if exp.get("domain") not in DOMAINS:
-        raise ValueError(f"{where}: domain must be one of {sorted(DOMAINS)}, got {exp.get('domain')!r}")
-    if exp.get("criterion", "total") not in CRITERIA:
-        raise ValueError(f"{where}: criterion must be one of {CRITERIA}, got {exp.get('criterion')!r}")
-    if exp.get("belief", "prior") not in BELIEFS:
-        raise ValueError(f"{where}: belief must be one of {BELIEFS}, got {exp.get('belief')!r}")
-    for key in ("steps", "runs"):
-        v = exp.get(key)
-        if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
-            raise ValueError(f"{where}: {key} must be a positive integer, got {v!r}")
-    ep = exp.get("episode_length")
-    if ep is not None and (not isinstance(ep, int) or ep <= 0 or exp["steps"] % ep):
-        raise ValueError(f"{where}: episode_length must be a positive integer dividing steps, got {ep!r}")
-    if not 0 < exp.get("discount", 0.95) < 1:
-        raise ValueError(f"{where}: discount must lie in (0, 1)")
-    if not exp.get("agents"):
-        raise ValueError(f"{where}: agents must be a non-empty list")
-    for spec in exp["agents"]:
-        try:
-            parse_agent(spec)
-        except ValueError as err:
-            raise ValueError(f"{where}: {err}") from None
+@dataclass
+class ExperimentConfig:
+    """One experiment of a preset: a domain, a protocol and the agents compared on it."""
+
+    name: str = setting()
+    domain: str = setting(choices=tuple(DOMAINS))
+    steps: int = setting(ge=1)
+    runs: int = setting(ge=2)
+    domain_kwargs: dict | None = setting(None)  # the domain factory's keyword arguments
+    discount: float = setting(0.95, gt=0.0, lt=1.0)
+    criterion: str = setting("total", choices=CRITERIA)
+    belief: str = setting("prior", choices=BELIEFS)  # prior: the domain's (tied) prior; full: untied
+    belief_alpha: float | None = setting(None, gt=0.0)  # the full belief's pseudo-count (null: 1)
+    episode_length: int | None = setting(None, ge=1)  # must divide steps
+    tasks: str = setting("auto", choices=("auto", "prior", "true"))
+    learn_rewards: bool = setting(False)
+    agents: list = setting([], nonempty=True)
+    published: dict | None = setting(None, check=lambda d: _check_published(d))
+
+
+@dataclass
+class ReferenceConfig:
+    """A published value of a method that is not among the agents."""
+
+    experiment: str = setting()
+    label: str = setting()
+    value: float = setting()
+    source: str = setting("")
+
+
+@dataclass
+class PresetConfig:
+    name: str = setting(choices=PRESETS)
+    experiments: list[ExperimentConfig] = setting([], nonempty=True)
+    references: list[ReferenceConfig] | None = setting(None)
+
+
+def _check_published(published) -> str | None:
+    for label, pub in (published or {}).items():
+        if not isinstance(pub, Mapping) or set(pub) - {"value", "source"} or "value" not in pub:
+            return f"entry {label!r} must be a mapping {{value: number, source: text}}"
+        if isinstance(pub["value"], bool) or not isinstance(pub["value"], int | float):
+            return f"{label}.value must be a number"
+    return None
+
+
+def check_experiment(exp: Mapping, where: str = "experiment") -> dict:
+    """One experiment checked against :class:`ExperimentConfig`, its agents against the registry and
+    its domain built once; raises ``ConfigError`` naming the field (``where.key``)."""
+    missing = [f for f in ("name", "domain", "steps", "runs") if f not in exp]
+    if missing:
+        raise ConfigError(f"{where}: missing {', '.join(missing)}")
+    out = validate(exp, ExperimentConfig, prefix=where)
+    ep = out.get("episode_length")
+    if ep is not None and out["steps"] % ep:
+        raise ConfigError(f"{where}.episode_length={ep}: must divide steps={out['steps']}")
+    for i, spec in enumerate(out["agents"]):
+        parse_agent(spec, where=f"{where}.agents.{i}")
+    try:
+        DOMAINS[out["domain"]](**dict(out.get("domain_kwargs") or {}))
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"{where}.domain_kwargs={out.get('domain_kwargs')!r}: {err}") from None
+    return out
 
 
 def make_env(exp, runs, seed, device="cpu"):

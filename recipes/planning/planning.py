@@ -22,6 +22,8 @@ from brl_torchrl.loggers import check_logger_config, finish_logger, log_metrics,
 from brl_torchrl.planning import average_reward, finite_horizon, value_iteration
 from brl_torchrl.results import format_table, make_run_dir, mean_ci95, register_resolvers, write_csv_atomic
 
+from brl_recipes.schema import RunConfig, check_output_dir, config_dict, recipe_main, setting, validate
+
 register_resolvers()  # ${generate_exp_name:...} in config.yaml's hydra.run.dir
 
 
@@ -155,15 +157,21 @@ def write_csv(rows: list[Row], path: Path) -> None:
                        r.reference if r.reference is not None else "", r.source, r.status] for r in rows])
 
 
-def check_config(cfg) -> None:
-    unknown = [d for d in cfg.domains if d not in DOMAINS]
-    if unknown:
-        raise ValueError(f"domains: unknown {unknown}; allowed: {sorted(DOMAINS)}")
-    if not (isinstance(cfg.epsilon, (int, float)) and cfg.epsilon > 0):
-        raise ValueError(f"epsilon must be a positive number, got {cfg.epsilon!r}")
-    if not (isinstance(cfg.num_sampled_tasks, int) and cfg.num_sampled_tasks >= 2):
-        raise ValueError(f"num_sampled_tasks must be an integer >= 2, got {cfg.num_sampled_tasks!r}")
-    check_logger_config(cfg.logger)
+@dataclass
+class PlanningConfig(RunConfig):
+    """``brl run planning``: which domains, how exactly (the solvers' epsilon), how many sampled tasks."""
+
+    domains: list[str] = setting(list(DOMAINS), choices=tuple(DOMAINS), nonempty=True)
+    # value iteration's (sup-norm rule) and relative VI's tolerance; below 1e-12 float64 cannot resolve
+    # the shipped domains' value scales
+    epsilon: float = setting(1e-10, ge=1e-12, le=1.0)
+    num_sampled_tasks: int = setting(500, ge=2, le=10**7)  # tasks drawn from distribution-only domains
+    output_dir: str = setting("runs/planning", check=check_output_dir)
+
+
+def check_config(cfg) -> dict:
+    """The config checked against :class:`PlanningConfig` (a ``ConfigError`` names the field)."""
+    return validate(config_dict(cfg), PlanningConfig)
 
 
 def run(cfg, overrides=None) -> list[Row]:
@@ -190,9 +198,15 @@ def run(cfg, overrides=None) -> list[Row]:
     return rows
 
 
+def exit_status(rows: list[Row]) -> int:
+    """The command's exit status: 1 when a value mismatches its reference, else 0."""
+    return int(any(r.status == "MISMATCH" for r in rows))
+
+
 @hydra.main(config_path=".", config_name="config", version_base=None)
-def main(cfg) -> None:
-    run(cfg)
+@recipe_main
+def main(cfg) -> int:
+    return exit_status(run(cfg))
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hydra
 
+from brl_recipes.schema import recipe_main
 from brl_recipes.varibad import varibad
 
 
@@ -20,6 +21,7 @@ def run(cfg, overrides=None):
 
 
 @hydra.main(config_path=".", config_name="config", version_base=None)
+@recipe_main
 def main(cfg) -> None:
     run(cfg)
 

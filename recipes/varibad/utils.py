@@ -22,6 +22,8 @@ from brl_envs import TabularBAMDPEnv
 from brl_envs.domains import varibad_gridworld
 from brl_torchrl.beliefs import GoalPosterior, VAEBelief
 from brl_torchrl.results import write_bytes_atomic
+
+from brl_recipes.schema import ConfigError, RunConfig, check_output_dir, config_dict, setting, validate
 from brl_torchrl.transforms import RL2Inputs
 from brl_torchrl.losses import KL_TARGETS, VariBADLoss
 from brl_torchrl.modules import (
@@ -42,39 +44,123 @@ EXPLORATION = ("deterministic", "random")
 
 
 # ---------------------------------------------------------------------------------------------- config
-def check_config(cfg) -> None:
-    """Every config error the recipe can detect, raised before anything is built or written."""
-    if cfg.agent not in AGENTS:
-        raise ValueError(f"agent must be one of {AGENTS}, got {cfg.agent!r}")
-    if cfg.env.name not in ENVS:
-        raise ValueError(f"env.name must be one of {ENVS}, got {cfg.env.name!r}")
-    for name in ("env.num_envs", "eval.trials", "eval.final_trials", "eval.interval", "checkpoint.interval"):
-        v = _get(cfg, name)
-        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-            raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
-    if not float(cfg.collector.total_frames) > 0:
-        raise ValueError(f"collector.total_frames must be > 0, got {cfg.collector.total_frames!r}")
-    if not isinstance(cfg.vae.latent_dim, int) or cfg.vae.latent_dim <= 0:
-        raise ValueError(f"vae.latent_dim must be an integer > 0, got {cfg.vae.latent_dim!r}")
-    if cfg.vae.reward_decoder not in REWARD_DECODERS:
-        raise ValueError(f"vae.reward_decoder must be one of {REWARD_DECODERS}, got {cfg.vae.reward_decoder!r}")
-    if cfg.vae.kl_to not in KL_TARGETS:
-        raise ValueError(f"vae.kl_to must be one of {KL_TARGETS}, got {cfg.vae.kl_to!r}")
-    if cfg.network.activation not in ACTIVATIONS:
-        raise ValueError(f"network.activation must be one of {tuple(ACTIVATIONS)}, got {cfg.network.activation!r}")
-    if cfg.eval.exploration not in EXPLORATION:
-        raise ValueError(f"eval.exploration must be one of {EXPLORATION}, got {cfg.eval.exploration!r}")
-    mb = cfg.loss.minibatches
-    if not isinstance(mb, int) or mb < 1 or (cfg.agent == "rl2" and cfg.env.num_envs % mb):
-        raise ValueError(f"loss.minibatches must be an integer >= 1 (dividing env.num_envs for rl2), got {mb!r}")
-    if cfg.resume is not None and not Path(str(cfg.resume)).is_file():
-        raise ValueError(f"resume must be the path of a checkpoint file, got {cfg.resume!r} (no such file)")
+@dataclass
+class EnvConfig:
+    name: str = setting("gridworld", choices=ENVS)
+    size: int = setting(5, ge=2, le=64)  # grid side
+    horizon: int = setting(15, ge=1)  # steps per inner episode
+    episodes: int = setting(4, ge=1)  # inner episodes per trial (k)
+    num_envs: int = setting(32, ge=1)  # parallel sub-envs: one whole trial each per collected batch
 
 
-def _get(cfg, dotted):
-    for part in dotted.split("."):
-        cfg = cfg[part]
-    return cfg
+@dataclass
+class CollectorConfig:
+    total_frames: int = setting(20_000_000, ge=1)  # training frame budget (a whole float such as 2.0e7 is fine)
+
+
+@dataclass
+class NetworkConfig:
+    layers: list[int] = setting([32, 32], ge=1)  # actor and critic hidden layers
+    activation: str = setting("tanh", choices=tuple(ACTIVATIONS))
+
+
+@dataclass
+class OptimConfig:
+    lr: float = setting(7e-4, gt=0.0, le=1.0)
+    eps: float = setting(1e-8, gt=0.0, le=1.0)  # Adam's epsilon
+    max_grad_norm: float = setting(0.5, gt=0.0)
+
+
+@dataclass
+class LossConfig:
+    ppo_epochs: int = setting(2, ge=1)
+    minibatches: int = setting(8, ge=1)  # per epoch (for rl2 it must divide env.num_envs)
+    clip_epsilon: float = setting(0.05, gt=0.0, le=1.0)
+    entropy_coef: float = setting(0.01, ge=0.0)
+    critic_coef: float = setting(0.5, ge=0.0)
+    loss_critic_type: str = setting("smooth_l1", choices=("l1", "l2", "smooth_l1"))
+    normalize_advantage: bool = setting(True)
+    gamma: float = setting(0.95, ge=0.0, le=1.0)
+    gae_lambda: float = setting(0.95, ge=0.0, le=1.0)
+
+
+@dataclass
+class VAEConfig:
+    lr: float = setting(1e-3, gt=0.0, le=1.0)
+    latent_dim: int = setting(5, ge=1)
+    hidden_size: int = setting(64, ge=1)
+    action_embedding: int = setting(0, ge=0)
+    reward_embedding: int = setting(8, ge=0)
+    state_embedding: int = setting(8, ge=0)
+    reward_decoder: str = setting("multihead", choices=REWARD_DECODERS)
+    decoder_layers: list[int] = setting([32, 32], ge=1)
+    decode_state: bool = setting(False)
+    decode_task: bool = setting(False)
+    kl_weight: float = setting(0.01, ge=0.0)
+    kl_to: str = setting("previous", choices=KL_TARGETS)
+    elbo_subsample: int | None = setting(None, ge=1)  # ELBO terms per trial (null: all T+1)
+    decode_subsample: int | None = setting(None, ge=1)  # decoded timesteps per ELBO term (null: all T)
+    buffer_trials: int = setting(10000, ge=1)
+    batch_trials: int = setting(25, ge=1)
+    updates: int = setting(3, ge=0)  # VAE updates per PPO update
+
+
+@dataclass
+class RL2Config:
+    hidden_size: int = setting(64, ge=1)
+    state_embedding: int = setting(8, ge=0)
+    reward_embedding: int = setting(8, ge=0)
+    action_embedding: int = setting(0, ge=0)
+
+
+@dataclass
+class EvalConfig:
+    interval: int = setting(50, ge=1)  # iterations between evaluations
+    trials: int = setting(256, ge=1)  # tasks per periodic evaluation
+    final_trials: int = setting(2000, ge=1)  # tasks of the final evaluation (the reported figures)
+    extra_episodes: int = setting(2, ge=0)  # episodes beyond the trained k
+    exploration: str = setting("deterministic", choices=EXPLORATION)
+
+
+@dataclass
+class CheckpointConfig:
+    interval: int = setting(500, ge=1)  # iterations between checkpoints (and one at the end)
+
+
+def _checkpoint_file(path: str) -> str | None:
+    return None if Path(path).is_file() else "no such checkpoint file"
+
+
+@dataclass
+class MetaPPOConfig(RunConfig):
+    """``brl run varibad`` / ``brl run rl2``: the meta-RL PPO recipes' config."""
+
+    agent: str = setting("varibad", choices=AGENTS)
+    threads: int = setting(1, ge=1, le=1024)  # torch intra-op threads
+    env: EnvConfig = setting(EnvConfig)
+    collector: CollectorConfig = setting(CollectorConfig)
+    time_limit_minutes: float | None = setting(None, gt=0.0)  # stop training (and evaluate) after this
+    network: NetworkConfig = setting(NetworkConfig)
+    optim: OptimConfig = setting(OptimConfig)
+    loss: LossConfig = setting(LossConfig)
+    vae: VAEConfig = setting(VAEConfig)
+    rl2: RL2Config = setting(RL2Config)
+    eval: EvalConfig = setting(EvalConfig)
+    checkpoint: CheckpointConfig = setting(CheckpointConfig)
+    resume: str | None = setting(None, check=_checkpoint_file)  # a checkpoint to continue from
+    progress: bool = setting(True)
+    plot: bool = setting(True)
+    output_dir: str = setting("runs/varibad", check=check_output_dir)
+
+
+def check_config(cfg) -> dict:
+    """Every config error the recipe can detect, raised (``ConfigError``, naming the field) before
+    anything is built or written: the config against :class:`MetaPPOConfig`, then what ties fields."""
+    out = validate(config_dict(cfg), MetaPPOConfig)
+    if out["agent"] == "rl2" and out["env"]["num_envs"] % out["loss"]["minibatches"]:
+        raise ConfigError(f"loss.minibatches={out['loss']['minibatches']}: for agent=rl2 it must divide "
+                          f"env.num_envs={out['env']['num_envs']} (whole trials per minibatch)")
+    return out
 
 
 # ---------------------------------------------------------------------------------------------- envs

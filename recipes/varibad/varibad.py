@@ -41,6 +41,7 @@ from brl_torchrl.results import make_run_dir, register_resolvers, save_figure_at
 
 # Absolute imports: the recipe runs the same through `brl run varibad` and as a script.
 from brl_recipes.varibad.references import reference_values
+from brl_recipes.schema import recipe_main
 from brl_recipes.varibad.utils import (
     Agent,
     check_config,
@@ -460,6 +461,7 @@ def run(cfg, overrides=None, recipe: str = "varibad"):
 
 
 @hydra.main(config_path=".", config_name="config", version_base=None)
+@recipe_main
 def main(cfg) -> None:
     run(cfg)
 

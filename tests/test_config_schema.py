@@ -1,0 +1,122 @@
+"""Every recipe's config is checked against its schema before anything is built or written: a bad value
+or an unknown key is one line naming the field and what is allowed, exit status 2, no traceback, and no
+file left behind. Each case is one a user tried (the validation issue's CLI cases)."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from brl_recipes.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+
+CASES = [
+    # planning
+    ("planning", ["epsilon=inf"], "epsilon=inf: must be a finite number >= 1e-12 and <= 1"),
+    ("planning", ["epsilon=true"], "epsilon=True: must be a finite number"),
+    ("planning", ["epsilon=1e-300"], "epsilon=1e-300: must be a number >= 1e-12"),
+    ("planning", ["domains=[]"], "domains=[]: must be a non-empty list, each one of chain, double_loop"),
+    ("planning", ["domains=chain"], "domains='chain': must be a list of strings (for one item write domains=[chain])"),
+    ("planning", ["domains=[chain,atlantis]"], "domains.1='atlantis': must be one of chain"),
+    ("planning", ["seed=1.5"], "seed=1.5: must be an integer >= 0"),
+    ("planning", ["seed=abc"], "seed='abc': must be an integer >= 0"),
+    ("planning", ["device=nosuchdevice"], "device='nosuchdevice': not a torch device name"),
+    ("planning", ["+epsilonn=5"], "unknown key 'epsilonn' (did you mean 'epsilon'?)"),
+    ("planning", ["num_sampled_tasks=1"], "num_sampled_tasks=1: must be an integer >= 2"),
+    ("planning", ["logger.backend=mlflow"], "logger.backend='mlflow': must be one of wandb, csv, tensorboard, none"),
+    ("planning", ["+logger.backnd=csv"], "unknown key 'logger.backnd' (did you mean 'logger.backend'?)"),
+    ("planning", ["output_dir=/proc/nope"], "output_dir='/proc/nope': /proc is not writable"),
+    # varibad / rl2 (TorchRL's names: the reference's ppo.gamma is loss.gamma here)
+    ("varibad", ["+ppo.gama=0.5"], "unknown key 'ppo'; valid keys here:"),
+    ("varibad", ["+loss.gama=0.5"], "unknown key 'loss.gama' (did you mean 'loss.gamma'?)"),
+    ("varibad", ["loss.gamma=1.5"], "loss.gamma=1.5: must be a number >= 0 and <= 1"),
+    ("varibad", ["loss.gamma=-0.1"], "loss.gamma=-0.1: must be a number >= 0 and <= 1"),
+    ("varibad", ["loss.ppo_epochs=0"], "loss.ppo_epochs=0: must be an integer >= 1"),
+    ("varibad", ["loss.clip_epsilon=-1"], "loss.clip_epsilon=-1.0: must be a number > 0 and <= 1"),
+    ("varibad", ["vae.batch_trials=0"], "vae.batch_trials=0: must be an integer >= 1"),
+    ("varibad", ["collector.total_frames=inf"], "collector.total_frames=inf: must be an integer >= 1"),
+    ("varibad", ["collector.total_frames=1.5"], "collector.total_frames=1.5: must be an integer >= 1"),
+    ("varibad", ["threads=0"], "threads=0: must be an integer >= 1"),
+    ("varibad", ["optim.lr=abc"], "optim.lr='abc': must be a finite number > 0"),
+    ("varibad", ["vae.hidden_size=abc"], "vae.hidden_size='abc': must be an integer >= 1"),
+    ("varibad", ["network.layers=[32,0]"], "network.layers.1=0: must be an integer >= 1"),
+    ("varibad", ["seed=abc"], "seed='abc': must be an integer"),
+    ("varibad", ["device=nosuchdevice"], "device='nosuchdevice': not a torch device name"),
+    ("varibad", ["agent=wizard"], "agent='wizard': must be one of varibad, rl2, oracle, belief_oracle"),
+    ("varibad", ["resume=/no/such/checkpoint.pt"], "resume='/no/such/checkpoint.pt': no such checkpoint file"),
+    ("rl2", ["loss.minibatches=5"], "loss.minibatches=5: for agent=rl2 it must divide env.num_envs=32"),
+    ("rl2", ["+rl2.hiden_size=3"], "unknown key 'rl2.hiden_size' (did you mean 'rl2.hidden_size'?)"),
+    # classical: nested agent parameters included
+    ("classical", ["preset.experiments.0.agents.4.epsilon=-0.1"],
+     "preset.experiments.0.agents.4.epsilon=-0.1: must be a number >= 0 and <= 1"),
+    ("classical", ["preset.experiments.0.agents.4.lr=abc"], "preset.experiments.0.agents.4.lr='abc': must be a finite"),
+    ("classical", ["+preset.experiments.0.agents.4.gama=0.5"],
+     "agent 'q_learning' has no parameter 'gama' (did you mean 'gamma'?)"),
+    ("classical", ["preset.experiments.0.agents.3.schedule=weekly"],
+     "preset.experiments.0.agents.3.schedule='weekly': must be one of episode, steps, doubling"),
+    ("classical", ["preset.experiments.0.steps=0"], "preset.experiments.0.steps=0: must be an integer >= 1"),
+    ("classical", ["preset.experiments.0.discount=1.5"], "preset.experiments.0.discount=1.5: must be a number > 0 and < 1"),
+    ("classical", ["preset.experiments.0.domain_kwargs.alpha=-1"], "alpha must be > 0"),
+    ("classical", ["preset=atlantis"], "available in 'preset': bandit, bbrl, classical"),
+    ("classical", ["runs=1"], "runs=1: must be an integer >= 2"),
+    ("classical", ["experiments=[nope]"], "experiments=['nope']: unknown ['nope']"),
+    ("classical", ["+typo=1"], "unknown key 'typo'"),
+    ("classical", ["device=nosuchdevice"], "device='nosuchdevice': not a torch device name"),
+]
+
+
+@pytest.mark.parametrize(("recipe", "overrides", "message"), CASES,
+                         ids=[f"{r}:{' '.join(o)}" for r, o, _ in CASES])
+def test_bad_config_is_refused_before_anything_is_written(tmp_path, capsys, recipe, overrides, message):
+    out = tmp_path / "out"
+    args = ["run", recipe, *overrides]
+    if not any(o.startswith("output_dir=") for o in overrides):
+        args.append(f"output_dir={out}")
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"brl run {recipe}: error: ")
+    assert message in err, err
+    assert "Traceback" not in err and err.count("\n") == 1
+    assert not out.exists()  # no run folder, no wandb folder, no result
+
+
+def test_a_shipped_config_passes_its_schema():
+    from brl_recipes.classical.classical import check_config as check_classical
+    from brl_recipes.cli import load_config
+    from brl_recipes.planning.planning import check_config as check_planning
+    from brl_recipes.varibad.utils import check_config as check_meta
+
+    assert check_planning(load_config("planning"))["epsilon"] == 1e-10
+    assert check_meta(load_config("varibad"))["collector"]["total_frames"] == 20_000_000  # 2.0e7 in yaml
+    assert check_meta(load_config("rl2", ["env=gridworld3"]))["env"]["size"] == 3
+    for preset in ("classical", "poupart2006", "guez2012", "osband2013", "bbrl", "bandit"):
+        assert check_classical(load_config("classical", [f"preset={preset}"]))["preset"]["name"] == preset
+
+
+def test_a_reference_mismatch_is_a_nonzero_exit(tmp_path, capsys):
+    """``epsilon=1`` is an allowed tolerance, too loose for the anchors: the table says MISMATCH, the results
+    are written, and the command exits 1."""
+    out = tmp_path / "out"
+    assert main(["run", "planning", "domains=[chain]", "epsilon=1.0", "logger.backend=none",
+                 f"output_dir={out}"]) == 1
+    captured = capsys.readouterr()
+    assert "MISMATCH" in captured.out
+    assert "a reproduced value mismatches its reference (exit status 1)" in captured.err
+    assert len(list(out.rglob("planning.csv"))) == 1
+    assert main(["run", "planning", "domains=[chain]", "logger.backend=none", f"output_dir={out}"]) == 0
+
+
+def test_the_hydra_script_refuses_a_bad_config_and_leaves_no_run_folder(tmp_path):
+    """``python recipes/planning/planning.py``: Hydra makes the run folder before the recipe starts; a
+    refused config removes it again, exits 2, and prints no traceback."""
+    out = tmp_path / "out"
+    cmd = [sys.executable, str(ROOT / "recipes" / "planning" / "planning.py"), "epsilon=-1", f"output_dir={out}",
+           "logger.backend=none"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert "epsilon=-1.0: must be a" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not out.exists() or not any(out.iterdir())
