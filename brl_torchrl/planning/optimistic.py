@@ -5,13 +5,14 @@ from __future__ import annotations
 import torch
 
 from .mdp import SparseTabularMDP
+from .solvers import _check_on_cap, _on_cap
 
 __all__ = ["extended_value_iteration", "exploration_value_iteration"]
 
 
 def extended_value_iteration(successors: torch.Tensor, valid: torch.Tensor, p_hat: torch.Tensor,
                              rewards: torch.Tensor, radius: torch.Tensor, threshold: torch.Tensor,
-                             max_iterations: int = 5000) -> torch.Tensor:
+                             max_iterations: int = 5000, on_cap: str = "raise") -> torch.Tensor:
     """Extended value iteration (Jaksch, Ortner & Auer 2010, Fig. 2): undiscounted value iteration
     over every transition row within ``‖p − p̂(s,a)‖₁ ≤ radius(s,a)``; the inner maximisation puts
     ``radius/2`` extra mass on the best successor and removes it from the worst ones. Stops per
@@ -21,6 +22,9 @@ def extended_value_iteration(successors: torch.Tensor, valid: torch.Tensor, p_ha
         successors, valid: ``[S, A, K]`` successor structure and possible outcomes.
         p_hat: ``[m, S, A, K]`` empirical models; ``rewards``: ``[m, S, A]`` optimistic rewards.
         radius: ``[m, S, A]`` L1 radii; ``threshold``: ``[m]`` stopping thresholds.
+        max_iterations: the sweep cap; a model still above its threshold there raises
+            :class:`ConvergenceError` (``on_cap="raise"``), or is logged and returned as it stands
+            (``on_cap="warn"``, what a per-step planner such as UCRL2 asks for).
 
     Returns optimistic ``Q [m, S, A]``.
 
@@ -33,12 +37,14 @@ def extended_value_iteration(successors: torch.Tensor, valid: torch.Tensor, p_ha
         >>> round(float(q[0, 1, 0] - q[0, 0, 0]), 3)  # staying in 1 w.p. 3/4 is worth 1 more than 0
         1.0
     """
+    on_cap = _check_on_cap(on_cap)
     m, S, A, K = p_hat.shape
     v = torch.zeros(m, S, dtype=torch.float64, device=p_hat.device)
     threshold = threshold.to(torch.float64)
     done = torch.zeros(m, dtype=torch.bool, device=p_hat.device)
     flat_succ = successors.reshape(-1)
     q = None
+    span = torch.full((m,), float("inf"), dtype=torch.float64, device=p_hat.device)
     for _ in range(max_iterations):
         vals = v[:, flat_succ].reshape(m, S, A, K)
         vals = torch.where(valid, vals, torch.full((), -1e30, dtype=vals.dtype))
@@ -56,21 +62,27 @@ def extended_value_iteration(successors: torch.Tensor, valid: torch.Tensor, p_ha
         q = rewards + ev
         v_new = q.max(-1).values
         diff = v_new - v
-        span = diff.max(-1).values - diff.min(-1).values
+        span = torch.where(done, span, diff.max(-1).values - diff.min(-1).values)
         v_new = v_new - v_new.min(-1, keepdim=True).values  # keep the values bounded
         v = torch.where(done.unsqueeze(-1), v, v_new)
         done |= span < threshold
         if bool(done.all()):
             break
+    _on_cap("extended_value_iteration", on_cap, done, span, threshold, max_iterations)
     return q
 
 
 def exploration_value_iteration(mdp: SparseTabularMDP, optimistic: torch.Tensor, optimistic_value: float,
                                 epsilon: float = 1e-3, max_iterations: int = 5000,
-                                initial_values: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                                initial_values: torch.Tensor | None = None,
+                                on_cap: str = "raise") -> tuple[torch.Tensor, torch.Tensor]:
     """Value iteration with Russell & Norvig's exploration function (AIMA §21.3):
     ``Q⁺(s,a) = R⁺`` where ``optimistic[..., s, a]`` (tried fewer than ``N_e`` times), else
-    ``r̄(s,a) + γ Σ_s' P(s'|s,a) V⁺(s')``; span stopping rule ``ε(1−γ)/γ``.
+    ``r̄(s,a) + γ Σ_s' P(s'|s,a) V⁺(s')``; span stopping rule ``sp(V_k − V_{k−1}) < ε(1−γ)/γ``, and the
+    values returned are MacQueen's midpoint ``V_k + γ/(1−γ)·(max + min)(V_k − V_{k−1})/2``, within ``ε/2``
+    of ``V⁺`` in sup norm (``Q⁺`` from them by one more backup). At ``max_iterations``
+    sweeps without meeting it: :class:`ConvergenceError` (``on_cap="raise"``) or a logged warning and
+    the values as they stand (``on_cap="warn"``).
 
     Returns ``(Q⁺ [*B, S, A], V⁺ [*B, S])``.
 
@@ -85,13 +97,23 @@ def exploration_value_iteration(mdp: SparseTabularMDP, optimistic: torch.Tensor,
     r_bar = mdp.expected_rewards()
     v = initial_values if initial_values is not None else torch.zeros(r_bar.shape[:-1], dtype=r_bar.dtype,
                                                                       device=r_bar.device)
+    on_cap = _check_on_cap(on_cap)
     threshold = epsilon * (1 - gamma) / gamma
     q = None
+    span = torch.full(v.shape[:-1], float("inf"), dtype=v.dtype, device=v.device)
     for _ in range(max_iterations):
         q = torch.where(optimistic, optimistic_value, r_bar + gamma * mdp.expected_next(v))
         v_new = q.max(-1).values
         diff = v_new - v
         v = v_new
-        if bool(((diff.max(-1).values - diff.min(-1).values) < threshold).all()):
+        span = diff.max(-1).values - diff.min(-1).values
+        if bool((span < threshold).all()):
             break
+    _on_cap("exploration_value_iteration", on_cap, span < threshold, span, threshold, max_iterations)
+    if q is None:  # max_iterations=0 with on_cap="warn": the initial values as they are
+        q = torch.where(optimistic, optimistic_value, r_bar + gamma * mdp.expected_next(v))
+        return q, v
+    mid = gamma / (1 - gamma) * (diff.max(-1).values + diff.min(-1).values) / 2
+    v = v + mid.unsqueeze(-1)
+    q = torch.where(optimistic, optimistic_value, r_bar + gamma * mdp.expected_next(v))
     return q, v

@@ -339,7 +339,7 @@ class UCRL2Policy(_EpisodicPolicy):
                 7 * torch.log(2 * S * A * t / self.delta).view(-1, 1, 1) / (2 * nr.clamp_min(1)))
         succ, valid = post.successors.to(p_hat.device), post.valid.to(p_hat.device)
         q = extended_value_iteration(succ, valid, p_hat, r_opt, radius, 1.0 / torch.sqrt(t),
-                                     self.max_iterations)
+                                     self.max_iterations, on_cap="warn")
         return q, q.max(-1).values
 
 
@@ -361,5 +361,5 @@ class OptimisticADPPolicy(BeliefPlanningPolicy):
                                validate=False)
         q, v = exploration_value_iteration(mdp, self.posterior.group_totals(counts) < self.n_e,
                                            self.r_plus / (1 - self.discount), self.epsilon,
-                                           self.max_iterations, state[self.values_key])
+                                           self.max_iterations, state[self.values_key], on_cap="warn")
         return q, {self.values_key: v}

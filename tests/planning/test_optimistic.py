@@ -1,0 +1,64 @@
+"""UCRL2's extended value iteration and the exploration-function value iteration: exact values where
+they are known, and a sweep cap that is an error (or, when asked, a logged best effort), never silent."""
+from __future__ import annotations
+
+import logging
+
+import pytest
+import torch
+
+from brl_envs.domains import chain
+from brl_torchrl.planning import (
+    ConvergenceError,
+    exploration_value_iteration,
+    extended_value_iteration,
+    value_iteration,
+)
+
+F64 = torch.float64
+
+
+def _two_state(radius: float):
+    succ = torch.tensor([[[0, 1]], [[1, 0]]])
+    valid = torch.ones(2, 1, 2, dtype=torch.bool)
+    p = torch.full((1, 2, 1, 2), 0.5, dtype=F64)
+    r = torch.tensor([[[0.0], [1.0]]], dtype=F64)
+    return succ, valid, p, r, torch.full((1, 2, 1), radius, dtype=F64)
+
+
+def test_extended_value_iteration_without_slack_is_the_plain_model():
+    """Radius 0: the optimistic model is p̂ itself; the two-state chain that swaps w.p. 1/2 has bias
+    difference 1 (exact: V(1) − V(0) = r(1) − r(0) = 1 for the symmetric swap)."""
+    succ, valid, p, r, radius = _two_state(0.0)
+    q = extended_value_iteration(succ, valid, p, r, radius * 0, torch.tensor([1e-9]))
+    assert float(q[0, 1, 0] - q[0, 0, 0]) == pytest.approx(1.0, abs=1e-8)
+
+
+def test_extended_value_iteration_cap_is_an_error_unless_asked(caplog):
+    succ, valid, p, r, radius = _two_state(1.0)
+    with pytest.raises(ConvergenceError, match=r"extended_value_iteration: 1 of 1 MDP\(s\) did not converge "
+                                               r"in max_iterations=1 sweeps"):
+        extended_value_iteration(succ, valid, p, r, radius, torch.tensor([1e-12]), max_iterations=1)
+    with caplog.at_level(logging.WARNING):
+        q = extended_value_iteration(succ, valid, p, r, radius, torch.tensor([1e-12]), max_iterations=1,
+                                     on_cap="warn")
+    assert q.shape == (1, 2, 1) and "did not converge" in caplog.text
+    with pytest.raises(ValueError, match="on_cap must be one of"):
+        extended_value_iteration(succ, valid, p, r, radius, torch.tensor([1e-6]), on_cap="ignore")
+
+
+def test_exploration_value_iteration_with_nothing_optimistic_is_value_iteration():
+    mdp = chain().true_mdp(discount=0.95)
+    q, v = exploration_value_iteration(mdp, torch.zeros(5, 2, dtype=torch.bool), 0.0, epsilon=1e-10)
+    assert float(v[0]) == pytest.approx(61.379, abs=5e-4)  # V*(s0) of Chain at γ = 0.95
+    assert torch.allclose(v, value_iteration(mdp, stop="sup", epsilon=1e-10).values, atol=1e-6)
+
+
+def test_exploration_value_iteration_cap_is_an_error_unless_asked(caplog):
+    mdp = chain().true_mdp(discount=0.95)
+    none = torch.zeros(5, 2, dtype=torch.bool)
+    with pytest.raises(ConvergenceError, match="exploration_value_iteration: 1 of 1 MDP"):
+        exploration_value_iteration(mdp, none, 0.0, epsilon=1e-9, max_iterations=3)
+    with caplog.at_level(logging.WARNING):
+        exploration_value_iteration(mdp, none, 0.0, epsilon=1e-9, max_iterations=3, on_cap="warn")
+    assert "did not converge in max_iterations=3 sweeps" in caplog.text
