@@ -13,6 +13,7 @@ nav:
       - Classical Bayesian RL: classical.md
       - variBAD and RL²: varibad.md
       - Benchmarks: benchmarks.md
+      - Reliability: reliability.md
   - API reference:
       - Overview: api/index.md
       - brl_torchrl.planning: api/planning.md
