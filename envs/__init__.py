@@ -9,6 +9,7 @@ from .priors import (
     successor_form,
 )
 from .tabular_env import OBSERVATION_MODES, TabularBAMDPEnv
+from .point_robot import POINT_ROBOT_VARIANTS, PointRobotEnv, point_robot_reward, semicircle_goals
 from .gym_env import GYM_IDS, BRLTabularEnv, register_envs
 
 register_envs()
@@ -22,6 +23,10 @@ __all__ = [
     "successor_form",
     "TabularBAMDPEnv",
     "OBSERVATION_MODES",
+    "PointRobotEnv",
+    "POINT_ROBOT_VARIANTS",
+    "point_robot_reward",
+    "semicircle_goals",
     "BRLTabularEnv",
     "GYM_IDS",
     "register_envs",
