@@ -10,6 +10,7 @@ from .priors import (
 )
 from .tabular_env import OBSERVATION_MODES, TabularBAMDPEnv
 from .point_robot import POINT_ROBOT_VARIANTS, PointRobotEnv, point_robot_reward, semicircle_goals
+from .mujoco_meta import META_TASKS, HalfCheetahDir, HalfCheetahVel, MetaTask, MujocoMetaEnv, MujocoMetaGymEnv
 from .gym_env import GYM_IDS, BRLTabularEnv, register_envs
 
 register_envs()
@@ -23,6 +24,12 @@ __all__ = [
     "successor_form",
     "TabularBAMDPEnv",
     "OBSERVATION_MODES",
+    "MetaTask",
+    "HalfCheetahVel",
+    "HalfCheetahDir",
+    "META_TASKS",
+    "MujocoMetaEnv",
+    "MujocoMetaGymEnv",
     "PointRobotEnv",
     "POINT_ROBOT_VARIANTS",
     "point_robot_reward",

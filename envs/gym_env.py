@@ -213,3 +213,9 @@ def register_envs() -> None:
             kwargs={"domain": domain, **kwargs},
             max_episode_steps=trial_length(env_id),
         )
+    from .mujoco_meta import MUJOCO_GYM_IDS, META_TASKS
+
+    for env_id, task in MUJOCO_GYM_IDS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point="brl_envs.mujoco_meta:MujocoMetaGymEnv", kwargs={"task": task},
+                         max_episode_steps=META_TASKS[task].horizon)

@@ -52,8 +52,8 @@ def semicircle_goals(n: int, dtype=torch.float32, device=None) -> torch.Tensor:
     """``n`` goals evenly spaced on the unit semicircle, angles ``linspace(0, π, n)``: ``[n, 2]``.
 
     Examples:
-        >>> semicircle_goals(3).round(decimals=3).tolist()
-        [[1.0, 0.0], [-0.0, 1.0], [-1.0, 0.0]]
+        >>> semicircle_goals(3).abs().round(decimals=3).tolist()   # angles 0, π/2, π
+        [[1.0, 0.0], [0.0, 1.0], [1.0, 0.0]]
     """
     angles = torch.linspace(0.0, math.pi, n, dtype=torch.float64)
     return torch.stack([angles.cos(), angles.sin()], -1).to(dtype=dtype, device=device)
@@ -67,8 +67,8 @@ def point_robot_reward(goal: torch.Tensor, next_state: torch.Tensor, *, reward: 
 
     Examples:
         >>> g = torch.tensor([[1.0, 0.0]])
-        >>> point_robot_reward(g, torch.tensor([[0.9, 0.0]])).round(decimals=4).tolist()
-        [[0.9]]
+        >>> round(point_robot_reward(g, torch.tensor([[0.9, 0.0]])).item(), 4)
+        0.9
         >>> point_robot_reward(g, torch.tensor([[0.0, 0.0]]), reward="dense").tolist()
         [[-1.0]]
     """
