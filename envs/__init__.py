@@ -10,7 +10,19 @@ from .priors import (
 )
 from .tabular_env import OBSERVATION_MODES, TabularBAMDPEnv
 from .point_robot import POINT_ROBOT_VARIANTS, PointRobotEnv, point_robot_reward, semicircle_goals
-from .mujoco_meta import META_TASKS, HalfCheetahDir, HalfCheetahVel, MetaTask, MujocoMetaEnv, MujocoMetaGymEnv
+from .mujoco_meta import (
+    META_TASKS,
+    AntDir,
+    AntDirReference,
+    AntGoal,
+    AntSemicircle,
+    AntSemicircleSparse,
+    HalfCheetahDir,
+    HalfCheetahVel,
+    MetaTask,
+    MujocoMetaEnv,
+    MujocoMetaGymEnv,
+)
 from .gym_env import GYM_IDS, BRLTabularEnv, register_envs
 
 register_envs()
@@ -27,6 +39,11 @@ __all__ = [
     "MetaTask",
     "HalfCheetahVel",
     "HalfCheetahDir",
+    "AntDir",
+    "AntDirReference",
+    "AntGoal",
+    "AntSemicircle",
+    "AntSemicircleSparse",
     "META_TASKS",
     "MujocoMetaEnv",
     "MujocoMetaGymEnv",

@@ -12,8 +12,9 @@ definitions:
 - :class:`MujocoMetaGymEnv`: one gymnasium env (ids ``brl/HalfCheetahVel-v0``, ...), task given to
   ``reset(options={"task": ...})`` or drawn from the env's seeded generator.
 
-Task families: :class:`HalfCheetahVel` (Finn et al. 2017; variBAD, BOReL, PEARL) and
-:class:`HalfCheetahDir`.
+Task families: :class:`HalfCheetahVel` (Finn et al. 2017; variBAD, BOReL, PEARL), :class:`HalfCheetahDir`,
+:class:`AntDir` (forward / backward) and :class:`AntDirReference` (variBAD's ±1-radian headings),
+:class:`AntGoal` (PEARL), :class:`AntSemicircle` / :class:`AntSemicircleSparse` (BOReL).
 """
 from __future__ import annotations
 
@@ -82,13 +83,25 @@ class MetaTask:
             raise ValueError(f"{self.name}: tasks must be finite")
         return tasks
 
-    def observe(self, qpos: torch.Tensor, qvel: torch.Tensor) -> torch.Tensor:
-        """The observation ``[..., obs_dim]`` of physics states ``qpos [..., nq]``, ``qvel [..., nv]``."""
+    def observe(self, qpos: torch.Tensor, qvel: torch.Tensor, cfrc_ext: torch.Tensor | None = None) -> torch.Tensor:
+        """The observation ``[..., obs_dim]`` of physics states ``qpos [..., nq]``, ``qvel [..., nv]`` (and,
+        for the families that need them, the contact forces ``cfrc_ext [..., nbody, 6]``)."""
         raise NotImplementedError
 
-    def reward(self, task: torch.Tensor, obs: torch.Tensor, action: torch.Tensor,
-               next_obs: torch.Tensor) -> torch.Tensor:
-        """``[..., 1]`` reward of ``(s, a, s′)`` under ``task`` (batched): what ``step()`` returns."""
+    #: size of the per-state quantities the reward needs beyond the observation (0: none); see :meth:`info`
+    info_dim = 0
+    #: the info needs MuJoCo's contact forces (``cfrc_ext``) at the state reached
+    needs_contacts = False
+
+    def info(self, qpos: torch.Tensor, qvel: torch.Tensor, cfrc_ext: torch.Tensor | None) -> torch.Tensor:
+        """``[..., info_dim]``: what the reward needs of a state beyond its observation (e.g. the torso's
+        xy position when the observation leaves it out, the contact cost)."""
+        return qpos.new_zeros(*qpos.shape[:-1], 0)
+
+    def reward(self, task: torch.Tensor, obs: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor,
+               info: torch.Tensor | None = None, next_info: torch.Tensor | None = None) -> torch.Tensor:
+        """``[..., 1]`` reward of ``(s, a, s′)`` under ``task`` (batched): what ``step()`` returns; ``info``
+        / ``next_info``: :meth:`info` of ``s`` and ``s′`` for the families that need it."""
         raise NotImplementedError
 
     def terminated(self, next_obs: torch.Tensor) -> torch.Tensor:
@@ -122,7 +135,7 @@ class _HalfCheetah(MetaTask):
             raise ValueError(f"{self.name}: {self.xml} is not the HalfCheetah model this task expects")
         return model
 
-    def observe(self, qpos, qvel):
+    def observe(self, qpos, qvel, cfrc_ext=None):
         torso = torch.stack([qpos[..., 0], torch.zeros_like(qpos[..., 0]), qpos[..., 1] + self.torso_z], -1)
         return torch.cat([qpos[..., 1:], qvel, torso], -1)
 
@@ -151,7 +164,7 @@ class HalfCheetahVel(_HalfCheetah):
                              f"{tasks.min().item():g}")
         return tasks
 
-    def reward(self, task, obs, action, next_obs):
+    def reward(self, task, obs, action, next_obs, info=None, next_info=None):
         return -(self.velocity(obs, next_obs) - task).abs() - self.control_cost(action)
 
 
@@ -170,13 +183,183 @@ class HalfCheetahDir(_HalfCheetah):
             raise ValueError(f"{self.name}: a direction is +1 or -1, got {tasks.flatten()[:8].tolist()}")
         return tasks
 
-    def reward(self, task, obs, action, next_obs):
+    def reward(self, task, obs, action, next_obs, info=None, next_info=None):
         return task * self.velocity(obs, next_obs) - self.control_cost(action)
 
 
-META_TASKS = {cls.name: cls for cls in (HalfCheetahVel, HalfCheetahDir)}
+class _Ant(MetaTask):
+    """Ant-v5's model (``ant.xml``), frame skip 5 (control step 0.05 s), 200-step episodes, 2 per trial;
+    the torso rides a free joint, so its position is ``qpos[:3]``."""
+
+    xml = "ant.xml"
+    frame_skip = 5
+    dt = 0.05
+
+    def model(self):
+        model = super().model()
+        if model.nq != 15 or model.nu != 8:
+            raise ValueError(f"{self.name}: {self.xml} is not the Ant model this task expects")
+        return model
+
+    @staticmethod
+    def contact_cost(cfrc_ext: torch.Tensor) -> torch.Tensor:
+        """``0.5·10⁻³ ‖clip(cfrc_ext, −1, 1)‖²`` over every body's external contact force and torque."""
+        return 0.5e-3 * cfrc_ext.clamp(-1.0, 1.0).square().flatten(-2).sum(-1, keepdim=True)
+
+
+class AntSemicircle(_Ant):
+    """BOReL's Ant semicircle: reach a goal ``g`` on the unit semicircle (angle ``U[0, π]``); dense reward
+    ``−‖xy′ − g‖₁ − 0.1‖a‖²``, sparse ``1[‖xy′ − g‖ ≤ 0.2] − 0.1‖a‖²``; observation ``qpos, qvel``
+    (29-D, xy included); no reset noise, no contact cost, no termination (Dorfman et al. 2021). Task ``g``.
+
+    Differences from gymnasium's ``Ant-v5``: the observation keeps the xy position and leaves out the
+    contact forces, the reward is the goal's (no healthy reward, no contact cost), nothing terminates,
+    and episodes start exactly at the model's initial state."""
+
+    name = "ant_semicircle"
+    task_dim = 2
+    obs_dim = 29
+    reset_noise = 0.0
+    sparse = False
+    goal_radius = 0.2
+
+    def sample_tasks(self, n, generator):
+        angle = math.pi * torch.rand(n, generator=generator)
+        return torch.stack([angle.cos(), angle.sin()], -1)
+
+    def observe(self, qpos, qvel, cfrc_ext=None):
+        return torch.cat([qpos, qvel], -1)
+
+    def reward(self, task, obs, action, next_obs, info=None, next_info=None):
+        ctrl = 0.1 * action.square().sum(-1, keepdim=True)
+        offset = next_obs[..., :2] - task
+        if self.sparse:
+            inside = torch.linalg.vector_norm(offset, dim=-1, keepdim=True) <= self.goal_radius
+            return inside.to(ctrl.dtype) - ctrl
+        return -offset.abs().sum(-1, keepdim=True) - ctrl
+
+
+class AntSemicircleSparse(AntSemicircle):
+    __doc__ = AntSemicircle.__doc__
+    name = "ant_semicircle_sparse"
+    sparse = True
+
+
+class _AntLocomotion(_Ant):
+    """Ant running in a direction: observation ``qpos[2:], qvel`` (27-D); the reward
+    ``v_xy·d − 0.5‖a‖² − 0.5·10⁻³‖clip(cfrc_ext, ±1)‖² + 1`` with ``v_xy = (xy′ − xy)/dt`` of the torso;
+    the inner episode ends unless the state is finite and ``0.2 ≤ torso z ≤ 1``.
+
+    Differences from gymnasium's ``Ant-v5``: the forward term is along ``d`` (v5: x only), and the
+    observation leaves out the contact forces (v5 appends them). The torso's xy (not observed) and the
+    contact cost are the family's ``info`` (``[x, y, contact cost]``), which the TorchRL env writes beside
+    the observation so that the reward stays a function of logged data; the contact forces are those of
+    the state reached with the action applied (``mj_forward`` + ``mj_rnePostConstraint``: one MuJoCo call
+    per sub-env per step, the only per-sub-env loop of the env)."""
+
+    obs_dim = 27
+    info_dim = 3
+    needs_contacts = True
+
+    def direction(self, task):
+        raise NotImplementedError
+
+    def observe(self, qpos, qvel, cfrc_ext=None):
+        return torch.cat([qpos[..., 2:], qvel], -1)
+
+    def info(self, qpos, qvel, cfrc_ext):
+        cost = self.contact_cost(cfrc_ext) if cfrc_ext is not None else qpos.new_zeros(*qpos.shape[:-1], 1)
+        return torch.cat([qpos[..., :2], cost.to(qpos.dtype)], -1)
+
+    def reward(self, task, obs, action, next_obs, info=None, next_info=None):
+        if info is None or next_info is None:
+            raise ValueError(f"{self.name}: the reward needs the torso's xy and the contact cost (info)")
+        velocity = (next_info[..., :2] - info[..., :2]) / self.dt
+        forward = (velocity * self.direction(task)).sum(-1, keepdim=True)
+        ctrl = 0.5 * action.square().sum(-1, keepdim=True)
+        return forward - ctrl - next_info[..., 2:3] + 1.0
+
+    def terminated(self, next_obs):
+        z = next_obs[..., 0:1]
+        finite = torch.isfinite(next_obs).all(-1, keepdim=True)
+        return ~(finite & (z >= 0.2) & (z <= 1.0))
+
+
+class AntDir(_AntLocomotion):
+    """AntDir, forward or backward: ``d = (±1, 0)``, each with probability 1/2. Task: ``[±1]``."""
+
+    name = "ant_dir"
+    task_dim = 1
+
+    def sample_tasks(self, n, generator):
+        return torch.randint(0, 2, (n, 1), generator=generator).float() * 2 - 1
+
+    def check_tasks(self, tasks):
+        tasks = super().check_tasks(tasks)
+        if not bool(((tasks == 1) | (tasks == -1)).all()):
+            raise ValueError(f"{self.name}: a direction is +1 or -1, got {tasks.flatten()[:8].tolist()}")
+        return tasks
+
+    def direction(self, task):
+        return torch.cat([task, torch.zeros_like(task)], -1)
+
+
+class AntDirReference(AntDir):
+    """AntDir as variBAD's reference implements it: ``g ∈ {−1, +1}`` drawn as for forward/backward but used
+    as an *angle in radians*, ``d = (cos g, sin g)`` — headings of ±57.3°, not forward/backward. Kept under
+    its own name to reproduce the reference's numbers. Task: ``[g]``."""
+
+    name = "ant_dir_reference"
+
+    def direction(self, task):
+        return torch.cat([task.cos(), task.sin()], -1)
+
+
+class AntGoal(_Ant):
+    """AntGoal: reach a goal uniform over the disc of radius 3 (``r = 3√U``, angle ``U[0, 2π)``); reward
+    ``−‖xy′ − g‖₁ − 0.1‖a‖² − 0.5·10⁻³‖clip(cfrc_ext, ±1)‖²``; no termination (PEARL's ``ant-goal``).
+    Observation as PEARL's: ``qpos, qvel, clip(cfrc_ext, −1, 1)`` (15 + 14 + 14·6 = 113-D), so the reward
+    is a function of observations (the contact forces are those of the state reached, with the action
+    applied). Task ``g``.
+
+    Differences from gymnasium's ``Ant-v5``: the reward is the goal's (no healthy reward, control weight
+    0.1), nothing terminates, and the observation keeps the xy position."""
+
+    name = "ant_goal"
+    task_dim = 2
+    obs_dim = 15 + 14 + 14 * 6
+    needs_contacts = True
+    radius = 3.0
+
+    def observe(self, qpos, qvel, cfrc_ext=None):
+        if cfrc_ext is None:
+            raise ValueError(f"{self.name}: the observation needs the contact forces")
+        return torch.cat([qpos, qvel, cfrc_ext.clamp(-1.0, 1.0).flatten(-2).to(qpos.dtype)], -1)
+
+    def sample_tasks(self, n, generator):
+        r = self.radius * torch.rand(n, generator=generator).sqrt()
+        angle = 2 * math.pi * torch.rand(n, generator=generator)
+        return torch.stack([r * angle.cos(), r * angle.sin()], -1)
+
+    def check_tasks(self, tasks):
+        tasks = super().check_tasks(tasks)
+        if bool((torch.linalg.vector_norm(tasks, dim=-1) > self.radius + 1e-6).any()):
+            raise ValueError(f"{self.name}: a goal lies within radius {self.radius} of the origin")
+        return tasks
+
+    def reward(self, task, obs, action, next_obs, info=None, next_info=None):
+        ctrl = 0.1 * action.square().sum(-1, keepdim=True)
+        contact = 0.5e-3 * next_obs[..., 29:].square().sum(-1, keepdim=True)  # already clipped
+        return -(next_obs[..., :2] - task).abs().sum(-1, keepdim=True) - ctrl - contact
+
+
+META_TASKS = {cls.name: cls for cls in (HalfCheetahVel, HalfCheetahDir, AntDir, AntDirReference, AntGoal,
+                                        AntSemicircle, AntSemicircleSparse)}
 #: gymnasium id -> task family name
-MUJOCO_GYM_IDS = {"brl/HalfCheetahVel-v0": "cheetah_vel", "brl/HalfCheetahDir-v0": "cheetah_dir"}
+MUJOCO_GYM_IDS = {"brl/HalfCheetahVel-v0": "cheetah_vel", "brl/HalfCheetahDir-v0": "cheetah_dir",
+                  "brl/AntDir-v0": "ant_dir", "brl/AntDirReference-v0": "ant_dir_reference",
+                  "brl/AntGoal-v0": "ant_goal", "brl/AntSemicircle-v0": "ant_semicircle",
+                  "brl/AntSemicircleSparse-v0": "ant_semicircle_sparse"}
 
 
 def make_meta_task(name: str | MetaTask) -> MetaTask:
@@ -220,6 +403,25 @@ class _Physics:
     def split(self, state: np.ndarray):
         m = self.model
         return state[..., self.qpos:self.qpos + m.nq], state[..., self.qvel:self.qvel + m.nv]
+
+    def contact_forces(self, states: np.ndarray, controls: np.ndarray | None, data: mujoco.MjData) -> np.ndarray:
+        """``cfrc_ext [n, nbody, 6]`` of ``states [n, size]`` with ``controls [n, nu]`` applied (zero: None):
+        one ``mj_forward`` + ``mj_rnePostConstraint`` per state."""
+        out = np.empty((states.shape[0], self.model.nbody, 6))
+        for i, st in enumerate(states):
+            mujoco.mj_setState(self.model, data, st, _STATE)
+            data.ctrl[:] = 0.0 if controls is None else controls[i]
+            mujoco.mj_forward(self.model, data)
+            mujoco.mj_rnePostConstraint(self.model, data)
+            out[i] = data.cfrc_ext
+        return out
+
+    def describe(self, task: MetaTask, states: np.ndarray, controls: np.ndarray | None,
+                 data: mujoco.MjData) -> tuple[torch.Tensor, torch.Tensor]:
+        """The family's observation and info of ``states`` (float32 ``[n, obs_dim]``, ``[n, info_dim]``)."""
+        qpos, qvel = (torch.from_numpy(np.ascontiguousarray(x)) for x in self.split(states))
+        cfrc = torch.from_numpy(self.contact_forces(states, controls, data)) if task.needs_contacts else None
+        return task.observe(qpos, qvel, cfrc).float(), task.info(qpos, qvel, cfrc).float()
 
 
 
@@ -288,6 +490,7 @@ class MujocoMetaEnv(EnvBase):
         N = num_envs
         self._state = np.repeat(self._physics.blank[None], N, 0)
         self._obs = torch.zeros(N, self.task.obs_dim)
+        self._info = torch.zeros(N, self.task.info_dim)
         self._tasks = torch.zeros(N, self.task.task_dim)
         self._t = torch.zeros(N, dtype=torch.long)
         self._episode = torch.zeros(N, dtype=torch.long)
@@ -305,6 +508,9 @@ class MujocoMetaEnv(EnvBase):
             episode=Categorical(self.episodes_per_trial, shape=(N,), dtype=torch.long, device=dev),
             shape=(N,), device=dev,
         )
+        if self.task.info_dim:  # what the reward needs beyond the observation, of s and (final) s'
+            for key in ("reward_info", "final_reward_info"):
+                obs[key] = Unbounded(shape=(N, self.task.info_dim), dtype=torch.float32, device=dev)
         if self.expose_task:
             obs["task"] = Unbounded(shape=(N, self.task.task_dim), dtype=torch.float32, device=dev)
         self.observation_spec = obs
@@ -335,9 +541,11 @@ class MujocoMetaEnv(EnvBase):
         """The sub-envs' tasks ``[N, task_dim]`` (privileged)."""
         return self._tasks.to(self.device)
 
-    def reward_function(self, task, obs, action, next_obs) -> torch.Tensor:
-        """``[..., 1]``: the reward of ``(s, a, s′)`` under ``task``, what :meth:`step` returns."""
-        return self.task.reward(task, obs, action, next_obs)
+    def reward_function(self, task, obs, action, next_obs, info=None, next_info=None) -> torch.Tensor:
+        """``[..., 1]``: the reward of ``(s, a, s′)`` under ``task``, what :meth:`step` returns; the families
+        with an ``info`` (AntDir) need ``info`` / ``next_info`` too (the ``reward_info`` of ``s`` and the
+        ``final_reward_info`` of ``s′`` the env writes)."""
+        return self.task.reward(task, obs, action, next_obs, info, next_info)
 
     # ------------------------------------------------------------------ EnvBase API
     def _set_seed(self, seed: int | None) -> None:
@@ -346,10 +554,10 @@ class MujocoMetaEnv(EnvBase):
         self._gen.manual_seed(seed)
         self._rng = np.random.default_rng(seed)
 
-    def _fresh(self, n: int) -> tuple[np.ndarray, torch.Tensor]:
+    def _fresh(self, n: int) -> tuple[np.ndarray, torch.Tensor, torch.Tensor]:
         state = self._physics.starts(n, self.task.reset_noise, self._rng)
-        qpos, qvel = self._physics.split(state)
-        return state, self.task.observe(torch.from_numpy(qpos), torch.from_numpy(qvel)).float()
+        obs, info = self._physics.describe(self.task, state, None, self._datas[0])
+        return state, obs, info
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         N = self.batch_size[0]
@@ -358,15 +566,18 @@ class MujocoMetaEnv(EnvBase):
         n = idx.numel()
         if n:
             self._tasks[idx] = self.sample_tasks(n)
-            state, obs = self._fresh(n)
+            state, obs, info = self._fresh(n)
             self._state[idx.numpy()] = state
             self._obs[idx] = obs
+            self._info[idx] = info
             self._t[idx] = 0
             self._episode[idx] = 0
         false = torch.zeros(N, 1, dtype=torch.bool)
         out = {"observation": self._obs.clone(), "final_observation": self._obs.clone(),
                "inner_done": false.clone(), "episode": self._episode.clone(),
                "done": false.clone(), "terminated": false.clone(), "truncated": false}
+        if self.task.info_dim:
+            out["reward_info"], out["final_reward_info"] = self._info.clone(), self._info.clone()
         if self.expose_task:
             out["task"] = self._tasks.clone()
         return TensorDict(out, batch_size=self.batch_size).to(self.device)
@@ -380,29 +591,30 @@ class MujocoMetaEnv(EnvBase):
         self._control[:] = action.numpy()[:, None, :]
         states, _ = self._runner.rollout(self._models, self._datas, self._state, self._control)
         s_next = states[:, -1]
-        qpos, qvel = self._physics.split(s_next)
-        next_obs = self.task.observe(torch.from_numpy(qpos), torch.from_numpy(qvel)).float()
-        reward = self.task.reward(self._tasks, self._obs, action, next_obs)
+        next_obs, next_info = self._physics.describe(self.task, s_next, self._control[:, -1], self._datas[0])
+        reward = self.task.reward(self._tasks, self._obs, action, next_obs, self._info, next_info)
         term = self.task.terminated(next_obs).squeeze(-1)
         t = self._t + 1
         inner_end = term | (t >= self.horizon)
         last = self._episode == self.episodes_per_trial - 1
         trial_end = inner_end & last
         restart = inner_end & ~last
-        obs = next_obs.clone()
+        obs, info = next_obs.clone(), next_info.clone()
         self._state = s_next.copy()
         if bool(restart.any()):  # new starts for the sub-envs whose inner episode ended (rare)
             ids = restart.nonzero().squeeze(-1)
-            state, fresh = self._fresh(ids.numel())
+            state, fresh, fresh_info = self._fresh(ids.numel())
             self._state[ids.numpy()] = state
-            obs[ids] = fresh
-        self._obs = obs
+            obs[ids], info[ids] = fresh, fresh_info
+        self._obs, self._info = obs, info
         self._t = torch.where(inner_end, 0, t)
         self._episode = self._episode + restart.long()
         out = {"observation": obs.clone(), "final_observation": next_obs, "inner_done": inner_end.unsqueeze(-1),
                "episode": self._episode.clone(), "reward": reward,
                "done": trial_end.unsqueeze(-1), "terminated": (trial_end & term).unsqueeze(-1),
                "truncated": (trial_end & ~term).unsqueeze(-1)}
+        if self.task.info_dim:
+            out["reward_info"], out["final_reward_info"] = info.clone(), next_info
         if self.expose_task:
             out["task"] = self._tasks.clone()
         return TensorDict(out, batch_size=self.batch_size).to(self.device)
@@ -417,12 +629,14 @@ class MujocoMetaEnv(EnvBase):
 
 
 class MujocoMetaGymEnv(gym.Env):
-    """One MuJoCo meta-task as a gymnasium env (ids ``brl/HalfCheetahVel-v0``, ``brl/HalfCheetahDir-v0``).
+    """One MuJoCo meta-task as a gymnasium env (ids in ``MUJOCO_GYM_IDS``: ``brl/HalfCheetahVel-v0``,
+    ``brl/AntDir-v0``, ...).
 
-    An episode here is one inner episode of the family (200 steps, ``truncated`` at its end; nothing
-    terminates early for the cheetah tasks). The task is ``reset(options={"task": ...})``'s, else the
+    An episode here is one inner episode of the family (200 steps, ``truncated`` at its end; AntDir
+    terminates when the torso leaves ``0.2 ≤ z ≤ 1``). The task is ``reset(options={"task": ...})``'s, else the
     previous one (``options={"resample": True}`` or the first reset draws one from the env's seeded
-    generator, or from ``task_list``); ``info["task"]`` holds it. Same dynamics, observation and reward
+    generator, or from ``task_list``); ``info["task"]`` holds it (and ``info["reward_info"]`` the family's
+    info, for AntDir). Same dynamics, observation and reward
     as :class:`MujocoMetaEnv` (a continuously stepped ``MjData``).
 
     Examples:
@@ -441,6 +655,7 @@ class MujocoMetaGymEnv(gym.Env):
         self.horizon = horizon or self.task.horizon
         self.model = self.task.model()
         self.data = mujoco.MjData(self.model)
+        self._scratch = mujoco.MjData(self.model)  # contact forces are computed here, not on the stepped data
         self._physics = _Physics(self.model)
         self.task_list = None if task_list is None else self.task.check_tasks(task_list)
         low = self.model.actuator_ctrlrange[:, 0].astype(np.float32)
@@ -450,8 +665,17 @@ class MujocoMetaGymEnv(gym.Env):
         self._task = None
         self._t = 0
 
-    def _observe(self) -> torch.Tensor:
-        return self.task.observe(torch.from_numpy(self.data.qpos.copy()), torch.from_numpy(self.data.qvel.copy()))
+    def _observe(self) -> tuple[torch.Tensor, torch.Tensor]:
+        state = np.empty(self._physics.size)
+        mujoco.mj_getState(self.model, self.data, state, _STATE)
+        obs, info = self._physics.describe(self.task, state[None], self.data.ctrl.copy()[None], self._scratch)
+        return obs[0], info[0]
+
+    def _info(self) -> dict:
+        out = {"task": self._task[0].numpy().astype(np.float64)}
+        if self.task.info_dim:
+            out["reward_info"] = self._reward_info.numpy().astype(np.float64)
+        return out
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
@@ -471,8 +695,8 @@ class MujocoMetaGymEnv(gym.Env):
         mujoco.mj_resetData(self.model, self.data)  # also the solver's warm start: a seeded reset repeats
         mujoco.mj_setState(self.model, self.data, state, _STATE)
         self._t = 0
-        self._obs = self._observe()
-        return self._obs.numpy().astype(np.float64), {"task": self._task[0].numpy().astype(np.float64)}
+        self._obs, self._reward_info = self._observe()
+        return self._obs.numpy().astype(np.float64), self._info()
 
     def step(self, action):
         if self._task is None:
@@ -482,13 +706,12 @@ class MujocoMetaGymEnv(gym.Env):
             raise ValueError(f"action must be finite, got {action.tolist()}")
         self.data.ctrl[:] = action
         mujoco.mj_step(self.model, self.data, nstep=self.task.frame_skip)
-        obs = self._observe()
+        obs, info = self._observe()
         a = torch.from_numpy(action).float().reshape(1, -1)
-        reward = float(self.task.reward(self._task, self._obs.reshape(1, -1).float(), a,
-                                        obs.reshape(1, -1).float()))
-        terminated = bool(self.task.terminated(obs.reshape(1, -1)).item())
+        reward = float(self.task.reward(self._task, self._obs[None], a, obs[None], self._reward_info[None],
+                                        info[None]))
+        terminated = bool(self.task.terminated(obs[None]).item())
         self._t += 1
-        self._obs = obs
+        self._obs, self._reward_info = obs, info
         truncated = self._t >= self.horizon and not terminated
-        return obs.numpy().astype(np.float64), reward, terminated, truncated, \
-            {"task": self._task[0].numpy().astype(np.float64)}
+        return obs.numpy().astype(np.float64), reward, terminated, truncated, self._info()

@@ -10,11 +10,13 @@ from gymnasium.utils.env_checker import check_env
 from torchrl.envs.utils import check_env_specs
 
 import brl_envs  # noqa: F401  (registers the brl/ ids)
-from brl_envs import META_TASKS, HalfCheetahVel, MujocoMetaEnv
+from brl_envs import META_TASKS, AntGoal, AntSemicircle, HalfCheetahVel, MujocoMetaEnv
+from brl_envs.mujoco_meta import MUJOCO_GYM_IDS
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 
 FAMILIES = tuple(META_TASKS)
+CHEETAHS = ("cheetah_vel", "cheetah_dir")
 
 
 @pytest.fixture
@@ -37,12 +39,13 @@ def test_specs(make_env, family, expose_task):
     check_env_specs(make_env(family, 3, horizon=5, expose_task=expose_task, seed=0))
 
 
-@pytest.mark.parametrize("env_id", ["brl/HalfCheetahVel-v0", "brl/HalfCheetahDir-v0"])
+@pytest.mark.parametrize("env_id", list(MUJOCO_GYM_IDS))
 def test_gymnasium_env_checker(env_id):
     env = gym.make(env_id)
     check_env(env.unwrapped)
     obs, info = env.reset(seed=0)
-    assert obs.shape == (20,) and info["task"].shape == (1,)
+    family = META_TASKS[MUJOCO_GYM_IDS[env_id]]
+    assert obs.shape == (family.obs_dim,) and info["task"].shape == (family.task_dim,)
 
 
 def _qpos_qvel(obs: torch.Tensor):
@@ -51,7 +54,7 @@ def _qpos_qvel(obs: torch.Tensor):
     return qpos, obs[8:17].double().numpy()
 
 
-@pytest.mark.parametrize("family", FAMILIES)
+@pytest.mark.parametrize("family", CHEETAHS)
 def test_batched_env_follows_gymnasium_halfcheetah_v5(make_env, family):
     """From each state our env reaches, gymnasium's HalfCheetah-v5 takes the same step (restarted from our
     state every step: the dynamics are chaotic, and a float32 observation is not the float64 state), and our
@@ -79,7 +82,7 @@ def test_batched_env_follows_gymnasium_halfcheetah_v5(make_env, family):
         td = env.step_mdp(td)
 
 
-@pytest.mark.parametrize("family", FAMILIES)
+@pytest.mark.parametrize("family", CHEETAHS)
 def test_gym_env_matches_the_batched_env(make_env, family):
     """The gymnasium env (a stepped MjData) and the batched env (mujoco.rollout) take the same step from the
     same state, within the constraint solver's tolerance (restarted from the batched env's state each step)."""
@@ -91,7 +94,7 @@ def test_gym_env_matches_the_batched_env(make_env, family):
     for _ in range(30):
         qpos, qvel = _qpos_qvel(td["observation"][0])
         genv.data.qpos[:], genv.data.qvel[:] = qpos, qvel
-        genv._obs = genv._observe()
+        genv._obs, genv._reward_info = genv._observe()
         action = torch.rand(1, 6, generator=gen) * 2 - 1
         td["action"] = action
         td = env.step(td)
@@ -101,16 +104,100 @@ def test_gym_env_matches_the_batched_env(make_env, family):
         td = env.step_mdp(td)
 
 
+def _ant_qpos_qvel(family, obs, info):
+    """The Ant's physics state from an observation (and, for AntDir, the reward info's xy)."""
+    if family in ("ant_semicircle", "ant_semicircle_sparse", "ant_goal"):
+        return obs[:15].double().numpy(), obs[15:29].double().numpy()
+    return torch.cat([info[:2], obs[:13]]).double().numpy(), obs[13:27].double().numpy()
+
+
+@pytest.mark.parametrize("family", ["ant_dir", "ant_dir_reference", "ant_goal", "ant_semicircle",
+                                    "ant_semicircle_sparse"])
+def test_ant_families_follow_gymnasium_ant_v5(make_env, family):
+    """From each state our env reaches, gymnasium's Ant-v5 takes the same step; our reward is the family's
+    formula on v5's positions and control (the contact cost is ours: v5 reads MuJoCo's contact forces
+    before the last substep, we at the state reached), and AntDir ends where v5 is unhealthy."""
+    env = make_env(family, 1, horizon=100, expose_task=True, seed=4)
+    td = env.reset()
+    ref = gym.make("Ant-v5", include_cfrc_ext_in_observation=False, reset_noise_scale=0.0).unwrapped
+    ref.reset(seed=0)
+    task = td["task"][0].double()
+    gen = torch.Generator().manual_seed(0)
+    for t in range(40):
+        info = td.get("reward_info", torch.zeros(1, 3))[0]
+        ref.set_state(*_ant_qpos_qvel(family, td["observation"][0], info))
+        xy_before = ref.data.qpos[:2].copy()
+        action = torch.rand(1, 8, generator=gen) * 2 - 1
+        td["action"] = action
+        td = env.step(td)
+        obs_ref, _, terminated, _, v5 = ref.step(action[0].double().numpy())
+        # v5's own x/y_velocity read MuJoCo's xpos, left at the last substep's start by mj_step: the
+        # references' velocity is that of the torso's positions (qpos) before and after the step
+        vx, vy = (ref.data.qpos[:2] - xy_before) / ref.dt
+        nxt = td["next"]
+        ours = nxt["final_observation"][0]
+        qpos, qvel = ref.data.qpos, ref.data.qvel
+        if family in ("ant_dir", "ant_dir_reference"):
+            assert np.allclose(ours.double().numpy(), obs_ref, atol=1e-4), t
+            assert np.allclose(nxt["final_reward_info"][0, :2].double().numpy(), qpos[:2], atol=1e-4)
+            g = float(task[0])
+            d = (g, 0.0) if family == "ant_dir" else (np.cos(g), np.sin(g))
+            contact = float(nxt["final_reward_info"][0, 2])
+            expected = d[0] * vx + d[1] * vy - 0.5 * float(action.square().sum()) \
+                - contact + 1.0
+            assert bool(nxt["terminated"][0]) == bool(terminated)
+        else:
+            assert np.allclose(ours[:29].double().numpy(), np.concatenate([qpos, qvel]), atol=1e-4), t
+            xy = ref.data.qpos[:2]
+            ctrl = 0.1 * float(action.square().sum())
+            if family == "ant_goal":
+                contact = 0.5e-3 * float(ours[29:].square().sum())
+                expected = -np.abs(xy - task.numpy()).sum() - ctrl - contact
+            elif family == "ant_semicircle":
+                expected = -np.abs(xy - task.numpy()).sum() - ctrl
+            else:
+                expected = float(np.linalg.norm(xy - task.numpy()) <= 0.2) - ctrl
+        assert float(nxt["reward"][0]) == pytest.approx(expected, abs=1e-3), t
+        if bool(nxt["done"][0]):
+            break
+        td = env.step_mdp(td)
+
+
+def test_contact_cost_of_ant_goal_is_that_of_the_contact_forces_at_the_state_reached():
+    """The observation's clipped contact forces equal MuJoCo's cfrc_ext at s' with the action applied."""
+    import mujoco
+
+    env = MujocoMetaEnv("ant_goal", 1, horizon=50, seed=0)
+    try:
+        td = env.reset()
+        model = AntGoal().model()
+        data = mujoco.MjData(model)
+        seen = 0.0
+        for _ in range(30):  # contacts come and go as the ant moves
+            td = env.step_mdp(env.step(env.rand_action(td)))
+            obs = td["observation"][0].double().numpy()
+            data.qpos[:], data.qvel[:], data.ctrl[:] = obs[:15], obs[15:29], td["action"][0].numpy()
+            mujoco.mj_forward(model, data)
+            mujoco.mj_rnePostConstraint(model, data)
+            assert np.allclose(obs[29:], np.clip(data.cfrc_ext, -1, 1).reshape(-1), atol=1e-3)
+            seen += np.abs(obs[29:]).sum()
+        assert seen > 0
+    finally:
+        env.close()
+
+
 @pytest.mark.parametrize("family", FAMILIES)
 def test_reward_function_equals_step_on_random_transitions(make_env, family):
     env = make_env(family, 16, horizon=15, expose_task=True, seed=0)
     td = env.reset()
+    nu = env.action_spec.shape[-1]
     gen = torch.Generator().manual_seed(1)
     for _ in range(30):  # crosses an inner episode end: final_observation is the s' of the reward
-        td["action"] = torch.rand(16, 6, generator=gen) * 2 - 1
+        td["action"] = torch.rand(16, nu, generator=gen) * 2 - 1
         td = env.step(td)
         nxt = td["next"]
-        r = env.reward_function(td["task"], td["observation"], td["action"], nxt["final_observation"])
+        info = (td["reward_info"], nxt["final_reward_info"]) if "reward_info" in td.keys() else (None, None)
+        r = env.reward_function(td["task"], td["observation"], td["action"], nxt["final_observation"], *info)
         assert torch.equal(r, nxt["reward"])
         td = env.step_mdp(td)
 
@@ -150,6 +237,12 @@ def test_task_distributions_and_lists(make_env):
     assert float(v.min()) >= 0 and float(v.max()) <= 3 and float(v.mean()) == pytest.approx(1.5, abs=0.03)
     d = META_TASKS["cheetah_dir"]().sample_tasks(20000, g)
     assert set(d.unique().tolist()) == {-1.0, 1.0} and float(d.mean()) == pytest.approx(0.0, abs=0.03)
+    goal = AntGoal().sample_tasks(20000, g)
+    r2 = goal.square().sum(-1)
+    assert float(r2.max()) <= 9.0 and float(r2.mean()) == pytest.approx(4.5, abs=0.1)  # uniform on the disc
+    semi = AntSemicircle().sample_tasks(20000, g)
+    assert torch.allclose(semi.norm(dim=-1), torch.ones(20000), atol=1e-5) and (semi[:, 1] >= 0).all()
+    assert float(torch.atan2(semi[:, 1], semi[:, 0]).mean()) == pytest.approx(np.pi / 2, abs=0.03)
     env = make_env("cheetah_vel", 64, task_list=torch.tensor([[0.5], [2.0]]), expose_task=True, seed=0)
     assert set(env.reset()["task"].flatten().tolist()) == {0.5, 2.0}
     env.set_tasks(torch.full((64, 1), 2.5))
@@ -182,6 +275,8 @@ def test_bad_input_is_refused(make_env):
     td["action"] = torch.full((2, 6), float("nan"))
     with pytest.raises(ValueError, match="actions must be finite"):
         env.step(td)
+    with pytest.raises(ValueError, match="a goal lies within radius 3"):
+        MujocoMetaEnv("ant_goal", 1, task_list=torch.tensor([[3.0, 1.0]]))
     genv = gym.make("brl/HalfCheetahVel-v0").unwrapped
     with pytest.raises(ValueError, match="reset options: unknown"):
         genv.reset(options={"goal": 1.0})
