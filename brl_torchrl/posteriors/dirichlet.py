@@ -410,15 +410,45 @@ class DirichletPosterior(SuccessorSizes, torch.nn.Module):
         return rewards.contiguous()
 
     def known_rewards(self, prior) -> torch.Tensor:
-        """A prior's known reward table ``r(s, a, s')`` laid out on :attr:`successors`, ``[S, A, K]``
-        (for agents that are told the rewards and learn the transitions)."""
+        """A prior's known reward table laid out on :attr:`successors`, ``[S, A, K]`` (for agents that are
+        told the rewards and learn the transitions).
+
+        Where this posterior allows a successor the prior's model does not have (a full belief over a
+        domain with a few successors per pair), the reward of that transition is the pair's reward when the
+        prior pays ``(s, a)`` the same whatever the successor (Double-loop's loop ends, the grids' goal:
+        the reward of *taking* the action, as Guez et al.'s and Strens' domains define it); a reward that
+        depends on the successor there is refused (``ValueError``): the prior says nothing about it."""
         S, A = prior.num_states, prior.num_actions
         if (S, A) != (self.num_states, self.num_actions):
             raise ValueError(f"the prior has {S} x {A} states x actions, the posterior "
                              f"{self.num_states} x {self.num_actions}")
+        possible = _possible_outcomes(prior)
+        r = prior.rewards.to(torch.float64)
         dense = torch.zeros(S, A, S, dtype=torch.float64)
-        dense.scatter_(-1, prior.successors, prior.rewards.to(torch.float64))
-        return dense.gather(-1, self.successors.cpu())
+        known = torch.zeros(S, A, S, dtype=torch.bool)
+        # only the possible outcomes: a row's padding points at a real successor (the state itself) and
+        # must not overwrite its reward
+        s_i, a_i, k_i = torch.nonzero(possible, as_tuple=True)
+        nxt = prior.successors[s_i, a_i, k_i]
+        dense[s_i, a_i, nxt] = r[s_i, a_i, k_i]
+        known[s_i, a_i, nxt] = True
+        succ = self.successors.cpu()
+        out = dense.gather(-1, succ)
+        unknown = ~known.gather(-1, succ) & self.valid.cpu()
+        if bool(unknown.any()):
+            big = torch.finfo(torch.float64).max
+            hi = torch.where(possible, r, -big).amax(-1)
+            lo = torch.where(possible, r, big).amin(-1)
+            constant = (hi - lo) <= 1e-12
+            bad = unknown & ~constant.unsqueeze(-1)
+            if bool(bad.any()):
+                s_, a_, _ = (int(i) for i in torch.nonzero(bad)[0])
+                raise ValueError(f"known rewards: the reward of (s={s_}, a={a_}) depends on the successor, and "
+                                 f"this posterior allows successors the prior does not have, whose rewards the "
+                                 f"prior does not give; learn the rewards (a reward model) or use the prior's "
+                                 f"own tying")
+            out = torch.where(unknown, hi.unsqueeze(-1).expand_as(out), out)
+        return out
 
     # ------------------------------------------------------------------ features
     def feature_dim(self) -> int:
@@ -436,3 +466,19 @@ class DirichletPosterior(SuccessorSizes, torch.nn.Module):
         if stats is not None:
             feats += [self.reward_mean(stats).flatten(-2), 1.0 / (1.0 + self.reward_counts(stats)).flatten(-2)]
         return torch.cat(feats, -1)
+
+
+def _possible_outcomes(prior) -> torch.Tensor:
+    """``[S, A, K]``: the outcomes of a prior's successor table that have positive probability under it
+    (Dirichlet groups: positive pseudo-counts; known pairs: positive probability); all of them for a
+    prior type without that structure."""
+    succ = prior.successors
+    group, alpha, known = (getattr(prior, n, None) for n in ("group", "alpha", "known_probs"))
+    if group is None or alpha is None:
+        return torch.ones(succ.shape, dtype=torch.bool)
+    out = torch.zeros(succ.shape, dtype=torch.bool)
+    g = group.clamp_min(0)
+    out = torch.where((group >= 0).unsqueeze(-1), alpha[g] > 0, out)
+    if known is not None:
+        out = torch.where((group < 0).unsqueeze(-1), known > 0, out)
+    return out

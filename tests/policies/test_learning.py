@@ -104,10 +104,13 @@ def test_beb_on_double_loop_lands_near_the_published_band():
     policy = BEBPolicy(belief, 1.0, rewards=known_rewards(prior, belief), seed=0)
     total = _total_reward(prior, belief, policy, runs=10, steps=1000)
     assert 360 <= total.mean().item() <= 400
-    # the optimum is 400: BEB pays a small exploration cost, exploit gets stuck on the short loop
+    # the optimum is 400. With the rewards of (s, a) paid on every successor a sampled model may draw
+    # (as the domain defines them), the diffuse Dirichlet(1/9) prior makes even the greedy agent try the
+    # long loop: exploit lands in the same band (it locked onto the short loop, ~250, only while the
+    # loop ends' rewards were missing on the successors the true model lacks)
     belief2 = DirichletBelief(tying=TransitionTying.full(9, 2), prior_counts=1 / 9)
     exploit = ExploitPolicy(belief2, rewards=known_rewards(prior, belief2), seed=0)
-    assert _total_reward(prior, belief2, exploit, runs=10, steps=1000).mean() < total.mean()
+    assert _total_reward(prior, belief2, exploit, runs=10, steps=1000).mean() > 360
 
 
 def test_bayes_optimal_bandit_policy_earns_the_exact_value():
