@@ -4,11 +4,24 @@ The torch version (lockstep over runs) pays ~40 small tensor ops per simulation 
 scalar loop pays a few nanoseconds per step, which is what a tree search with 1000 simulations per
 real step needs. Each run seeds numba's (per-thread) generator at the start of its search, so
 results do not depend on how ``prange`` schedules runs.
+
+As in Guez et al.'s code: ``N(h)`` counts the simulations through node ``h`` and ``N(h, a)`` those
+that took ``a`` there; the UCT score is :func:`uct_score`; the child of edge ``(h, a, s')`` is added
+when a simulation reaches ``s'`` through an ``(h, a)`` that an earlier simulation already took (so
+one node per simulation, and the new node's first action is chosen by UCT in the same simulation).
 """
 from __future__ import annotations
 
 import numpy as np
 from numba import njit, prange
+
+
+@njit(cache=True)
+def uct_score(mean, n_sa, n, c):
+    """``Q(h, a) + c √(log(N(h) + 1) / N(h, a))``; ``+∞`` for an untried action (``N(h, a) = 0``)."""
+    if n_sa == 0:
+        return np.inf
+    return mean + c * np.sqrt(np.log(n + 1.0) / n_sa)
 
 
 @njit(cache=True)
@@ -38,12 +51,9 @@ def _search_one(root, alpha, group, succ, valid, rewards, terminal, q_ro, n_sims
             if in_tree:
                 # UCT: untried actions first (random order), else the largest upper bound
                 best, a, ties = -np.inf, 0, 0
-                log_n = np.log(max(visits[node], 1.0))
                 for b in range(A):
-                    if n_sa[node, b] == 0:
-                        u = np.inf
-                    else:
-                        u = q_sum[node, b] / n_sa[node, b] + c * np.sqrt(log_n / n_sa[node, b])
+                    nb = n_sa[node, b]
+                    u = uct_score(q_sum[node, b] / nb if nb > 0 else 0.0, nb, visits[node], c)
                     if u > best:
                         best, a, ties = u, b, 1
                     elif u == best:
@@ -94,11 +104,13 @@ def _search_one(root, alpha, group, succ, valid, rewards, terminal, q_ro, n_sims
                 path_act[t] = a
                 tree_len = t + 1
                 child = children[node, a, s2]
-                if child < 0:
-                    children[node, a, s2] = n_nodes
-                    visits[n_nodes] += 1
+                if child < 0 and n_sa[node, a] > 0 and not terminal[s2] and n_nodes < M:
+                    # (h, a) was taken before: add h' = h a s' and go on in the tree from it
+                    child = n_nodes
+                    children[node, a, s2] = child
                     n_nodes += 1
-                    in_tree = False
+                if child < 0:
+                    in_tree = False  # a first visit of (h, a): the rollout policy takes over
                 else:
                     node = child
             if terminal[s2]:

@@ -1,11 +1,29 @@
 """BAMCP: Bayes-adaptive Monte-Carlo planning (Guez, Silver & Dayan 2012), batched over runs.
 
-Each real step grows a UCT search tree over histories from the current hyper-state. Every
-simulation draws one MDP from the posterior at the root (*root sampling*) -- lazily, one parameter
-group the first time the simulation needs it -- and follows it: in the tree, actions maximise
-``Q(h, a) + c √(log N(h) / N(h, a))``; below the tree, a rollout policy (ε-greedy on a Q-function
-learnt by Q-learning from the real transitions) runs to the depth bound ``d`` with ``γ^d < ε_d``.
-One node is added per simulation; returns are backed up along the tree path.
+Each real step grows a UCT search tree over histories from the current hyper-state ``(s, α)``.
+Every simulation draws ONE MDP ``θ ~ Dir(α)`` from the posterior at the root (*root sampling*) --
+lazily, one parameter group the first time the simulation needs it, which is the same distribution
+-- and follows it to the depth bound ``d``, the smallest with ``γ^d < ε_d`` (one bound for tree and
+rollout together: ``⌈log ε_d / log γ⌉ = 90`` for ``γ = 0.95``, ``ε_d = 0.01``). In the tree the
+action maximises
+
+    Q(h, a) + c √(log(N(h) + 1) / N(h, a)),      untried actions (N(h, a) = 0) first,
+
+with ``N(h)`` the simulations through ``h``, ``N(h, a)`` those that took ``a`` there, ``Q(h, a)``
+their mean discounted return, and ties broken at random. A simulation that reaches ``s'`` through
+an ``(h, a)`` taken before adds the node ``h a s'`` and goes on in the tree from it; the first visit
+of an ``(h, a)`` hands over to the rollout policy: ε-greedy (``ε = 0.5``) on a Q-function learnt by
+Q-learning (step 0.2, initialised to 0) on the REAL transitions only, ``Q(s, a) += η (r + γ max_b
+Q(s', b) - Q(s, a))``. So one node is added per simulation. Returns are backed up along the tree
+path. The action taken is the root action of best mean return (ties at random). These are the
+choices of Guez et al.'s code (``c = 3``, ``ε = 0.5``, ``η = 0.2``, ``ε_d = 0.01``).
+
+Rewards are known: ``r(s, a, s')`` on the belief's successors, or ``R(s, a)`` (``[S, A]``) as in the
+paper. With an untied (full) belief the successors the true model lacks need a reward too: a table
+that is 0 there tells the planner that ``(s, a)`` pays only if it reaches its true successor, which the
+posterior does not yet know (on Double-loop that hid the loops' rewards and cost a third of the score).
+:func:`~brl_torchrl.policies.known_rewards` pays ``R(s, a)`` on every successor where the domain's
+rewards do not depend on ``s'``, and refuses the table where they do.
 
 The search of all ``B`` runs of a batched env advances in lockstep in torch: one tensor op serves
 every run (and ``parallel_simulations`` simulations per run), so the cost of a simulation step is
@@ -42,6 +60,13 @@ def _numba_available() -> bool:
     return importlib.util.find_spec("numba") is not None
 
 
+def uct_score(mean: torch.Tensor, n_sa: torch.Tensor, n: torch.Tensor, c: float) -> torch.Tensor:
+    """UCT's score ``Q(h, a) + c √(log(N(h) + 1) / N(h, a))`` (Guez et al.'s code), ``+∞`` for an
+    untried action (``N(h, a) = 0``): untried actions come first, in random order."""
+    bonus = c * torch.sqrt(torch.log(n + 1) / n_sa.clamp_min(1))
+    return torch.where(n_sa == 0, torch.full((), math.inf, dtype=mean.dtype), mean + bonus)
+
+
 def _argmax_with_noise(q: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
     """argmax with ties (within 1e-9 relative, or equal infinities) broken by ``noise``."""
     best = q.max(-1, keepdim=True).values
@@ -54,13 +79,15 @@ class BAMCPPolicy(StatefulPolicy):
 
     Args:
         belief: the env's belief transform (structure, pseudo-counts, statistics).
-        rewards: known mean rewards ``[S, A, K]`` on ``belief.successors``.
+        rewards: known mean rewards ``[S, A, K]`` on ``belief.successors``, or ``[S, A]`` (``R(s, a)``,
+            the same for every successor, as in Guez et al.: see the module's notes).
         discount: γ of the planning problem.
         num_simulations: simulations per real step (the budget).
-        exploration: UCT constant ``c``.
+        exploration: UCT constant ``c`` (3 in Guez et al.; of the scale of the returns).
         max_depth: simulation depth; default :func:`depth_bound` ``(γ, depth_epsilon)``.
         rollout_epsilon: ε of the ε-greedy rollout policy.
-        rollout_lr: step size of the rollout policy's Q-learning on real transitions.
+        rollout_lr: step size ``η`` of the rollout policy's Q-learning on real transitions (0.2, as
+            in Guez et al.'s code).
         lazy_sampling: sample a group's parameters only when a simulation first needs them
             (``False``: the whole model at the start of each simulation; same distribution).
         parallel_simulations: ``P`` simulations per run advance together on the run's tree, which
@@ -92,7 +119,7 @@ class BAMCPPolicy(StatefulPolicy):
 
     def __init__(self, belief: DirichletBelief, *, rewards: torch.Tensor, discount: float = 0.95,
                  num_simulations: int = 1000, exploration: float = 3.0, max_depth: int | None = None,
-                 depth_epsilon: float = 0.01, rollout_epsilon: float = 0.5, rollout_lr: float = 0.1,
+                 depth_epsilon: float = 0.01, rollout_epsilon: float = 0.5, rollout_lr: float = 0.2,
                  lazy_sampling: bool = True, parallel_simulations: int = 1, backend: str = "auto",
                  seed: int | None = None, action_key="action"):
         super().__init__()
@@ -179,12 +206,20 @@ class BAMCPPolicy(StatefulPolicy):
         B = root.shape[0]
         alpha = b.posterior_alpha(counts.to(torch.float64)).numpy()
         seeds = torch.randint(0, 2**62, (B,), generator=self.generator).numpy()
-        q = bamcp_search(
-            root.numpy().astype("int64"), alpha, b.group.numpy(), b.successors.numpy(),
-            b.valid.numpy(), self._rewards.numpy(), b.terminal.numpy(),
-            q_rollout.numpy(), self.num_simulations, self.max_depth, self.discount, self.c,
-            self.rollout_epsilon, seeds,
-        )
+        # numba's OpenMP threading layer sets the OpenMP thread count that torch shares: restore
+        # torch's, or every later torch op of the process (env, belief, other agents) oversubscribes
+        # the cores and runs ~20x slower where they are few
+        torch_threads = torch.get_num_threads()
+        try:
+            q = bamcp_search(
+                root.numpy().astype("int64"), alpha, b.group.numpy(), b.successors.numpy(),
+                b.valid.numpy(), self._rewards.numpy(), b.terminal.numpy(),
+                q_rollout.numpy(), self.num_simulations, self.max_depth, self.discount, self.c,
+                self.rollout_epsilon, seeds,
+            )
+        finally:
+            if torch.get_num_threads() != torch_threads:
+                torch.set_num_threads(torch_threads)
         self.simulations_run += self.num_simulations * B
         return torch.from_numpy(q)
 
@@ -209,7 +244,6 @@ class BAMCPPolicy(StatefulPolicy):
         n_nodes = torch.ones(B, dtype=torch.long)
         q_ro = q_rollout[runs]
         zero = torch.zeros((), dtype=torch.float64)
-        inf = torch.full((), math.inf)
         minus_one = torch.full((E,), -1, dtype=torch.long)
         # flat views and offsets: advanced indexing with several index tensors is slow in torch
         base_node = runs * M
@@ -243,11 +277,9 @@ class BAMCPPolicy(StatefulPolicy):
                 flat_node = base_node + nd  # run * M + node
                 # UCT in the tree, ε-greedy rollout below it
                 na = n_sa_v.index_select(0, flat_node)
-                n_tot = visits_v.take(flat_node).clamp_min(1).unsqueeze(-1)
+                n_tot = visits_v.take(flat_node).unsqueeze(-1)
                 mean = q_sum_v.index_select(0, flat_node) / na.clamp_min(1)
-                ucb = mean + self.c * torch.sqrt(torch.log(n_tot) / na.clamp_min(1))
-                ucb = torch.where(na == 0, inf, ucb)
-                a_tree = _argmax_with_noise(ucb, tie[t, 0])
+                a_tree = _argmax_with_noise(uct_score(mean, na, n_tot, self.c), tie[t, 0])
                 greedy = _argmax_with_noise(q_ro_v.index_select(0, base_ro + s), tie[t, 1])
                 a_ro = torch.where(coin[t], rand_a[t], greedy)
                 a = torch.where(in_tree, a_tree, a_ro)
@@ -271,10 +303,13 @@ class BAMCPPolicy(StatefulPolicy):
                 rew[:, t] = torch.where(alive, rewards_v.take(sak), zero)
                 path_node[:, t] = torch.where(alive & in_tree, node, minus_one)
                 path_act[:, t] = a
-                # the first step that leaves the tree adds its child (one node per distinct edge)
+                # a missing child h a s' is added when (h, a) was taken before (one node per
+                # simulation, per distinct edge): the simulation goes on in the tree from it;
+                # a first visit of (h, a) leaves the tree for the rollout policy
                 edge = (flat_node * A + a) * S + s2
                 child = children_v.take(edge)
-                expand = alive & in_tree & (child < 0)
+                tried = na.gather(-1, a.unsqueeze(-1)).squeeze(-1) > 0
+                expand = alive & in_tree & (child < 0) & tried & ~terminal.take(s2)
                 if bool(expand.any()):
                     uniq, inverse = torch.unique(edge[expand], return_inverse=True)
                     run_u = uniq // (M * A * S)
@@ -282,9 +317,9 @@ class BAMCPPolicy(StatefulPolicy):
                     first = torch.cumsum(per_run, 0) - per_run
                     new_u = n_nodes[run_u] + torch.arange(uniq.numel()) - first[run_u]
                     children_v.index_copy_(0, uniq, new_u)
-                    visits_v.index_add_(0, run_u * M + new_u, torch.ones_like(new_u, dtype=visits.dtype))
                     n_nodes = n_nodes + per_run
-                node = torch.where(in_tree & ~expand, child, minus_one)
+                    child = child.masked_scatter(expand, new_u[inverse])
+                node = torch.where(in_tree & (child >= 0), child, minus_one)
                 alive = alive & ~terminal.take(s2)
                 s = s2
             # back up the discounted returns along the tree paths
