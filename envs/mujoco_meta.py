@@ -18,8 +18,10 @@ Task families: :class:`HalfCheetahVel` (Finn et al. 2017; variBAD, BOReL, PEARL)
 """
 from __future__ import annotations
 
+import copy
 import math
 import os
+import warnings
 from pathlib import Path
 
 import gymnasium as gym
@@ -65,8 +67,16 @@ class MetaTask:
     reset_noise = 0.1
 
     def model(self) -> mujoco.MjModel:
-        """The compiled gymnasium asset (the family reads what its observation needs from it)."""
-        return mujoco.MjModel.from_xml_path(str(_asset(self.xml)))
+        """The compiled gymnasium asset. MuJoCo's compiler warnings (HalfCheetah's deprecated
+        ``settotalmass``) become Python ``RuntimeWarning``s instead of lines in a ``MUJOCO_LOG.TXT``
+        written into the working directory."""
+        previous = mujoco.get_mju_user_warning()
+        mujoco.set_mju_user_warning(lambda msg: warnings.warn(f"MuJoCo ({self.xml}): {msg}", RuntimeWarning,
+                                                              stacklevel=2))
+        try:
+            return mujoco.MjModel.from_xml_path(str(_asset(self.xml)))
+        finally:
+            mujoco.set_mju_user_warning(previous)
 
     def sample_tasks(self, n: int, generator: torch.Generator) -> torch.Tensor:
         raise NotImplementedError
@@ -92,6 +102,11 @@ class MetaTask:
     info_dim = 0
     #: the info needs MuJoCo's contact forces (``cfrc_ext``) at the state reached
     needs_contacts = False
+    #: the task sets the physics: each sub-env steps its own copy of the model (see :meth:`apply`)
+    per_env_physics = False
+
+    def apply(self, model: mujoco.MjModel, base: mujoco.MjModel, task: torch.Tensor) -> None:
+        """Write ``task``'s physics into ``model`` (families with ``per_env_physics``)."""
 
     def info(self, qpos: torch.Tensor, qvel: torch.Tensor, cfrc_ext: torch.Tensor | None) -> torch.Tensor:
         """``[..., info_dim]``: what the reward needs of a state beyond its observation (e.g. the torso's
@@ -104,7 +119,7 @@ class MetaTask:
         / ``next_info``: :meth:`info` of ``s`` and ``s′`` for the families that need it."""
         raise NotImplementedError
 
-    def terminated(self, next_obs: torch.Tensor) -> torch.Tensor:
+    def terminated(self, next_obs: torch.Tensor, next_info: torch.Tensor | None = None) -> torch.Tensor:
         """``[..., 1]`` bool: the inner episode ends early in ``s′`` (none of the cheetah tasks do)."""
         return torch.zeros(*next_obs.shape[:-1], 1, dtype=torch.bool, device=next_obs.device)
 
@@ -279,7 +294,7 @@ class _AntLocomotion(_Ant):
         ctrl = 0.5 * action.square().sum(-1, keepdim=True)
         return forward - ctrl - next_info[..., 2:3] + 1.0
 
-    def terminated(self, next_obs):
+    def terminated(self, next_obs, next_info=None):
         z = next_obs[..., 0:1]
         finite = torch.isfinite(next_obs).all(-1, keepdim=True)
         return ~(finite & (z >= 0.2) & (z <= 1.0))
@@ -353,13 +368,115 @@ class AntGoal(_Ant):
         return -(next_obs[..., :2] - task).abs().sum(-1, keepdim=True) - ctrl - contact
 
 
+class _RandomParams(MetaTask):
+    """A locomotion task whose *physics* is the task (Rothfuss et al. 2019's ``rand_param_envs``, PEARL):
+    every element of ``body_mass``, ``body_inertia`` and ``geom_friction`` is scaled by ``1.5^u`` and of
+    ``dof_damping`` by ``1.3^u``, ``u ~ U(−3, 3)`` independently; the task vector is the ``u``'s in that
+    order. Reward ``(x′ − x)/dt + 1 − 10⁻³‖a‖²`` (run forward, stay alive); observation ``qpos[1:]``,
+    ``clip(qvel, −10, 10)``; the torso's ``x`` (not observed) is the family's ``info``.
+
+    Differences from gymnasium's v5 envs: the control step is 8 × 0.002 s = 0.016 s (the references' old
+    models step 4 × 0.004 s; v5's frame skip 4 gives 0.008 s), the velocities in the observation are
+    clipped to ±10, the healthy reward is given on every step (as in the references), and the reset noise
+    is the references' 0.005."""
+
+    frame_skip = 8
+    dt = 0.016
+    reset_noise = 5e-3
+    info_dim = 1
+    per_env_physics = True
+    log_scale = 3.0
+    fields = (("body_mass", 1.5), ("body_inertia", 1.5), ("dof_damping", 1.3), ("geom_friction", 1.5))
+
+    def model(self):
+        model = super().model()
+        size = sum(getattr(model, f).size for f, _ in self.fields)
+        if size != self.task_dim:
+            raise ValueError(f"{self.name}: {self.xml} has {size} physics parameters, the task {self.task_dim}")
+        return model
+
+    def sample_tasks(self, n, generator):
+        return (2 * torch.rand(n, self.task_dim, generator=generator) - 1) * self.log_scale
+
+    def check_tasks(self, tasks):
+        tasks = super().check_tasks(tasks)
+        if bool((tasks.abs() > self.log_scale + 1e-6).any()):
+            raise ValueError(f"{self.name}: a task is the log-scale exponents u in [-{self.log_scale:g}, "
+                             f"{self.log_scale:g}] of every physics parameter")
+        return tasks
+
+    def apply(self, model: mujoco.MjModel, base: mujoco.MjModel, task: torch.Tensor) -> None:
+        """Write the physics of ``task`` (``[task_dim]``) into ``model``, scaling ``base``'s parameters."""
+        u = task.double().numpy()
+        start = 0
+        for name, factor in self.fields:
+            ref = getattr(base, name)
+            getattr(model, name)[:] = ref * factor ** u[start:start + ref.size].reshape(ref.shape)
+            start += ref.size
+
+    def observe(self, qpos, qvel, cfrc_ext=None):
+        return torch.cat([qpos[..., 1:], qvel.clamp(-10.0, 10.0)], -1)
+
+    def info(self, qpos, qvel, cfrc_ext):
+        return qpos[..., :1]
+
+    def reward(self, task, obs, action, next_obs, info=None, next_info=None):
+        if info is None or next_info is None:
+            raise ValueError(f"{self.name}: the reward needs the torso's x position (info)")
+        return (next_info - info) / self.dt + 1.0 - 1e-3 * action.square().sum(-1, keepdim=True)
+
+
+class Walker2DRandParams(_RandomParams):
+    """Walker2D with random physics (see the base); the inner episode ends unless ``0.8 < h < 2`` and
+    ``|angle| < 1`` (torso height ``qpos[1]`` and angle ``qpos[2]``)."""
+
+    name = "walker_rand_params"
+    xml = "walker2d_v5.xml"
+    obs_dim = 17
+    task_dim = 8 + 8 * 3 + 9 + 8 * 3  # body_mass, body_inertia, dof_damping, geom_friction
+
+    def terminated(self, next_obs, next_info=None):
+        h, angle = next_obs[..., 0:1], next_obs[..., 1:2]
+        return ~((h > 0.8) & (h < 2.0) & (angle > -1.0) & (angle < 1.0))
+
+
+class HopperRandParams(_RandomParams):
+    """Hopper with random physics (see the base); the inner episode ends unless the state is finite,
+    ``|s[2:]| < 100``, ``h > 0.7`` and ``|angle| < 0.2`` (``s = (qpos, qvel)``; the unclipped velocities'
+    bound is checked on the family's info, which also holds ``max |s[2:]|``)."""
+
+    name = "hopper_rand_params"
+    xml = "hopper.xml"
+    obs_dim = 11
+    task_dim = 5 + 5 * 3 + 6 + 5 * 3  # body_mass, body_inertia, dof_damping, geom_friction
+    info_dim = 2
+
+    def info(self, qpos, qvel, cfrc_ext):
+        rest = torch.cat([qpos[..., 2:], qvel], -1).abs().amax(-1, keepdim=True)
+        return torch.cat([qpos[..., :1], rest], -1)
+
+    def reward(self, task, obs, action, next_obs, info=None, next_info=None):
+        if info is None or next_info is None:
+            raise ValueError(f"{self.name}: the reward needs the torso's x position (info)")
+        return super().reward(task, obs, action, next_obs, info[..., :1], next_info[..., :1])
+
+    def terminated(self, next_obs, next_info=None):
+        h, angle = next_obs[..., 0:1], next_obs[..., 1:2]
+        ok = torch.isfinite(next_obs).all(-1, keepdim=True) & (h > 0.7) & (angle.abs() < 0.2)
+        if next_info is not None:
+            ok = ok & torch.isfinite(next_info).all(-1, keepdim=True) & (next_info[..., 1:2] < 100)
+        return ~ok
+
+
 META_TASKS = {cls.name: cls for cls in (HalfCheetahVel, HalfCheetahDir, AntDir, AntDirReference, AntGoal,
-                                        AntSemicircle, AntSemicircleSparse)}
+                                        AntSemicircle, AntSemicircleSparse,
+                                        Walker2DRandParams, HopperRandParams)}
 #: gymnasium id -> task family name
 MUJOCO_GYM_IDS = {"brl/HalfCheetahVel-v0": "cheetah_vel", "brl/HalfCheetahDir-v0": "cheetah_dir",
                   "brl/AntDir-v0": "ant_dir", "brl/AntDirReference-v0": "ant_dir_reference",
                   "brl/AntGoal-v0": "ant_goal", "brl/AntSemicircle-v0": "ant_semicircle",
-                  "brl/AntSemicircleSparse-v0": "ant_semicircle_sparse"}
+                  "brl/AntSemicircleSparse-v0": "ant_semicircle_sparse",
+                  "brl/Walker2DRandParams-v0": "walker_rand_params", "brl/HopperRandParams-v0": "hopper_rand_params"}
 
 
 def make_meta_task(name: str | MetaTask) -> MetaTask:
@@ -479,7 +596,10 @@ class MujocoMetaEnv(EnvBase):
             raise ValueError(f"{self.task.name}: model timestep {model.opt.timestep} x frame skip "
                              f"{self.task.frame_skip} != dt {self.task.dt}")
         self._physics = _Physics(model)
-        self._models = [model] * num_envs
+        # one model per sub-env when the task is the physics (written at each trial start), else shared
+        self._base_model = model
+        self._models = [copy.copy(model) for _ in range(num_envs)] if self.task.per_env_physics \
+            else [model] * num_envs
         n_threads = num_threads or max(1, min(num_envs, os.cpu_count() or 1))
         self._datas = [mujoco.MjData(model) for _ in range(n_threads)]
         from mujoco import rollout
@@ -536,6 +656,12 @@ class MujocoMetaEnv(EnvBase):
         if tasks.shape[0] != ids.numel():
             raise ValueError(f"set_tasks: {ids.numel()} sub-envs but {tasks.shape[0]} tasks")
         self._tasks[ids] = tasks
+        self._apply_physics(ids)
+
+    def _apply_physics(self, ids: torch.Tensor) -> None:
+        if self.task.per_env_physics:  # a loop over the sub-envs starting a trial: at resets only
+            for i in ids.tolist():
+                self.task.apply(self._models[i], self._base_model, self._tasks[i])
 
     def current_tasks(self) -> torch.Tensor:
         """The sub-envs' tasks ``[N, task_dim]`` (privileged)."""
@@ -566,6 +692,7 @@ class MujocoMetaEnv(EnvBase):
         n = idx.numel()
         if n:
             self._tasks[idx] = self.sample_tasks(n)
+            self._apply_physics(idx)
             state, obs, info = self._fresh(n)
             self._state[idx.numpy()] = state
             self._obs[idx] = obs
@@ -593,7 +720,7 @@ class MujocoMetaEnv(EnvBase):
         s_next = states[:, -1]
         next_obs, next_info = self._physics.describe(self.task, s_next, self._control[:, -1], self._datas[0])
         reward = self.task.reward(self._tasks, self._obs, action, next_obs, self._info, next_info)
-        term = self.task.terminated(next_obs).squeeze(-1)
+        term = self.task.terminated(next_obs, next_info).squeeze(-1)
         t = self._t + 1
         inner_end = term | (t >= self.horizon)
         last = self._episode == self.episodes_per_trial - 1
@@ -654,6 +781,7 @@ class MujocoMetaGymEnv(gym.Env):
         self.task = make_meta_task(task)
         self.horizon = horizon or self.task.horizon
         self.model = self.task.model()
+        self._base_model = copy.copy(self.model)
         self.data = mujoco.MjData(self.model)
         self._scratch = mujoco.MjData(self.model)  # contact forces are computed here, not on the stepped data
         self._physics = _Physics(self.model)
@@ -691,6 +819,8 @@ class MujocoMetaGymEnv(gym.Env):
                 self._task = self.task_list[torch.randint(self.task_list.shape[0], (1,), generator=gen)]
             else:
                 self._task = self.task.sample_tasks(1, gen)
+        if self.task.per_env_physics:
+            self.task.apply(self.model, self._base_model, self._task[0])
         state = self._physics.starts(1, self.task.reset_noise, self.np_random)[0]
         mujoco.mj_resetData(self.model, self.data)  # also the solver's warm start: a seeded reset repeats
         mujoco.mj_setState(self.model, self.data, state, _STATE)
@@ -710,7 +840,7 @@ class MujocoMetaGymEnv(gym.Env):
         a = torch.from_numpy(action).float().reshape(1, -1)
         reward = float(self.task.reward(self._task, self._obs[None], a, obs[None], self._reward_info[None],
                                         info[None]))
-        terminated = bool(self.task.terminated(obs[None]).item())
+        terminated = bool(self.task.terminated(obs[None], info[None]).item())
         self._t += 1
         self._obs, self._reward_info = obs, info
         truncated = self._t >= self.horizon and not terminated

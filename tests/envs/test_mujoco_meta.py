@@ -282,3 +282,55 @@ def test_bad_input_is_refused(make_env):
         genv.reset(options={"goal": 1.0})
     with pytest.raises(ValueError, match="a target velocity must be >= 0"):
         genv.reset(options={"task": [-0.5]})
+
+
+@pytest.mark.parametrize(("family", "v5_id"), [("walker_rand_params", "Walker2d-v5"), ("hopper_rand_params", "Hopper-v5")])
+def test_random_physics_families_follow_gymnasium_v5_with_the_same_physics(make_env, family, v5_id):
+    """Each sub-env steps its own physics (base × 1.5^u, damping × 1.3^u); gymnasium's v5 env given the same
+    parameters, frame skip 8 and our state takes the same step, and the reward is the family's formula on
+    its positions."""
+    env = make_env(family, 2, horizon=100, expose_task=True, seed=0)
+    td = env.reset()
+    base, m0 = env._base_model, env._models[0]
+    u = td["task"][0].double().numpy()
+    nb = base.body_mass.size
+    assert np.allclose(m0.body_mass, base.body_mass * 1.5 ** u[:nb])
+    damping = u[nb + base.body_inertia.size:nb + base.body_inertia.size + base.dof_damping.size]
+    assert np.allclose(m0.dof_damping, base.dof_damping * 1.3 ** damping)
+    assert not np.allclose(env._models[1].body_mass, m0.body_mass)  # each sub-env its own physics
+    ref = gym.make(v5_id, frame_skip=8, reset_noise_scale=0.0).unwrapped
+    ref.reset(seed=0)
+    for name, _ in env.task.fields:
+        getattr(ref.model, name)[:] = getattr(m0, name)
+    gen = torch.Generator().manual_seed(0)
+    for t in range(25):
+        obs, info = td["observation"][0].double(), td["reward_info"][0].double()
+        if bool((obs[-ref.model.nv:].abs() >= 10).any()):
+            break  # a clipped velocity: the state is not recoverable from the observation
+        ref.set_state(torch.cat([info[:1], obs[:ref.model.nq - 1]]).numpy(), obs[ref.model.nq - 1:].numpy())
+        x_before = float(ref.data.qpos[0])
+        action = torch.rand(2, ref.model.nu, generator=gen) * 2 - 1
+        td["action"] = action
+        td = env.step(td)
+        _, _, terminated, _, _ = ref.step(action[0].double().numpy())
+        nxt = td["next"]
+        assert np.allclose(nxt["final_observation"][0, :ref.model.nq - 1].double().numpy(), ref.data.qpos[1:],
+                           atol=1e-4), t
+        expected = (ref.data.qpos[0] - x_before) / 0.016 + 1.0 - 1e-3 * float(action[0].square().sum())
+        assert float(nxt["reward"][0]) == pytest.approx(expected, abs=2e-3), t
+        assert bool(nxt["terminated"][0]) == bool(terminated) or bool(nxt["inner_done"][0]) == bool(terminated)
+        if bool(nxt["inner_done"][0]):
+            break
+        td = env.step_mdp(td)
+
+
+def test_random_physics_tasks_are_redrawn_per_trial_and_checked(make_env):
+    env = make_env("hopper_rand_params", 2, horizon=3, episodes_per_trial=1, expose_task=True, seed=0)
+    td = env.rollout(6, break_when_any_done=False)
+    assert not torch.equal(td["task"][:, 0], td["task"][:, 3])
+    masses = env._models[0].body_mass.copy()
+    env.set_tasks(torch.zeros(2, env.task.task_dim))
+    assert np.allclose(env._models[0].body_mass, env._base_model.body_mass) and not np.allclose(masses,
+                                                                                                env._base_model.body_mass)
+    with pytest.raises(ValueError, match=r"log-scale exponents u in \[-3, 3\]"):
+        env.set_tasks(torch.full((2, env.task.task_dim), 3.5))
