@@ -183,11 +183,10 @@ class HalfCheetahVel(_HalfCheetah):
         return -(self.velocity(obs, next_obs) - task).abs() - self.control_cost(action)
 
 
-class HalfCheetahDir(_HalfCheetah):
-    """HalfCheetahDir: run forward (``d = +1``) or backward (``d = −1``), each with probability 1/2;
-    ``r = d·v_x − 0.05‖a‖²``, no termination (Finn et al. 2017). Task: ``[d]``."""
+class _Direction:
+    """A task ``[±1]``, each sign with probability 1/2 (forward / backward)."""
 
-    name = "cheetah_dir"
+    task_dim = 1
 
     def sample_tasks(self, n, generator):
         return torch.randint(0, 2, (n, 1), generator=generator).float() * 2 - 1
@@ -197,6 +196,14 @@ class HalfCheetahDir(_HalfCheetah):
         if not bool(((tasks == 1) | (tasks == -1)).all()):
             raise ValueError(f"{self.name}: a direction is +1 or -1, got {tasks.flatten()[:8].tolist()}")
         return tasks
+
+
+class HalfCheetahDir(_Direction, _HalfCheetah):
+    """HalfCheetahDir: run forward (``d = +1``) or backward (``d = −1``), each with probability 1/2;
+    ``r = d·v_x − 0.05‖a‖²``, no termination (Finn et al. 2017). Task: ``[d]``."""
+
+    name = "cheetah_dir"
+
 
     def reward(self, task, obs, action, next_obs, info=None, next_info=None):
         return task * self.velocity(obs, next_obs) - self.control_cost(action)
@@ -300,20 +307,12 @@ class _AntLocomotion(_Ant):
         return ~(finite & (z >= 0.2) & (z <= 1.0))
 
 
-class AntDir(_AntLocomotion):
+class AntDir(_Direction, _AntLocomotion):
     """AntDir, forward or backward: ``d = (±1, 0)``, each with probability 1/2. Task: ``[±1]``."""
 
     name = "ant_dir"
     task_dim = 1
 
-    def sample_tasks(self, n, generator):
-        return torch.randint(0, 2, (n, 1), generator=generator).float() * 2 - 1
-
-    def check_tasks(self, tasks):
-        tasks = super().check_tasks(tasks)
-        if not bool(((tasks == 1) | (tasks == -1)).all()):
-            raise ValueError(f"{self.name}: a direction is +1 or -1, got {tasks.flatten()[:8].tolist()}")
-        return tasks
 
     def direction(self, task):
         return torch.cat([task, torch.zeros_like(task)], -1)
