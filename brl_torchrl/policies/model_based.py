@@ -48,13 +48,15 @@ PSRL_SCHEDULES = ("episode", "steps", "doubling")
 F64 = torch.float64
 
 
-def known_rewards(prior, belief: DirichletBelief) -> torch.Tensor:
+def known_rewards(prior, belief: DirichletBelief, unknown_reward: float | None = None) -> torch.Tensor:
     """The prior's known reward table ``r(s, a, s')`` laid out on the belief's successors,
-    ``[S, A, K]`` (for agents that are told the rewards and learn the transitions)."""
+    ``[S, A, K]`` (for agents that are told the rewards and learn the transitions); see
+    :meth:`~brl_torchrl.posteriors.DirichletPosterior.known_rewards` for successors the prior lacks
+    (``unknown_reward``)."""
     if not isinstance(belief, DirichletBelief) or not belief.built:
         raise ValueError("known_rewards needs a DirichletBelief with its posterior built (attached to an env "
                          "or given sizes)")
-    return belief.posterior.known_rewards(prior)
+    return belief.posterior.known_rewards(prior, unknown_reward)
 
 
 class BeliefPlanningPolicy(StatefulPolicy):

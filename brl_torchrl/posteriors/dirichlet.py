@@ -409,7 +409,7 @@ class DirichletPosterior(SuccessorSizes, torch.nn.Module):
             raise ValueError("rewards must be finite")
         return rewards.contiguous()
 
-    def known_rewards(self, prior) -> torch.Tensor:
+    def known_rewards(self, prior, unknown_reward: float | None = None) -> torch.Tensor:
         """A prior's known reward table laid out on :attr:`successors`, ``[S, A, K]`` (for agents that are
         told the rewards and learn the transitions).
 
@@ -417,7 +417,8 @@ class DirichletPosterior(SuccessorSizes, torch.nn.Module):
         domain with a few successors per pair), the reward of that transition is the pair's reward when the
         prior pays ``(s, a)`` the same whatever the successor (Double-loop's loop ends, the grids' goal:
         the reward of *taking* the action, as Guez et al.'s and Strens' domains define it); a reward that
-        depends on the successor there is refused (``ValueError``): the prior says nothing about it."""
+        depends on the successor there is refused (``ValueError``: the prior says nothing about it) unless
+        ``unknown_reward`` gives it explicitly (e.g. ``0.0``, an assumption the caller states)."""
         S, A = prior.num_states, prior.num_actions
         if (S, A) != (self.num_states, self.num_actions):
             raise ValueError(f"the prior has {S} x {A} states x actions, the posterior "
@@ -441,12 +442,15 @@ class DirichletPosterior(SuccessorSizes, torch.nn.Module):
             lo = torch.where(possible, r, big).amin(-1)
             constant = (hi - lo) <= 1e-12
             bad = unknown & ~constant.unsqueeze(-1)
-            if bool(bad.any()):
+            if bool(bad.any()) and unknown_reward is not None:
+                out = torch.where(bad, torch.tensor(float(unknown_reward), dtype=out.dtype), out)
+                unknown = unknown & ~bad
+            elif bool(bad.any()):
                 s_, a_, _ = (int(i) for i in torch.nonzero(bad)[0])
                 raise ValueError(f"known rewards: the reward of (s={s_}, a={a_}) depends on the successor, and "
                                  f"this posterior allows successors the prior does not have, whose rewards the "
-                                 f"prior does not give; learn the rewards (a reward model) or use the prior's "
-                                 f"own tying")
+                                 f"prior does not give; learn the rewards (a reward model), use the prior's "
+                                 f"own tying, or state the reward of those transitions (unknown_reward)")
             out = torch.where(unknown, hi.unsqueeze(-1).expand_as(out), out)
         return out
 

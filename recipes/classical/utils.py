@@ -282,6 +282,9 @@ class ExperimentConfig:
     episode_length: int | None = setting(None, ge=1)  # must divide steps
     tasks: str = setting("auto", choices=("auto", "prior", "true"))
     learn_rewards: bool = setting(False)
+    # the reward of a transition the belief allows and the domain's MDPs lack, where the domain's reward
+    # depends on the successor (null: refused); BBRL's inaccurate priors need one
+    unknown_reward: float | None = setting(None)
     agents: list = setting([], nonempty=True)
     published: dict | None = setting(None, check=lambda d: _check_published(d))
 
@@ -348,7 +351,7 @@ def make_env(exp, runs, seed, device="cpu"):
     env = TransformedEnv(base, belief)
     rewards = None
     if prior.reward_noise == "none" and not exp.get("learn_rewards", False):
-        rewards = known_rewards(prior, belief)
+        rewards = known_rewards(prior, belief, exp.get("unknown_reward"))
     return env, belief, rewards, prior
 
 

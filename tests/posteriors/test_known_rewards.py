@@ -65,3 +65,16 @@ def test_rewards_that_depend_on_the_successor_are_refused_where_the_prior_says_n
     post = DirichletPosterior(TransitionTying.full(3, 1), prior_counts=1.0)
     with pytest.raises(ValueError, match=r"\(s=0, a=0\).*depends on the successor"):
         post.known_rewards(three)
+
+
+def test_an_explicit_reward_for_the_successors_the_prior_lacks_is_taken():
+    from brl_torchrl.priors import DirichletMDPPrior
+
+    three = DirichletMDPPrior(torch.tensor([[[0, 1]], [[0, 1]], [[2, 2]]]), group=torch.tensor([[0], [1], [2]]),
+                              alpha=torch.tensor([[1.0, 1.0], [1.0, 1.0], [1.0, 0.0]]),
+                              rewards=torch.tensor([[[0.0, 1.0]], [[0.0, 0.0]], [[3.0, 0.0]]], dtype=torch.float64))
+    post = DirichletPosterior(TransitionTying.full(3, 1), prior_counts=1.0)
+    r = post.known_rewards(three, unknown_reward=-5.0)
+    assert r[0, 0].tolist() == [0.0, 1.0, -5.0]  # successor-dependent: the stated value where unknown
+    assert r[1, 0].tolist() == [0.0, 0.0, 0.0]  # (1, a) pays 0 whatever the successor
+    assert r[2, 0].tolist() == [3.0, 3.0, 3.0]  # (2, a) pays 3 whatever the successor
