@@ -10,7 +10,7 @@ experiments:
     discount: 0.95
     agents: [exploit, {name: beb, beta: 1.0}, {name: mbie_eb, beta: 1.0}, {name: psrl, schedule: steps, every: 10},
              {name: bamcp, num_simulations: 1000, exploration: 3.0},
-             {name: bfs3, depth: 15, branching: 5, budget: 100}, {name: bql, selection: vpi}]
+             {name: bfs3, depth: 40, branching: 10, budget: 1000}, {name: bql, selection: vpi}]
     published:
       beb: {value: 386, source: "Guez et al. 2012 (approx.)"}
       bamcp: {value: 387.6, source: "Guez et al. 2012 (approx.)"}
