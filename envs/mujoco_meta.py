@@ -32,6 +32,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from .tabular_env import _positive_int
+
 __all__ = ["MetaTask", "HalfCheetahVel", "HalfCheetahDir", "META_TASKS", "MujocoMetaEnv", "MujocoMetaGymEnv",
            "make_meta_task", "MUJOCO_GYM_IDS"]
 
@@ -580,18 +582,18 @@ class MujocoMetaEnv(EnvBase):
                  expose_task: bool = False, num_threads: int | None = None, device=None,
                  seed: int | None = None):
         self.task = make_meta_task(task)
-        for name, value in (("num_envs", num_envs), ("horizon", horizon), ("episodes_per_trial", episodes_per_trial),
+        _positive_int("num_envs", num_envs)
+        for name, value in (("horizon", horizon), ("episodes_per_trial", episodes_per_trial),
                             ("num_threads", num_threads)):
-            if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value <= 0):
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+            _positive_int(name, value, allow_none=True)
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.horizon = horizon or self.task.horizon
         self.episodes_per_trial = episodes_per_trial or self.task.episodes_per_trial
         self.expose_task = expose_task
         self.task_list = None if task_list is None else self.task.check_tasks(task_list)
         model = self.task.model()
-        if not math.isclose(model.opt.timestep * self.task.frame_skip, getattr(self.task, "dt", math.nan)) \
-                and hasattr(self.task, "dt"):
+        dt = getattr(self.task, "dt", None)
+        if dt is not None and not math.isclose(model.opt.timestep * self.task.frame_skip, dt):
             raise ValueError(f"{self.task.name}: model timestep {model.opt.timestep} x frame skip "
                              f"{self.task.frame_skip} != dt {self.task.dt}")
         self._physics = _Physics(model)
@@ -750,8 +752,7 @@ class MujocoMetaEnv(EnvBase):
         if runner is not None:
             runner.close()
             self._runner = None
-        return super().close(raise_if_closed=raise_if_closed) if "raise_if_closed" in \
-            EnvBase.close.__code__.co_varnames else super().close()
+        return super().close(raise_if_closed=raise_if_closed)
 
 
 class MujocoMetaGymEnv(gym.Env):

@@ -30,6 +30,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from .tabular_env import _positive_int
+
 __all__ = ["PointRobotEnv", "POINT_ROBOT_VARIANTS", "point_robot_reward", "semicircle_goals"]
 
 #: variant -> (horizon, episodes per trial, sparse reward inside the radius: "distance" or "one", goal set)
@@ -83,12 +85,6 @@ def point_robot_reward(goal: torch.Tensor, next_state: torch.Tensor, *, reward: 
     if sparse_inside != "distance":
         raise ValueError(f"sparse_inside must be 'distance' or 'one', got {sparse_inside!r}")
     return torch.where(inside, 1.0 - dist, torch.zeros_like(dist))
-
-
-def _positive_int(name, value):
-    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    return value
 
 
 class PointRobotEnv(EnvBase):

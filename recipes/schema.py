@@ -93,11 +93,7 @@ def setting(default: Any = dataclasses.MISSING, *, ge: float | None = None, gt: 
 
 
 def _type_name(tp) -> str:
-    origin = typing.get_origin(tp)
-    if origin in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
-        return " or ".join(_type_name(a) for a in args) + (" or null" if len(args) < len(typing.get_args(tp)) else "")
-    if origin is list:
+    if typing.get_origin(tp) is list:
         (item,) = typing.get_args(tp) or (Any,)
         return "a list" + {int: " of integers", float: " of numbers", str: " of strings",
                            bool: " of true / false"}.get(item, "")

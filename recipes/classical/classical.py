@@ -101,13 +101,14 @@ def check_config(cfg) -> dict:
     if isinstance(preset, dict) and "name" not in preset:
         raise ConfigError(f"preset: must be one of {', '.join(PRESETS)} (preset=NAME)")
     out = validate(data, ClassicalConfig)
-    names = [e["name"] for e in out["preset"]["experiments"]]
+    exps = [check_experiment(exp, where=f"preset.experiments.{i}")
+            for i, exp in enumerate(out["preset"]["experiments"])]
+    names = [e["name"] for e in exps]
     if out.get("experiments") is not None:
         unknown = [n for n in out["experiments"] if n not in names]
         if unknown:
             raise ConfigError(f"experiments={out['experiments']}: unknown {unknown}; the preset has {names}")
-    for i, exp in enumerate(data["preset"]["experiments"]):
-        exp = check_experiment(exp, where=f"preset.experiments.{i}")
+    for i, exp in enumerate(exps):
         # build every agent once on a 2-run env: what only a constructor can check fails before any run
         for j, spec in enumerate(exp["agents"]):
             env, belief, rewards, _ = make_env(exp, 2, 0, "cpu")

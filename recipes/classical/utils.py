@@ -19,7 +19,7 @@ from brl_torchrl.modules import BoltzmannActionSelector, NormalGammaQTable, Tabu
 from brl_torchrl.planning import average_reward, finite_horizon
 from brl_torchrl.planning import BeetleSolver
 
-from brl_recipes.schema import Allowed, ConfigError, check_value, setting, validate
+from brl_recipes.schema import Allowed, ConfigError, check_value, setting
 from brl_torchrl.policies import (
     PSRL_SCHEDULES,
     BAMCPPolicy,
@@ -302,7 +302,7 @@ class ReferenceConfig:
 @dataclass
 class PresetConfig:
     name: str = setting(choices=PRESETS)
-    experiments: list[ExperimentConfig] = setting([], nonempty=True)
+    experiments: list = setting([], nonempty=True)  # each checked by check_experiment (ExperimentConfig)
     references: list[ReferenceConfig] | None = setting(None)
 
 
@@ -318,10 +318,10 @@ def _check_published(published) -> str | None:
 def check_experiment(exp: Mapping, where: str = "experiment") -> dict:
     """One experiment checked against :class:`ExperimentConfig`, its agents against the registry and
     its domain built once; raises ``ConfigError`` naming the field (``where.key``)."""
-    missing = [f for f in ("name", "domain", "steps", "runs") if f not in exp]
+    out = check_value(where, exp, ExperimentConfig)  # a mapping of known keys, each of its type and range
+    missing = [f for f in ("name", "domain", "steps", "runs") if f not in out]
     if missing:
         raise ConfigError(f"{where}: missing {', '.join(missing)}")
-    out = validate(exp, ExperimentConfig, prefix=where)
     ep = out.get("episode_length")
     if ep is not None and out["steps"] % ep:
         raise ConfigError(f"{where}.episode_length={ep}: must divide steps={out['steps']}")
