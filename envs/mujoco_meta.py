@@ -67,16 +67,43 @@ class MetaTask:
     task_dim = 1
     obs_dim = 0
     reset_noise = 0.1
+    #: the task distribution's parameters a family takes at construction (class attributes hold defaults)
+    parameters: tuple[str, ...] = ()
+
+    def __init__(self, *, xml_file: str | os.PathLike | None = None, **parameters):
+        """``xml_file``: a model file to load instead of gymnasium's asset (it must be the same robot);
+        ``parameters``: the family's task-distribution parameters (``HalfCheetahVel(low=0.5, high=2.0)``),
+        each checked here (``ValueError`` naming it)."""
+        for key, value in parameters.items():
+            if key not in self.parameters:
+                allowed = ", ".join(self.parameters) or "none"
+                raise ValueError(f"{self.name}: unknown task parameter {key!r}; this family takes: {allowed}")
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"{self.name}: task parameter {key} must be a finite number, got {value!r}")
+            setattr(self, key, float(value))
+        self.check_parameters()
+        self.xml_file = None
+        if xml_file is not None:
+            path = Path(xml_file)
+            if not path.is_file():
+                raise FileNotFoundError(f"{self.name}: xml_file {str(path)!r}: no such MuJoCo model file")
+            self.xml_file = path
+
+    def check_parameters(self) -> None:
+        """Refuse (``ValueError``) task-distribution parameters outside what the family allows."""
 
     def model(self) -> mujoco.MjModel:
-        """The compiled gymnasium asset. MuJoCo's compiler warnings (HalfCheetah's deprecated
-        ``settotalmass``) become Python ``RuntimeWarning``s instead of lines in a ``MUJOCO_LOG.TXT``
-        written into the working directory."""
+        """The compiled model (gymnasium's asset, or ``xml_file``). MuJoCo's compiler warnings
+        (HalfCheetah's deprecated ``settotalmass``) become Python ``RuntimeWarning``s instead of lines in a
+        ``MUJOCO_LOG.TXT`` written into the working directory."""
+        path = self.xml_file or _asset(self.xml)
         previous = mujoco.get_mju_user_warning()
-        mujoco.set_mju_user_warning(lambda msg: warnings.warn(f"MuJoCo ({self.xml}): {msg}", RuntimeWarning,
+        mujoco.set_mju_user_warning(lambda msg: warnings.warn(f"MuJoCo ({path.name}): {msg}", RuntimeWarning,
                                                               stacklevel=2))
         try:
-            return mujoco.MjModel.from_xml_path(str(_asset(self.xml)))
+            return mujoco.MjModel.from_xml_path(str(path))
+        except ValueError as err:  # MuJoCo's XML parse / compile errors
+            raise ValueError(f"{self.name}: the model file {str(path)!r} does not load: {err}") from None
         finally:
             mujoco.set_mju_user_warning(previous)
 
@@ -149,7 +176,7 @@ class _HalfCheetah(MetaTask):
     def model(self):
         model = super().model()
         if not math.isclose(float(model.body("torso").pos[2]), self.torso_z) or model.nq != 9:
-            raise ValueError(f"{self.name}: {self.xml} is not the HalfCheetah model this task expects")
+            raise ValueError(f"{self.name}: {self.xml_file or self.xml} is not the HalfCheetah model this task expects")
         return model
 
     def observe(self, qpos, qvel, cfrc_ext=None):
@@ -170,6 +197,12 @@ class HalfCheetahVel(_HalfCheetah):
 
     name = "cheetah_vel"
     low, high = 0.0, 3.0
+    parameters = ("low", "high")
+
+    def check_parameters(self):
+        if not 0.0 <= self.low < self.high:
+            raise ValueError(f"{self.name}: the target velocity range needs 0 <= low < high, got low={self.low:g}, "
+                             f"high={self.high:g}")
 
     def sample_tasks(self, n, generator):
         return self.low + (self.high - self.low) * torch.rand(n, 1, generator=generator)
@@ -222,7 +255,7 @@ class _Ant(MetaTask):
     def model(self):
         model = super().model()
         if model.nq != 15 or model.nu != 8:
-            raise ValueError(f"{self.name}: {self.xml} is not the Ant model this task expects")
+            raise ValueError(f"{self.name}: {self.xml_file or self.xml} is not the Ant model this task expects")
         return model
 
     @staticmethod
@@ -246,6 +279,11 @@ class AntSemicircle(_Ant):
     reset_noise = 0.0
     sparse = False
     goal_radius = 0.2
+    parameters = ("goal_radius",)
+
+    def check_parameters(self):
+        if not self.goal_radius > 0:
+            raise ValueError(f"{self.name}: goal_radius must be > 0, got {self.goal_radius:g}")
 
     def sample_tasks(self, n, generator):
         angle = math.pi * torch.rand(n, generator=generator)
@@ -346,6 +384,11 @@ class AntGoal(_Ant):
     obs_dim = 15 + 14 + 14 * 6
     needs_contacts = True
     radius = 3.0
+    parameters = ("radius",)
+
+    def check_parameters(self):
+        if not self.radius > 0:
+            raise ValueError(f"{self.name}: the goal disc's radius must be > 0, got {self.radius:g}")
 
     def observe(self, qpos, qvel, cfrc_ext=None):
         if cfrc_ext is None:
@@ -388,12 +431,18 @@ class _RandomParams(MetaTask):
     per_env_physics = True
     log_scale = 3.0
     fields = (("body_mass", 1.5), ("body_inertia", 1.5), ("dof_damping", 1.3), ("geom_friction", 1.5))
+    parameters = ("log_scale",)
+
+    def check_parameters(self):
+        if not self.log_scale > 0:
+            raise ValueError(f"{self.name}: log_scale (the physics scales are 1.5^u, u ~ U(-log_scale, "
+                             f"log_scale)) must be > 0, got {self.log_scale:g}")
 
     def model(self):
         model = super().model()
         size = sum(getattr(model, f).size for f, _ in self.fields)
         if size != self.task_dim:
-            raise ValueError(f"{self.name}: {self.xml} has {size} physics parameters, the task {self.task_dim}")
+            raise ValueError(f"{self.name}: {self.xml_file or self.xml} has {size} physics parameters, the task {self.task_dim}")
         return model
 
     def sample_tasks(self, n, generator):
@@ -480,13 +529,20 @@ MUJOCO_GYM_IDS = {"brl/HalfCheetahVel-v0": "cheetah_vel", "brl/HalfCheetahDir-v0
                   "brl/Walker2DRandParams-v0": "walker_rand_params", "brl/HopperRandParams-v0": "hopper_rand_params"}
 
 
-def make_meta_task(name: str | MetaTask) -> MetaTask:
-    """A task family by name (``META_TASKS``) or as given."""
+def make_meta_task(name: str | MetaTask, **kwargs) -> MetaTask:
+    """A task family by name (``META_TASKS``; ``kwargs``: its ``xml_file`` and task parameters) or as given.
+
+    Examples:
+        >>> make_meta_task("cheetah_vel", high=2.0).high
+        2.0
+    """
     if isinstance(name, MetaTask):
+        if kwargs:
+            raise ValueError(f"make_meta_task: options {sorted(kwargs)} given with a built {name.name} task")
         return name
     if name not in META_TASKS:
         raise ValueError(f"unknown MuJoCo meta-task {name!r}; available: {', '.join(META_TASKS)}")
-    return META_TASKS[name]()
+    return META_TASKS[name](**kwargs)
 
 
 class _Physics:

@@ -104,6 +104,7 @@ class PointRobotEnv(EnvBase):
         start: ``"origin"`` (every inner episode starts at (0, 0)) or ``"uniform"`` (uniform over
             ``[−1.5, 1.5] × [−0.5, 1.5]``, BOReL's data-collection starts).
         expose_task: add the privileged ``"task"`` observation (the goal), for oracles only.
+        goal_radius: the sparse reward's radius around the goal (0.2 in all three references).
         device, seed: where tensors live; the seed of the env's own generator.
 
     Each trial draws its goal when it starts; :meth:`set_tasks` (after a reset) puts sub-envs on given
@@ -126,7 +127,8 @@ class PointRobotEnv(EnvBase):
     def __init__(self, num_envs: int = 1, *, variant: str = "varibad", reward: str = "sparse",
                  horizon: int | None = None, episodes_per_trial: int | None = None,
                  goals: torch.Tensor | None = None, split: str = "train", start: str = "origin",
-                 expose_task: bool = False, device=None, seed: int | None = None):
+                 expose_task: bool = False, goal_radius: float = GOAL_RADIUS, device=None,
+                 seed: int | None = None):
         if variant not in POINT_ROBOT_VARIANTS:
             raise ValueError(f"variant must be one of {tuple(POINT_ROBOT_VARIANTS)}, got {variant!r}")
         if reward not in REWARDS:
@@ -135,6 +137,10 @@ class PointRobotEnv(EnvBase):
             raise ValueError(f"start must be one of {STARTS}, got {start!r}")
         if split not in SPLITS:
             raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+        if isinstance(goal_radius, bool) or not isinstance(goal_radius, (int, float)) or not goal_radius > 0 \
+                or not math.isfinite(goal_radius):
+            raise ValueError(f"goal_radius must be a finite number > 0, got {goal_radius!r}")
+        self.goal_radius = float(goal_radius)
         spec = POINT_ROBOT_VARIANTS[variant]
         num_envs = _positive_int("num_envs", num_envs)
         self.variant, self.reward_kind, self.start, self.expose_task = variant, reward, start, expose_task
@@ -226,7 +232,7 @@ class PointRobotEnv(EnvBase):
         """The reward of ``(s, a, s′)`` under goal ``task`` (all batched, ``[..., 2]``): what :meth:`step`
         returns (``reward=None``: this env's kind; ``"dense"`` / ``"sparse"``). ``[..., 1]``."""
         return point_robot_reward(task, next_state, reward=reward or self.reward_kind,
-                                  sparse_inside=self.sparse_inside)
+                                  sparse_inside=self.sparse_inside, goal_radius=self.goal_radius)
 
     def rng_state(self) -> dict:
         return {"gen": self._gen.get_state()}
@@ -274,7 +280,8 @@ class PointRobotEnv(EnvBase):
             raise ValueError(f"PointRobotEnv: actions must be finite [N, 2] moves, got shape {tuple(action.shape)}"
                              + ("" if action.shape[-1] != 2 else " with non-finite entries"))
         s_next = self._state + STEP_SCALE * action.reshape(N, 2).to(self._state.dtype).clamp(-1.0, 1.0)
-        reward = point_robot_reward(self._goal, s_next, reward=self.reward_kind, sparse_inside=self.sparse_inside)
+        reward = point_robot_reward(self._goal, s_next, reward=self.reward_kind, sparse_inside=self.sparse_inside,
+                                    goal_radius=self.goal_radius)
         dense = point_robot_reward(self._goal, s_next, reward="dense")
         t = self._t + 1
         inner_end = t >= self.horizon

@@ -50,7 +50,8 @@ class VariBADLoss(LossModule):
     ``KL(q_t || N(0, I))`` for every ``t`` (``kl_to="prior"``). Terms are summed over decodes ``j`` and
     ELBO terms ``t`` (``average_terms=True`` averages instead) and averaged over trials.
     ``elbo_subsample`` / ``decode_subsample`` draw that many ``t`` / ``j`` per trial for long trials
-    (the sums are rescaled to stay unbiased); ``decode_only_past`` keeps ``j < t``.
+    (the sums are rescaled to stay unbiased); ``decode_only_past`` keeps ``j < t``; ``tbptt`` truncates
+    the encoder's backpropagation through time to that many steps (the reference's cheetah-vel uses 50).
 
     Output keys: ``loss_reward``, ``loss_state``, ``loss_task`` (each only with its decoder),
     ``loss_kl`` (already multiplied by ``kl_weight``), and ``kl`` (unweighted, not trained on).
@@ -97,6 +98,7 @@ class VariBADLoss(LossModule):
         elbo_subsample: int | None = None,
         decode_subsample: int | None = None,
         decode_only_past: bool = False,
+        tbptt: int | None = None,
     ):
         super().__init__()
         if reward_decoder is None and state_decoder is None and task_decoder is None:
@@ -106,7 +108,8 @@ class VariBADLoss(LossModule):
             raise ValueError(f"VariBADLoss: kl_to must be one of {KL_TARGETS}, got {kl_to!r}")
         if not kl_weight >= 0:
             raise ValueError(f"VariBADLoss: kl_weight must be >= 0, got {kl_weight!r}")
-        for name, v in (("elbo_subsample", elbo_subsample), ("decode_subsample", decode_subsample)):
+        for name, v in (("elbo_subsample", elbo_subsample), ("decode_subsample", decode_subsample),
+                        ("tbptt", tbptt)):
             if v is not None and (not isinstance(v, int) or v < 1):
                 raise ValueError(f"VariBADLoss: {name} must be None or an integer >= 1, got {v!r}")
         self.encoder = encoder
@@ -118,6 +121,7 @@ class VariBADLoss(LossModule):
         self.average_terms = average_terms
         self.elbo_subsample, self.decode_subsample = elbo_subsample, decode_subsample
         self.decode_only_past = decode_only_past
+        self.tbptt = tbptt
         self._set_in_keys()
 
     def _set_in_keys(self):
@@ -161,7 +165,7 @@ class VariBADLoss(LossModule):
         k = self.tensor_keys
         self._check_batch(tensordict, [k.action, k.reward, k.next_observation])
         hidden = self.encoder(tensordict.get(k.action), tensordict.get(k.reward),
-                              tensordict.get(k.next_observation))
+                              tensordict.get(k.next_observation), tbptt=self.tbptt)
         return self.encoder.posterior(hidden)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

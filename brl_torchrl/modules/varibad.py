@@ -150,13 +150,28 @@ class TrajectoryEncoder(nn.Module):
         _, h = self.gru(e, hidden.reshape(1, -1, self.hidden_size).contiguous())
         return h.reshape(*batch, self.hidden_size)
 
-    def forward(self, action, reward, next_obs, hidden: torch.Tensor | None = None) -> torch.Tensor:
-        """Hidden states ``[B, T+1, H]`` (``h_0 … h_T``) of whole trajectories ``[B, T, ...]``."""
-        B = reward.shape[0]
+    def forward(self, action, reward, next_obs, hidden: torch.Tensor | None = None, *,
+                tbptt: int | None = None) -> torch.Tensor:
+        """Hidden states ``[B, T+1, H]`` (``h_0 … h_T``) of whole trajectories ``[B, T, ...]``.
+
+        ``tbptt``: truncated backpropagation through time — the carried state is detached every ``tbptt``
+        steps, so a gradient reaches at most ``tbptt`` transitions back (the values are unchanged)."""
+        B, T = reward.shape[:2]
         if hidden is None:
             hidden = self.initial_hidden((B,), device=reward.device)
+        if tbptt is not None and (isinstance(tbptt, bool) or not isinstance(tbptt, int) or tbptt < 1):
+            raise ValueError(f"TrajectoryEncoder: tbptt must be None or an integer >= 1, got {tbptt!r}")
         e = self.embed(action, reward, next_obs)
-        out, _ = self.gru(e, hidden.unsqueeze(0).contiguous())
+        h = hidden.unsqueeze(0).contiguous()
+        if tbptt is None or tbptt >= T:
+            out, _ = self.gru(e, h)
+        else:
+            chunks = []
+            for start in range(0, T, tbptt):
+                chunk, h = self.gru(e[:, start:start + tbptt], h)
+                chunks.append(chunk)
+                h = h.detach()
+            out = torch.cat(chunks, 1)
         return torch.cat([hidden.unsqueeze(1), out], 1)
 
 

@@ -334,3 +334,27 @@ def test_random_physics_tasks_are_redrawn_per_trial_and_checked(make_env):
                                                                                                 env._base_model.body_mass)
     with pytest.raises(ValueError, match=r"log-scale exponents u in \[-3, 3\]"):
         env.set_tasks(torch.full((2, env.task.task_dim), 3.5))
+
+
+def test_task_distribution_parameters_are_checked_where_they_enter(tmp_path):
+    from brl_envs.mujoco_meta import make_meta_task
+
+    task = make_meta_task("cheetah_vel", low=0.5, high=1.0)
+    v = task.sample_tasks(1000, torch.Generator().manual_seed(0))
+    assert 0.5 <= float(v.min()) and float(v.max()) <= 1.0
+    for kwargs, match in (({"low": 2.0, "high": 1.0}, "low < high"), ({"low": -1.0}, "low < high"),
+                          ({"speed": 1.0}, "unknown task parameter 'speed'"), ({"high": float("nan")}, "finite")):
+        with pytest.raises(ValueError, match=match):
+            make_meta_task("cheetah_vel", **kwargs)
+    with pytest.raises(ValueError, match="radius must be > 0"):
+        make_meta_task("ant_goal", radius=-3.0)
+    with pytest.raises(ValueError, match="goal_radius must be > 0"):
+        make_meta_task("ant_semicircle_sparse", goal_radius=0.0)
+    with pytest.raises(ValueError, match="log_scale"):
+        make_meta_task("hopper_rand_params", log_scale=0.0)
+    with pytest.raises(FileNotFoundError, match="no such MuJoCo model file"):
+        make_meta_task("cheetah_vel", xml_file=tmp_path / "missing.xml")
+    bad = tmp_path / "bad.xml"
+    bad.write_text("<mujoco><worldbody><body></mujoco>")
+    with pytest.raises(ValueError, match="does not load"):
+        MujocoMetaEnv(make_meta_task("cheetah_vel", xml_file=bad), num_envs=1)

@@ -230,3 +230,13 @@ def test_runs_on_cuda():
     env = PointRobotEnv(1024, variant="varibad", device="cuda", seed=0)
     check_env_specs(env)
     assert env.rollout(20).device.type == "cuda"
+
+
+def test_goal_radius_is_a_parameter_and_checked():
+    env = PointRobotEnv(2, goal_radius=0.5, seed=0)
+    g = torch.tensor([[1.0, 0.0]])
+    assert float(env.reward_function(g, None, None, torch.tensor([[0.6, 0.0]]))) == pytest.approx(0.6)
+    assert float(PointRobotEnv(1).reward_function(g, None, None, torch.tensor([[0.6, 0.0]]))) == 0.0
+    for bad in (0.0, -0.2, float("inf"), True):
+        with pytest.raises(ValueError, match="goal_radius"):
+            PointRobotEnv(1, goal_radius=bad)

@@ -154,3 +154,26 @@ def test_bad_arguments():
         VariBADLoss(enc, reward_decoder=dec, elbo_subsample=0)
     with pytest.raises(ValueError, match=r"\[B, T\]"):
         VariBADLoss(enc, reward_decoder=dec)(_batch().reshape(-1))
+
+
+def test_truncated_backpropagation_keeps_the_values_and_cuts_the_gradient():
+    """tbptt=k: the same hidden states, but the last posterior's gradient reaches only the last k inputs."""
+    torch.manual_seed(0)
+    enc = TrajectoryEncoder(obs_dim=3, action_dim=2, latent_dim=2, hidden_size=8, action_embedding=4,
+                            discrete_actions=False)
+    B, T, k = 2, 10, 4
+    action = torch.randn(B, T, 2, requires_grad=True)
+    reward, obs = torch.randn(B, T, 1), torch.randn(B, T, 3)
+    full = enc(action, reward, obs)
+    cut = enc(action, reward, obs, tbptt=k)
+    assert torch.allclose(full, cut)
+    (grad,) = torch.autograd.grad(cut[:, -1].sum(), action)
+    reach = grad.abs().sum((0, 2)) > 0
+    # chunks [0,4), [4,8), [8,10): h_10 sees the inputs of its own chunk only
+    assert reach.tolist() == [False] * 8 + [True] * 2
+    (grad_full,) = torch.autograd.grad(full[:, -1].sum(), action)
+    assert bool((grad_full.abs().sum((0, 2)) > 0).all())
+    with pytest.raises(ValueError, match="tbptt"):
+        enc(action, reward, obs, tbptt=0)
+    with pytest.raises(ValueError, match="tbptt"):
+        VariBADLoss(enc, reward_decoder=RewardRegressionDecoder(2, 3, 2, discrete_actions=False), tbptt=0)
