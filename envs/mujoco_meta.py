@@ -730,6 +730,16 @@ class MujocoMetaEnv(EnvBase):
         ``final_reward_info`` of ``s′`` the env writes)."""
         return self.task.reward(task, obs, action, next_obs, info, next_info)
 
+    def rng_state(self) -> dict:
+        """The env's random state (task draws and start noise), for checkpoints."""
+        return {"gen": self._gen.get_state(), "rng": copy.deepcopy(self._rng.bit_generator.state)}
+
+    def set_rng_state(self, state: dict) -> None:
+        if not isinstance(state, dict) or "gen" not in state or "rng" not in state:
+            raise ValueError("rng state lacks 'gen' / 'rng'; expected the dict of MujocoMetaEnv.rng_state()")
+        self._gen.set_state(state["gen"])
+        self._rng.bit_generator.state = copy.deepcopy(state["rng"])
+
     # ------------------------------------------------------------------ EnvBase API
     def _set_seed(self, seed: int | None) -> None:
         if seed is None:

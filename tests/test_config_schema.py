@@ -47,6 +47,27 @@ CASES = [
     ("varibad", ["device=nosuchdevice"], "device='nosuchdevice': not a torch device name"),
     ("varibad", ["agent=wizard"], "agent='wizard': must be one of varibad, rl2, oracle, belief_oracle"),
     ("varibad", ["resume=/no/such/checkpoint.pt"], "resume='/no/such/checkpoint.pt': no such checkpoint file"),
+    # the continuous families: unknown env, tasks outside their support, model files, agent / env mismatches
+    ("varibad", ["env=mars"], "Could not find 'env/mars'"),
+    ("varibad", ["env=cheetah_vel", "+env.task.low=2", "+env.task.high=1"],
+     "env.task: cheetah_vel: the target velocity range needs 0 <= low < high, got low=2, high=1"),
+    ("varibad", ["env=cheetah_vel", "+env.task.speed=1"], "env.task: cheetah_vel: unknown task parameter 'speed'"),
+    ("varibad", ["env=ant_goal", "+env.task.radius=-3"], "env.task: ant_goal: the goal disc's radius must be > 0"),
+    ("rl2", ["env=hopper_rand_params", "+env.task.log_scale=0"], "env.task: hopper_rand_params: log_scale"),
+    ("varibad", ["env=point_robot", "+env.task.goal_radius=-0.2"], "env.task: goal_radius must be a finite number > 0"),
+    ("varibad", ["env=point_robot", "+env.task.low=1"], "env.task.low: unknown task parameter of the point robot"),
+    ("varibad", ["env=cheetah_vel", "env.xml_file=/no/such/model.xml"],
+     "env.xml_file: cheetah_vel: xml_file '/no/such/model.xml': no such MuJoCo model file"),
+    ("varibad", ["env=ant_dir"], "env.name='ant_dir' with agent=varibad: its inner episodes end early"),
+    ("varibad", ["env=point_robot", "agent=belief_oracle"], "agent=belief_oracle: the exact goal posterior exists"),
+    ("varibad", ["env=point_robot", "vae.reward_decoder=multihead"],
+     "vae.reward_decoder=multihead: one Bernoulli head per grid cell is for the gridworld"),
+    ("varibad", ["env=point_robot", "env.size=5"], "env.size=5: only the gridworld has a size"),
+    ("varibad", ["env=point_robot", "env.variant=fancy"], "env.variant='fancy': must be one of varibad, borel, pearl"),
+    ("varibad", ["env=point_robot", "env.variant=null"], "env.variant=None: the point robot needs one of"),
+    ("varibad", ["env.variant=borel"], "env.variant='borel': the gridworld takes no variant"),
+    ("varibad", ["env=point_robot", "vae.decoder_inputs=[next_state,goal]"],
+     "vae.decoder_inputs.1='goal': must be one of state, action, next_state"),
     ("rl2", ["loss.minibatches=5"], "loss.minibatches=5: for agent=rl2 it must divide env.num_envs=32"),
     ("rl2", ["+rl2.hiden_size=3"], "unknown key 'rl2.hiden_size' (did you mean 'rl2.hidden_size'?)"),
     # classical: nested agent parameters included
@@ -92,6 +113,12 @@ def test_a_shipped_config_passes_its_schema():
     assert check_planning(load_config("planning"))["epsilon"] == 1e-10
     assert check_meta(load_config("varibad"))["collector"]["total_frames"] == 20_000_000  # 2.0e7 in yaml
     assert check_meta(load_config("rl2", ["env=gridworld3"]))["env"]["size"] == 3
+    from brl_recipes.varibad.tasks import ENVS, TERMINATING
+
+    for env in sorted(p.stem for p in (ROOT / "recipes" / "varibad" / "env").glob("*.yaml")):
+        agent = "rl2" if env in TERMINATING else "varibad"
+        checked = check_meta(load_config("varibad", [f"env={env}", f"agent={agent}"]))
+        assert checked["env"]["name"] in ENVS and checked["env"]["label"]
     for preset in ("classical", "poupart2006", "guez2012", "osband2013", "bbrl", "bandit"):
         assert check_classical(load_config("classical", [f"preset={preset}"]))["preset"]["name"] == preset
 

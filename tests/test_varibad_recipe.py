@@ -32,11 +32,21 @@ def test_short_varibad_run_on_3x3_beats_the_uniform_random_policy(tmp_path):
     assert (run_dir / "eval.csv").exists() and (run_dir / ".hydra" / "config.yaml").exists()
 
 
-@pytest.mark.parametrize("agent", ["varibad", "rl2"])
-def test_checkpoint_then_resume_gives_the_same_next_losses(tmp_path, agent):
+# a small HalfCheetahVel (4 sub-envs, 2 episodes of 5 steps): MuJoCo's env state and the PPO input and
+# reward normalisation must resume exactly too
+CHEETAH = ["env=cheetah_vel", "env.horizon=5", "env.episodes=2", "env.num_envs=4", "network.layers=[16]",
+           "vae.hidden_size=16", "vae.tbptt=3", "vae.elbo_subsample=4", "vae.decode_subsample=4",
+           "eval.final_trials=2", "logger.backend=none", "progress=false", "plot=false"]
+
+
+@pytest.mark.parametrize("agent, env", [("varibad", "gridworld3"), ("rl2", "gridworld3"),
+                                        ("varibad", "cheetah_vel")])
+def test_checkpoint_then_resume_gives_the_same_next_losses(tmp_path, agent, env):
     recipe = "rl2" if agent == "rl2" else "varibad"
-    per_iter = 32 * 16
-    common = QUICK + ["eval.interval=1", "eval.trials=16", "checkpoint.interval=1", "vae.batch_trials=8"]
+    per_iter = 32 * 16 if env == "gridworld3" else 4 * 10
+    common = (QUICK if env == "gridworld3" else CHEETAH) + [
+        "eval.interval=1", "eval.trials=16" if env == "gridworld3" else "eval.trials=2", "checkpoint.interval=1",
+        "vae.batch_trials=8" if env == "gridworld3" else "vae.batch_trials=2"]
     total = "collector.total_frames"
     straight = run(load_config(recipe, common + [f"{total}={3 * per_iter}", f"output_dir={tmp_path / 'a'}"]))
     first = run(load_config(recipe, common + [f"{total}={2 * per_iter}", f"output_dir={tmp_path / 'b'}"]))

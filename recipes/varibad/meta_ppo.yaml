@@ -1,24 +1,34 @@
 # Shared config of the meta-RL PPO recipes (varibad, rl2). Defaults follow the reference
-# implementation's gridworld configuration (anchors.md), with 32 parallel sub-envs instead of 16
+# implementation's gridworld configuration, with 32 parallel sub-envs instead of 16
 # (cheaper per frame on this machine) and 8 PPO minibatches instead of 4, so that minibatches keep
 # the reference's size (240 frames) and PPO takes as many steps per frame as the reference.
 # Names follow TorchRL's sota-implementations/ppo configs where they mean the same
 # (collector.total_frames, loss.clip_epsilon, loss.gamma, optim.lr, logger.exp_name, ...).
 defaults:
+  - _self_                # these values first: an env option (env/*.yaml) may change them for its family
   - env: gridworld
-  - _self_
-agent: varibad            # varibad | rl2 | oracle | belief_oracle
+agent: varibad            # varibad | rl2 | oracle | belief_oracle | average
 seed: 0
 device: cpu
 threads: 1                # torch intra-op threads (small nets: 1 is fastest)
 env:
   num_envs: 32            # parallel sub-envs; one whole trial each per collected batch
+  label: ${env.name}      # the env's part of run names
+  size: null              # gridworld side (gridworld only)
+  variant: null           # point robot: varibad | borel | pearl
+  reward: sparse          # point robot: sparse | dense
+  task: {}                # task-distribution parameters (cheetah_vel: low, high; ant_goal: radius; point robot: goal_radius; ...)
+  xml_file: null          # MuJoCo families: a model file instead of gymnasium's asset
+  threads: null           # MuJoCo families: physics threads (null: one per core)
 collector:
   total_frames: 2.0e7     # training frame budget (reference: 2e7); frames_per_batch = env.num_envs x trial length
 time_limit_minutes: null  # stop training (and evaluate) after this wall time
 network:
   layers: [32, 32]        # actor and critic hidden layers
   activation: tanh
+  state_embedding: 0      # policy input embeddings (Linear+ReLU; 0: raw input)
+  latent_embedding: 0     #   of the state, and of the belief (mean, logvar) or task
+  normalize_inputs: false # policy inputs normalised by running moments
 optim:
   lr: 7.0e-4
   eps: 1.0e-8
@@ -33,6 +43,7 @@ loss:
   normalize_advantage: true
   gamma: 0.95
   gae_lambda: 0.95
+  normalize_rewards: false  # PPO sees rewards / running std of discounted returns (the VAE the raw ones)
 vae:
   lr: 1.0e-3
   latent_dim: 5
@@ -41,6 +52,7 @@ vae:
   reward_embedding: 8
   state_embedding: 8
   reward_decoder: multihead   # multihead (one Bernoulli per cell) | regression (on s, a, s')
+  decoder_inputs: [next_state]  # regression decoder's inputs besides m: state, action, next_state
   decoder_layers: [32, 32]
   decode_state: false
   decode_task: false
@@ -48,6 +60,7 @@ vae:
   kl_to: previous             # previous posterior | prior (standard normal)
   elbo_subsample: null        # ELBO terms per trial (null: all T+1)
   decode_subsample: null      # decoded timesteps per ELBO term (null: all T)
+  tbptt: null                 # truncated backpropagation through the encoder, in steps (null: whole trial)
   buffer_trials: 10000
   batch_trials: 25
   updates: 3                  # VAE updates per PPO update
@@ -72,4 +85,4 @@ logger:
   backend: wandb              # wandb | csv | tensorboard | none
   mode: offline               # wandb only: offline | online | disabled
   project_name: brl-torchrl
-  exp_name: ${agent}-${env.name}${env.size}-seed${seed}  # run dir: generate_exp_name(recipe, exp_name)
+  exp_name: ${agent}-${env.label}-seed${seed}  # run dir: generate_exp_name(recipe, exp_name)

@@ -14,16 +14,16 @@ from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers.samplers import RandomSampler
 from torchrl.envs import Compose, InitTracker, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import GRUModule, ProbabilisticActor, ValueOperator
+from torchrl.modules import GRUModule, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from brl_envs import TabularBAMDPEnv
-from brl_envs.domains import varibad_gridworld
 from brl_torchrl.beliefs import GoalPosterior, VAEBelief
 from brl_torchrl.results import write_bytes_atomic
 
 from brl_recipes.schema import ConfigError, RunConfig, check_output_dir, config_dict, setting, validate
+from brl_recipes.varibad.tasks import (ENVS, EnvInfo, check_env_config, env_info, make_env, make_prior,  # noqa: F401
+                                       sample_env_tasks, set_env_tasks)
 from brl_torchrl.transforms import RL2Inputs
 from brl_torchrl.losses import KL_TARGETS, VariBADLoss
 from brl_torchrl.modules import (
@@ -36,18 +36,28 @@ from brl_torchrl.modules import (
     mlp,
 )
 
-AGENTS = ("varibad", "rl2", "oracle", "belief_oracle")
-ENVS = ("gridworld",)
+AGENTS = ("varibad", "rl2", "oracle", "belief_oracle", "average")
 REWARD_DECODERS = ("multihead", "regression")
+DECODER_INPUTS = ("state", "action", "next_state")
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
 EXPLORATION = ("deterministic", "random")
 
 
 # ---------------------------------------------------------------------------------------------- config
+def _nonempty(value: str) -> str | None:
+    return None if value.strip() else "must not be empty"
+
+
 @dataclass
 class EnvConfig:
     name: str = setting("gridworld", choices=ENVS)
-    size: int = setting(5, ge=2, le=64)  # grid side
+    label: str = setting("gridworld5", check=_nonempty)  # the env's part of run names
+    size: int | None = setting(5, ge=2, le=64)  # grid side (gridworld only)
+    variant: str | None = setting(None, choices=("varibad", "borel", "pearl"))  # point robot only
+    reward: str = setting("sparse", choices=("sparse", "dense"))  # point robot only
+    task: dict = setting({})  # task-distribution parameters (cheetah_vel: low, high; ant_goal: radius; ...)
+    xml_file: str | None = setting(None)  # MuJoCo families: a model file instead of gymnasium's asset
+    threads: int | None = setting(None, ge=1)  # MuJoCo families: physics threads (null: one per core)
     horizon: int = setting(15, ge=1)  # steps per inner episode
     episodes: int = setting(4, ge=1)  # inner episodes per trial (k)
     num_envs: int = setting(32, ge=1)  # parallel sub-envs: one whole trial each per collected batch
@@ -62,6 +72,9 @@ class CollectorConfig:
 class NetworkConfig:
     layers: list[int] = setting([32, 32], ge=1)  # actor and critic hidden layers
     activation: str = setting("tanh", choices=tuple(ACTIVATIONS))
+    state_embedding: int = setting(0, ge=0)  # policy input: state through Linear+ReLU of this size (0: raw)
+    latent_embedding: int = setting(0, ge=0)  # policy input: (mean, logvar) / task likewise (0: raw)
+    normalize_inputs: bool = setting(False)  # policy inputs normalised by running moments (not for rl2)
 
 
 @dataclass
@@ -82,6 +95,7 @@ class LossConfig:
     normalize_advantage: bool = setting(True)
     gamma: float = setting(0.95, ge=0.0, le=1.0)
     gae_lambda: float = setting(0.95, ge=0.0, le=1.0)
+    normalize_rewards: bool = setting(False)  # PPO sees rewards / running std of discounted returns
 
 
 @dataclass
@@ -93,6 +107,7 @@ class VAEConfig:
     reward_embedding: int = setting(8, ge=0)
     state_embedding: int = setting(8, ge=0)
     reward_decoder: str = setting("multihead", choices=REWARD_DECODERS)
+    decoder_inputs: list[str] = setting(["next_state"], choices=DECODER_INPUTS, nonempty=True)  # regression
     decoder_layers: list[int] = setting([32, 32], ge=1)
     decode_state: bool = setting(False)
     decode_task: bool = setting(False)
@@ -100,6 +115,7 @@ class VAEConfig:
     kl_to: str = setting("previous", choices=KL_TARGETS)
     elbo_subsample: int | None = setting(None, ge=1)  # ELBO terms per trial (null: all T+1)
     decode_subsample: int | None = setting(None, ge=1)  # decoded timesteps per ELBO term (null: all T)
+    tbptt: int | None = setting(None, ge=1)  # truncated backpropagation through the encoder (null: whole trial)
     buffer_trials: int = setting(10000, ge=1)
     batch_trials: int = setting(25, ge=1)
     updates: int = setting(3, ge=0)  # VAE updates per PPO update
@@ -160,23 +176,8 @@ def check_config(cfg) -> dict:
     if out["agent"] == "rl2" and out["env"]["num_envs"] % out["loss"]["minibatches"]:
         raise ConfigError(f"loss.minibatches={out['loss']['minibatches']}: for agent=rl2 it must divide "
                           f"env.num_envs={out['env']['num_envs']} (whole trials per minibatch)")
+    check_env_config(out["env"], out["agent"], out["vae"])
     return out
-
-
-# ---------------------------------------------------------------------------------------------- envs
-def make_prior(cfg):
-    return varibad_gridworld(size=cfg.env.size)
-
-
-def make_env(cfg, num_envs: int, episodes: int, seed: int, device, agent: Agent | None = None) -> TransformedEnv:
-    """The batched gridworld: ``num_envs`` sub-envs, trials of ``episodes`` episodes, tasks from the prior;
-    with ``agent``, its belief / input transforms appended (``Agent.attach``). The one builder of the
-    training, evaluation and picture envs."""
-    prior = make_prior(cfg)
-    base = TabularBAMDPEnv(prior, num_envs=num_envs, episodes_per_trial=episodes, horizon=cfg.env.horizon,
-                           tasks="prior", observation_mode="coords", expose_task=True, device=device, seed=seed)
-    env = TransformedEnv(base)
-    return env if agent is None else agent.attach(env)
 
 
 @dataclass
@@ -196,6 +197,14 @@ class Agent:
     kind: str = "varibad"
     prior: object = None
     gru: GRUModule | None = None
+    info: EnvInfo | None = None
+    reward_scale: RewardScaler | None = None
+    inputs: TensorDictModule | None = None  # the non-recurrent policies' input module (its Concat)
+
+    def update_input_statistics(self, batch: TensorDict) -> None:
+        """Update the policy-input normalisation (if any) from a collected batch."""
+        if self.inputs is not None and len(self.inputs.module.norms):
+            self.inputs.module.update(*(batch.get(k) for k in self.inputs.in_keys))
 
     @property
     def policy(self) -> nn.Module:
@@ -217,6 +226,8 @@ class Agent:
         out["ppo_optim"] = self.ppo_optim.state_dict()
         if self.vae_optim is not None:
             out["vae_optim"] = self.vae_optim.state_dict()
+        if self.reward_scale is not None:
+            out["reward_scale"] = self.reward_scale.state_dict()
         return out
 
     def load_state_dict(self, state):
@@ -225,42 +236,180 @@ class Agent:
         self.ppo_optim.load_state_dict(state["ppo_optim"])
         if self.vae_optim is not None:
             self.vae_optim.load_state_dict(state["vae_optim"])
+        if self.reward_scale is not None:
+            self.reward_scale.load_state_dict(state["reward_scale"])
+
+
+class RewardScaler:
+    """PPO's reward normalisation: rewards divided by the running standard deviation of the discounted
+    return ``R_t = γ R_{t−1} + r_t`` (reset when a trial ends), as in the variBAD reference's MuJoCo runs;
+    the VAE keeps the raw rewards. Running moments merged batch by batch (Chan et al.)."""
+
+    def __init__(self, gamma: float, clip: float = 10.0, eps: float = 1e-8):
+        self.gamma, self.clip, self.eps = float(gamma), float(clip), float(eps)
+        self.mean, self.var, self.count = 0.0, 1.0, 1e-4
+
+    def _update(self, x: torch.Tensor) -> None:
+        m, v, n = float(x.mean()), float(x.var(unbiased=False)), x.numel()
+        delta, total = m - self.mean, self.count + n
+        self.mean += delta * n / total
+        self.var = (self.var * self.count + v * n + delta ** 2 * self.count * n / total) / total
+        self.count = total
+
+    @torch.no_grad()
+    def __call__(self, batch: TensorDict) -> TensorDict:
+        """A shallow copy of the ``[N, T]`` batch whose ``("next", "reward")`` is scaled (moments updated)."""
+        reward = batch.get(("next", "reward"))
+        done = batch.get(("next", "done"))
+        ret = torch.zeros_like(reward[:, 0])
+        returns = torch.empty_like(reward)
+        for t in range(reward.shape[1]):
+            ret = ret * self.gamma + reward[:, t]
+            returns[:, t] = ret
+            ret = torch.where(done[:, t], torch.zeros_like(ret), ret)
+        self._update(returns.double())
+        out = batch.copy()
+        out.set(("next", "reward"),
+                (reward / (self.var + self.eps) ** 0.5).clamp(-self.clip, self.clip).to(reward.dtype))
+        return out
+
+    def state_dict(self) -> dict:
+        return {"mean": self.mean, "var": self.var, "count": self.count}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.mean, self.var, self.count = float(state["mean"]), float(state["var"]), float(state["count"])
+
+
+class RunningNorm(nn.Module):
+    """``x ↦ clip((x − μ) / sqrt(σ² + ε), ±10)`` with running moments ``μ, σ²`` (buffers, saved with the
+    module) that change only through :meth:`update`: the recipe updates them from each collected batch
+    after the PPO update on it, so that a batch is collected and trained on under the same statistics."""
+
+    def __init__(self, size: int, eps: float = 1e-8, clip: float = 10.0):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(size))
+        self.register_buffer("var", torch.ones(size))
+        self.register_buffer("count", torch.tensor(1e-4, dtype=torch.float64))
+        self.eps, self.clip = eps, clip
+
+    def forward(self, x):
+        return ((x - self.mean) / (self.var + self.eps).sqrt()).clamp(-self.clip, self.clip)
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        x = x.reshape(-1, x.shape[-1]).double()
+        m, v, n = x.mean(0), x.var(0, unbiased=False), x.shape[0]
+        delta, total = m - self.mean.double(), self.count + n
+        self.mean.copy_((self.mean + delta * n / total).float())
+        self.var.copy_(((self.var * self.count + v * n + delta.square() * self.count * n / total) / total).float())
+        self.count.copy_(total)
 
 
 class Concat(nn.Module):
-    """Concatenate inputs, one-hot encoding the ones listed in ``one_hot`` (index → size)."""
+    """The policy's input: its parts concatenated, those in ``one_hot`` (index → classes) one-hot encoded,
+    groups of parts optionally embedded (``groups``: ``[(part indices, size, embedding)]``, an embedding
+    ``Linear + ReLU`` of that size, 0: fed raw) — variBAD's state and latent embeddings —, and, with
+    ``normalize`` (the sizes of the parts), each real-valued part normalised by its running moments
+    (:class:`RunningNorm`, variBAD's ``norm_state/latent_for_policy``)."""
 
-    def __init__(self, one_hot: dict[int, int] | None = None):
+    def __init__(self, one_hot: dict[int, int] | None = None, groups=None, normalize: list[int] | None = None):
         super().__init__()
         self.one_hot = dict(one_hot or {})
+        self.groups = [list(idx) for idx, _, _ in groups or []]
+        self.embeddings = nn.ModuleList(nn.Sequential(nn.Linear(size, emb), nn.ReLU()) if emb else nn.Identity()
+                                        for _, size, emb in groups or [])
+        self.norms = nn.ModuleList(nn.Identity() if i in self.one_hot else RunningNorm(size)
+                                   for i, size in enumerate(normalize or []))
 
-    def forward(self, *xs):
+    def _parts(self, xs, normalise: bool = True):
         parts = []
         for i, x in enumerate(xs):
             if i in self.one_hot:
                 x = nn.functional.one_hot(x.reshape(x.shape[:-1]).round().long(), self.one_hot[i])
-            parts.append(x.float())
+            x = x.float()
+            if normalise and len(self.norms):
+                x = self.norms[i](x)
+            parts.append(x)
+        return parts
+
+    def forward(self, *xs):
+        parts = self._parts(xs)
+        if self.groups:
+            parts = [emb(torch.cat([parts[i] for i in idx], -1)) for idx, emb in zip(self.groups, self.embeddings)]
         return torch.cat(parts, -1)
 
+    def update(self, *xs) -> None:
+        """Update the running moments of the normalised parts from a batch of inputs."""
+        for norm, x in zip(self.norms, self._parts(xs, normalise=False), strict=True):
+            if isinstance(norm, RunningNorm):
+                norm.update(x)
 
-def _heads(cfg, in_dim, num_actions, in_key):
+
+class StateIndependentScale(nn.Module):
+    """``loc ↦ (loc, exp(log_std))`` with a learnt state-independent ``log_std`` (initially 0): the
+    Gaussian head of the continuous-action PPO policies."""
+
+    def __init__(self, action_dim: int, init_log_std: float = 0.0):
+        super().__init__()
+        self.log_std = nn.Parameter(torch.full((action_dim,), float(init_log_std)))
+
+    def forward(self, loc):
+        return loc, self.log_std.clamp(-5.0, 2.0).exp().expand_as(loc)
+
+
+def _heads(cfg, in_dim, info: EnvInfo, in_key):
     act = ACTIVATIONS[cfg.network.activation]
     layers = list(cfg.network.layers)
-    actor_net = TensorDictModule(mlp(in_dim, layers, num_actions, act), in_keys=[in_key], out_keys=["logits"])
+    if info.discrete:
+        actor_net = TensorDictModule(mlp(in_dim, layers, info.action_dim, act), in_keys=[in_key],
+                                     out_keys=["logits"])
+    else:
+        actor_net = TensorDictModule(nn.Sequential(mlp(in_dim, layers, info.action_dim, act),
+                                                   StateIndependentScale(info.action_dim)),
+                                     in_keys=[in_key], out_keys=["loc", "scale"])
     critic = ValueOperator(mlp(in_dim, layers, 1, act), in_keys=[in_key])
     return actor_net, critic
 
 
-def _actor(*modules):
-    """A categorical policy over the logits computed by ``modules``."""
-    return ProbabilisticActor(TensorDictSequential(*modules), in_keys=["logits"], out_keys=["action"],
-                              distribution_class=torch.distributions.Categorical, return_log_prob=True)
+def _actor(info: EnvInfo, *modules):
+    """A categorical policy over the logits computed by ``modules`` (discrete actions), or a tanh-squashed
+    Gaussian within the action bounds (continuous actions, as TorchRL's MuJoCo PPO)."""
+    if info.discrete:
+        return ProbabilisticActor(TensorDictSequential(*modules), in_keys=["logits"], out_keys=["action"],
+                                  distribution_class=torch.distributions.Categorical, return_log_prob=True)
+    space = info.action_spec.space
+    return ProbabilisticActor(TensorDictSequential(*modules), in_keys=["loc", "scale"], out_keys=["action"],
+                              spec=info.action_spec, distribution_class=TanhNormal,
+                              distribution_kwargs={"low": space.low, "high": space.high, "tanh_loc": False},
+                              return_log_prob=True)
 
 
-def make_agent(cfg, prior, device) -> Agent:
-    """Build the agent's networks, PPO loss and optimisers; ``agent.attach(env)`` adds its transforms."""
-    S, A = prior.num_states, prior.num_actions
-    obs_dim = 2
+def _policy_inputs(cfg, info: EnvInfo, latent_dim: int | None):
+    """The keys the non-recurrent policies read, their ``Concat`` and its output size."""
+    S, d = info.num_tasks, info.obs_dim
+    state, latent = cfg.network.state_embedding, cfg.network.latent_embedding
+    if cfg.agent == "varibad":
+        keys, one_hot, sizes = ["observation", "belief_mean", "belief_logvar"], {}, [d, latent_dim, latent_dim]
+    elif cfg.agent == "oracle":
+        task = S if S is not None else info.task_dim
+        keys, one_hot, sizes = ["observation", "task"], ({1: S} if S is not None else {}), [d, task]
+    elif cfg.agent == "belief_oracle":
+        keys, one_hot, sizes = ["observation", "goal_posterior"], {}, [d, S]
+    else:  # average: the state alone, no task information and no memory
+        keys, one_hot, sizes = ["observation"], {}, [d]
+    groups = [([0], d, state)]
+    if len(sizes) > 1:
+        groups.append((list(range(1, len(sizes))), sum(sizes[1:]), latent))
+    out_dim = sum(emb or size for _, size, emb in groups)
+    normalize = sizes if cfg.network.normalize_inputs else None
+    return keys, Concat(one_hot, groups if (state or latent) else None, normalize), out_dim
+
+
+def make_agent(cfg, prior, device, info: EnvInfo | None = None) -> Agent:
+    """Build the agent's networks, PPO loss and optimisers; ``agent.attach(env)`` adds its transforms.
+    ``info``: the env's sizes (default: read off ``cfg.env``'s specs, see ``env_info``)."""
+    info = info or env_info(cfg)
+    obs_dim, A, S = info.obs_dim, info.action_dim, info.num_tasks
     encoder = vae_loss = vae_optim = None
     modules = {}
     recurrent = cfg.agent == "rl2"
@@ -269,29 +418,32 @@ def make_agent(cfg, prior, device) -> Agent:
         v = cfg.vae
         encoder = TrajectoryEncoder(obs_dim, A, v.latent_dim, v.hidden_size,
                                     action_embedding=v.action_embedding, reward_embedding=v.reward_embedding,
-                                    state_embedding=v.state_embedding).to(device)
+                                    state_embedding=v.state_embedding, discrete_actions=info.discrete).to(device)
         if v.reward_decoder == "multihead":
             rdec = MultiHeadBernoulliRewardDecoder(v.latent_dim, S, list(v.decoder_layers),
                                                    cell_index=grid_cell_index(cfg.env.size),
                                                    positive_reward=prior.goal_reward)
         else:
-            rdec = RewardRegressionDecoder(v.latent_dim, obs_dim, A, list(v.decoder_layers))
-        sdec = StateTransitionDecoder(v.latent_dim, obs_dim, A, list(v.decoder_layers)) if v.decode_state else None
-        tdec = TaskDecoder(v.latent_dim, num_tasks=S, layers=list(v.decoder_layers)) if v.decode_task else None
+            inputs = set(v.decoder_inputs)
+            rdec = RewardRegressionDecoder(v.latent_dim, obs_dim, A, list(v.decoder_layers),
+                                           input_state="state" in inputs, input_action="action" in inputs,
+                                           input_next_state="next_state" in inputs, discrete_actions=info.discrete)
+        sdec = StateTransitionDecoder(v.latent_dim, obs_dim, A, list(v.decoder_layers),
+                                      discrete_actions=info.discrete) if v.decode_state else None
+        tdec = None
+        if v.decode_task:
+            tdec = TaskDecoder(v.latent_dim, num_tasks=S, task_dim=None if S is not None else info.task_dim,
+                               layers=list(v.decoder_layers))
         vae_loss = VariBADLoss(encoder, reward_decoder=rdec, state_decoder=sdec, task_decoder=tdec,
                                kl_weight=v.kl_weight, kl_to=v.kl_to, elbo_subsample=v.elbo_subsample,
-                               decode_subsample=v.decode_subsample).to(device)
+                               decode_subsample=v.decode_subsample, tbptt=v.tbptt).to(device)
         vae_optim = torch.optim.Adam(vae_loss.parameters(), lr=v.lr)
         modules["vae"] = vae_loss
-        keys, one_hot, in_dim = ["observation", "belief_mean", "belief_logvar"], {}, obs_dim + 2 * v.latent_dim
-    elif cfg.agent == "oracle":
-        keys, one_hot, in_dim = ["observation", "task"], {1: S}, obs_dim + S
-    elif cfg.agent == "belief_oracle":
-        keys, one_hot, in_dim = ["observation", "goal_posterior"], {}, obs_dim + S
     if not recurrent:
-        hyper = TensorDictModule(Concat(one_hot), in_keys=keys, out_keys=["hyper_state"])
-        actor_head, critic_head = _heads(cfg, in_dim, A, "hyper_state")
-        actor = _actor(hyper, actor_head).to(device)
+        keys, concat, in_dim = _policy_inputs(cfg, info, cfg.vae.latent_dim)
+        hyper = TensorDictModule(concat, in_keys=keys, out_keys=["hyper_state"])
+        actor_head, critic_head = _heads(cfg, in_dim, info, "hyper_state")
+        actor = _actor(info, hyper, actor_head).to(device)
         critic = TensorDictSequential(hyper, critic_head).to(device)
     else:
         r = cfg.rl2
@@ -301,8 +453,8 @@ def make_agent(cfg, prior, device) -> Agent:
         gru = GRUModule(input_size=embed_in.module.out_dim, hidden_size=r.hidden_size, in_key="rl2_embedding",
                         out_key="rl2_features", default_recurrent_mode=False)
         hyper = TensorDictModule(Concat(), in_keys=["rl2_features", "observation"], out_keys=["hyper_state"])
-        actor_head, critic_head = _heads(cfg, r.hidden_size + obs_dim, A, "hyper_state")
-        actor = _actor(embed_in, gru, hyper, actor_head).to(device)
+        actor_head, critic_head = _heads(cfg, r.hidden_size + obs_dim, info, "hyper_state")
+        actor = _actor(info, embed_in, gru, hyper, actor_head).to(device)
         critic = TensorDictSequential(embed_in, gru, hyper, critic_head).to(device)
     p = cfg.loss
     ppo = ClipPPOLoss(actor, critic, clip_epsilon=p.clip_epsilon, entropy_coeff=p.entropy_coef,
@@ -312,9 +464,11 @@ def make_agent(cfg, prior, device) -> Agent:
                     shifted=recurrent)
     ppo_optim = torch.optim.Adam(ppo.parameters(), lr=cfg.optim.lr, eps=cfg.optim.eps)
     modules["actor"], modules["critic"] = actor, critic
+    scaler = RewardScaler(p.gamma) if p.normalize_rewards else None
     return Agent(actor=actor, critic=critic, ppo=ppo, advantage=advantage, ppo_optim=ppo_optim,
                  encoder=encoder, vae_loss=vae_loss, vae_optim=vae_optim, recurrent=recurrent, modules=modules,
-                 kind=cfg.agent, prior=prior, gru=gru)
+                 kind=cfg.agent, prior=prior, gru=gru, info=info, reward_scale=scaler,
+                 inputs=None if recurrent else hyper)
 
 
 class _RL2Embedding(nn.Module):
@@ -364,13 +518,13 @@ def eval_exploration(cfg) -> ExplorationType:
 def rollout_trial(env: TransformedEnv, policy, steps: int, exploration: ExplorationType,
                   goals: torch.Tensor | None = None) -> TensorDict:
     """One trial (``steps`` steps, ``[N, steps]``) in every sub-env, ``policy`` acting under
-    ``exploration``, without gradients: on fresh tasks from the prior, or on ``goals`` (one per sub-env)."""
+    ``exploration``, without gradients: on fresh tasks from the prior, or on ``goals`` (one task per
+    sub-env: goal cells on the gridworld, task vectors on the continuous families)."""
     with set_exploration_type(exploration):
         td = env.reset()
         if goals is not None:
-            base = env.base_env
-            base.set_tasks(base.prior.task_for_goals(goals))
-            td["task"] = base.current_tasks()
+            set_env_tasks(env, goals)
+            td["task"] = env.base_env.current_tasks()
         return env.rollout(steps, policy, auto_reset=False, tensordict=td, break_when_any_done=False)
 
 

@@ -45,6 +45,7 @@ from brl_recipes.schema import recipe_main
 from brl_recipes.varibad.utils import (
     Agent,
     check_config,
+    env_info,
     env_rng_state,
     eval_exploration,
     make_agent,
@@ -54,11 +55,12 @@ from brl_recipes.varibad.utils import (
     per_episode_returns,
     rollout_trial,
     load_checkpoint,
+    sample_env_tasks,
     save_checkpoint,
     set_env_rng_state,
     trials_of,
 )
-from brl_recipes.varibad.visualise import belief_figure, curves_figure
+from brl_recipes.varibad.visualise import belief_figure, curves_figure, task_figure
 
 register_resolvers()  # ${generate_exp_name:...} in config.yaml's hydra.run.dir
 
@@ -122,15 +124,17 @@ def build(cfg) -> Setup:
     torch.set_num_threads(cfg.threads)
     device = torch.device(cfg.device)
     prior = make_prior(cfg)
-    agent = make_agent(cfg, prior, device)
+    agent = make_agent(cfg, prior, device, env_info(cfg))
     eval_episodes = cfg.env.episodes + cfg.eval.extra_episodes
     env = make_env(cfg, cfg.env.num_envs, cfg.env.episodes, cfg.seed, device, agent)
-    eval_env = make_env(cfg, cfg.eval.trials, eval_episodes, cfg.seed + EVAL_SEED_OFFSET, device, agent)
+    eval_env = make_env(cfg, cfg.eval.trials, eval_episodes, cfg.seed + EVAL_SEED_OFFSET, device, agent,
+                        split="test")
     buffer = make_vae_buffer(cfg, device) if agent.vae_loss is not None else None
     ppo_buffer = make_ppo_buffer(cfg, env.batch_size[0] * cfg.env.horizon * cfg.env.episodes, agent.recurrent,
                                  device)
-    refs = reference_values(prior, cfg.env.horizon, cfg.env.episodes, eval_episodes)
-    name = f"{cfg.agent}-{cfg.env.name}{cfg.env.size}-seed{cfg.seed}"
+    # exact per-episode references exist for the gridworld (its goal prior); none for the continuous tasks
+    refs = reference_values(prior, cfg.env.horizon, cfg.env.episodes, eval_episodes) if prior is not None else {}
+    name = f"{cfg.agent}-{cfg.env.label}-seed{cfg.seed}"
     return Setup(cfg, device, prior, agent, env, eval_env, buffer, ppo_buffer, refs, name)
 
 
@@ -320,8 +324,10 @@ def train_iteration(setup: Setup, progress: Progress, batches) -> tuple[dict, fl
     t0 = time.perf_counter()
     batch = next(batches)
     if setup.buffer is not None:
-        setup.buffer.extend(trials_of(batch))
-    losses = ppo_update(agent, batch, cfg, progress.iteration, setup.ppo_buffer)
+        setup.buffer.extend(trials_of(batch))  # the VAE learns from the raw rewards
+    ppo_batch = agent.reward_scale(batch) if agent.reward_scale is not None else batch
+    losses = ppo_update(agent, ppo_batch, cfg, progress.iteration, setup.ppo_buffer)
+    agent.update_input_statistics(batch)  # after the update: a batch is collected and trained on alike
     losses.update(vae_update(agent, setup.buffer, cfg, progress.iteration))
     progress.iteration += 1
     progress.frames += setup.frames_per_batch
@@ -388,14 +394,19 @@ def record_evaluation(setup: Setup, progress: Progress, logger, env: Transformed
 
 
 def final_evaluation(setup: Setup, progress: Progress, logger) -> dict:
-    """The reported figures: every goal equally often (about ``eval.final_trials`` trials; with the
-    deterministic policy and dynamics one trial per goal would already be exact). Returns its row."""
+    """The reported figures. Gridworld: every goal equally often (about ``eval.final_trials`` trials; with
+    the deterministic policy and dynamics one trial per goal would already be exact). Continuous tasks:
+    ``eval.final_trials`` tasks drawn from the task distribution (the test goals where the env has a
+    train / test split) by a generator of their own seed. Returns its row."""
     cfg = setup.cfg
-    goal_cells = setup.prior.goal_cells
-    goals = goal_cells.repeat(max(1, round(cfg.eval.final_trials / len(goal_cells)))).to(setup.device)
-    env = make_env(cfg, len(goals), setup.eval_episodes, cfg.seed + FINAL_EVAL_SEED_OFFSET, setup.device,
-                   setup.agent)
-    record_evaluation(setup, progress, logger, env, goals)
+    seed = cfg.seed + FINAL_EVAL_SEED_OFFSET
+    if setup.prior is not None:
+        goal_cells = setup.prior.goal_cells
+        tasks = goal_cells.repeat(max(1, round(cfg.eval.final_trials / len(goal_cells)))).to(setup.device)
+    else:
+        tasks = sample_env_tasks(make_env(cfg, 1, 1, seed, setup.device, split="test"), cfg.eval.final_trials)
+    env = make_env(cfg, len(tasks), setup.eval_episodes, seed, setup.device, setup.agent, split="test")
+    record_evaluation(setup, progress, logger, env, tasks)
     return progress.history[-1]
 
 
@@ -407,9 +418,11 @@ def summary(setup: Setup, progress: Progress, final: dict, fps: float) -> str:
              f"({fps:.0f} frames/s, whole loop)"]
     for e in range(setup.eval_episodes):
         tag = "" if e < setup.cfg.env.episodes else "  (beyond k)"
-        lines.append(f"  episode {e + 1}: {final[f'episode_{e + 1}']:7.3f}   Bayes-optimal "
-                     f"{refs['bayes_optimal'][e]:7.3f}   oracle {refs['oracle'][e]:7.3f}   posterior sampling "
-                     f"{refs['posterior_sampling'][e]:7.3f}{tag}")
+        line = f"  episode {e + 1}: {final[f'episode_{e + 1}']:9.3f}"
+        if refs:
+            line += (f"   Bayes-optimal {refs['bayes_optimal'][e]:7.3f}   oracle {refs['oracle'][e]:7.3f}   "
+                     f"posterior sampling {refs['posterior_sampling'][e]:7.3f}")
+        lines.append(line + tag)
     return "\n".join(lines)
 
 
@@ -423,10 +436,14 @@ def write_outputs(setup: Setup, progress: Progress, logger) -> None:
         curves = curves_figure(history, setup.refs, cfg.env.episodes, title=setup.name)
         save_figure_atomic(curves, out_dir / "curves.png", dpi=110, bbox_inches="tight")
         log_image(logger, "eval/curves", out_dir / "curves.png", progress.frames)
-        if setup.agent.kind == "varibad":
+        if setup.agent.kind == "varibad" and setup.prior is not None:
             fig = belief_figure(setup.agent, cfg, seed=cfg.seed)
             save_figure_atomic(fig, out_dir / "belief.png", dpi=110)
             log_image(logger, "eval/belief", out_dir / "belief.png", progress.frames)
+        if setup.prior is None:  # trajectories over the goals / velocity against its target
+            fig = task_figure(setup.agent, cfg, seed=cfg.seed + FINAL_EVAL_SEED_OFFSET, title=setup.name)
+            save_figure_atomic(fig, out_dir / "behaviour.png", dpi=110, bbox_inches="tight")
+            log_image(logger, "eval/behaviour", out_dir / "behaviour.png", progress.frames)
 
 
 # ---------------------------------------------------------------------------------------------- the recipe

@@ -7,10 +7,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 
-from brl_recipes.varibad.utils import eval_exploration, make_env, rollout_trial  # noqa: E402
+from brl_envs import PointRobotEnv  # noqa: E402
+from brl_recipes.varibad.utils import eval_exploration, make_env, rollout_trial, sample_env_tasks  # noqa: E402
 from brl_torchrl.beliefs import GoalPosterior  # noqa: E402
 
-__all__ = ["curves_figure", "belief_figure", "belief_trajectory"]
+__all__ = ["curves_figure", "belief_figure", "belief_trajectory", "task_figure", "XY_FAMILIES"]
+
+#: families drawn as xy paths over their goal (the others as forward velocity per step)
+XY_FAMILIES = ("point_robot", "ant_goal", "ant_semicircle", "ant_semicircle_sparse")
 
 
 def _same(a, b, tol: float = 1e-9) -> bool:
@@ -23,7 +27,7 @@ def curves_figure(history, refs, episodes: int, title: str = ""):
     with one drawn before is drawn dashed on top and its label says which one it hides."""
     fig, ax = plt.subplots(figsize=(7.5, 5.4))
     frames = [row["frames"] for row in history]
-    n_eval = len(refs["bayes_optimal"])
+    n_eval = sum(1 for k in (history[0] if history else {}) if k.startswith("episode_"))
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     drawn = []  # (label, values) of the evaluation curves drawn so far
     for e in range(n_eval):
@@ -37,6 +41,18 @@ def curves_figure(history, refs, episodes: int, title: str = ""):
             style = (0, (2, 2))
         ax.plot(frames, ys, ls=style, color=c, marker="o" if len(ys) < 30 else None, ms=3, label=label)
         drawn.append((f"episode {e + 1}", ys))
+    if refs:
+        _reference_lines(ax, refs, episodes, colors)
+    ax.set_xlabel("training frames")
+    ax.set_ylabel("undiscounted return per episode")
+    ax.set_title(title)
+    ax.legend(fontsize=6.5, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.13))  # below: hides no curve
+    fig.tight_layout()
+    return fig
+
+
+def _reference_lines(ax, refs, episodes: int, colors) -> None:
+    """The exact oracle and Bayes-optimal values as labelled horizontal lines."""
     lines = []  # (label, value) of the reference lines drawn so far
     oracle = float(refs["oracle"][0])
     ax.axhline(oracle, color="k", ls="-.", lw=0.9, label=f"oracle (exact, every episode) {oracle:.3f}")
@@ -50,12 +66,6 @@ def curves_figure(history, refs, episodes: int, title: str = ""):
             label += f" (= {same[0]}: the lines coincide)"
         ax.axhline(v, color=c, ls="--", lw=0.9, label=label)
         lines.append((f"Bayes-optimal ep {e + 1}", v))
-    ax.set_xlabel("training frames")
-    ax.set_ylabel("undiscounted return per episode")
-    ax.set_title(title)
-    ax.legend(fontsize=6.5, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.13))  # below: hides no curve
-    fig.tight_layout()
-    return fig
 
 
 @torch.no_grad()
@@ -117,4 +127,87 @@ def belief_figure(agent, cfg, seed: int = 0, columns: int = 12):
     bar = fig.colorbar(image, cax=cax)
     bar.set_label("P(goal = cell)", fontsize=7)
     bar.ax.tick_params(labelsize=6)
+    return fig
+
+
+def _shown_tasks(cfg, env, n: int) -> torch.Tensor:
+    """``n`` tasks spread over the family's support where it is an interval or the semicircle (the point
+    robot without a goal list, HalfCheetahVel), else drawn from the env's distribution."""
+    base = env.base_env
+    frac = (torch.arange(n, dtype=torch.float32) + 0.5) / n
+    if isinstance(base, PointRobotEnv) and base.goal_list is None:
+        angle = torch.pi * frac
+        return torch.stack([angle.cos(), angle.sin()], -1)
+    if cfg.env.name == "cheetah_vel":
+        return (base.task.low + (base.task.high - base.task.low) * frac).unsqueeze(-1)
+    return sample_env_tasks(env, n)
+
+
+def _forward_velocity(cfg, base, td) -> tuple[torch.Tensor, torch.Tensor | None, str]:
+    """Per-step forward velocity ``[N, T]``, the target ``[N]`` (or None) and the axis label."""
+    task = base.task
+    obs, nxt = td["observation"], td["next", "final_observation"]
+    if cfg.env.name in ("cheetah_vel", "cheetah_dir"):
+        v = task.velocity(obs, nxt).squeeze(-1)
+        target = td["task"][:, 0, 0]
+        return v, target, "x velocity" if cfg.env.name == "cheetah_vel" else "x velocity (target: its sign)"
+    info, next_info = td["reward_info"], td["next", "final_reward_info"]
+    if cfg.env.name.startswith("ant_dir"):
+        v = ((next_info[..., :2] - info[..., :2]) / task.dt * task.direction(td["task"])).sum(-1)
+        return v, None, "velocity along the task's direction"
+    return ((next_info[..., 0] - info[..., 0]) / task.dt), None, "x velocity (physics is the task)"
+
+
+@torch.no_grad()
+def task_figure(agent, cfg, seed: int = 0, tasks_shown: int = 4, title: str = ""):
+    """The agent's behaviour over one trial on ``tasks_shown`` tasks, one panel each: for the point robot
+    and the Ant goal tasks the xy path of every episode (1, 2, …) over the goal and its radius (the goal
+    semicircle dotted); for the locomotion tasks the forward velocity per step against the target, with
+    the episode boundaries."""
+    from matplotlib.patches import Circle
+
+    episodes, H = cfg.env.episodes, cfg.env.horizon
+    env = make_env(cfg, tasks_shown, episodes, seed, torch.device(cfg.device), agent, split="test")
+    tasks = _shown_tasks(cfg, env, tasks_shown)
+    td = rollout_trial(env, agent.policy, episodes * H, eval_exploration(cfg), tasks.to(env.device)).cpu()
+    returns = td["next", "reward"].squeeze(-1).reshape(tasks_shown, episodes, H).sum(-1)
+    fig, axes = plt.subplots(1, tasks_shown, figsize=(3.1 * tasks_shown, 3.2), squeeze=False)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    xy = cfg.env.name in XY_FAMILIES
+    base = env.base_env
+    if not xy:
+        velocity, target, label = _forward_velocity(cfg, base, td)
+    for i, ax in enumerate(axes[0]):
+        task = td["task"][i, 0]
+        if xy:
+            pos = td["next", "final_observation"][i, :, :2]
+            start = td["observation"][i, :, :2]
+            radius = base.goal_radius if isinstance(base, PointRobotEnv) else getattr(base.task, "goal_radius", None)
+            if cfg.env.name in ("point_robot", "ant_semicircle", "ant_semicircle_sparse"):
+                a = torch.linspace(0, torch.pi, 100)
+                ax.plot(a.cos(), a.sin(), ":", color="grey", lw=0.8)
+            if radius:
+                ax.add_patch(Circle(task[:2].tolist(), radius, color="gold", alpha=0.35, lw=0))
+            ax.plot(*task[:2].tolist(), "*", color="gold", mec="k", mew=0.4, ms=10)
+            for e in range(episodes):
+                seg = torch.cat([start[e * H: e * H + 1], pos[e * H:(e + 1) * H]])
+                ax.plot(seg[:, 0], seg[:, 1], "-", color=colors[e % len(colors)], lw=1.1,
+                        label=f"episode {e + 1}: return {float(returns[i, e]):.1f}")
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.set_title(f"goal ({task[0]:.2f}, {task[1]:.2f})", fontsize=8)
+        else:
+            steps = torch.arange(1, episodes * H + 1)
+            for e in range(episodes):
+                sl = slice(e * H, (e + 1) * H)
+                ax.plot(steps[sl], velocity[i, sl], "-", color=colors[e % len(colors)], lw=0.9,
+                        label=f"episode {e + 1}: return {float(returns[i, e]):.1f}")
+            if target is not None:
+                ax.axhline(float(target[i]), color="k", ls="--", lw=0.9, label=f"target {float(target[i]):.2f}")
+            ax.set_xlabel("step of the trial", fontsize=8)
+            ax.set_ylabel(label, fontsize=8)
+            ax.set_title(f"task {', '.join(f'{float(x):.2f}' for x in task[:3])}", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.legend(fontsize=6, loc="best")
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
     return fig

@@ -1,0 +1,8 @@
+# @package _global_
+# The MuJoCo meta-task ant_semicircle with the cheetah-vel settings (env/cheetah_vel.yaml) and its own name.
+defaults:
+  - cheetah_vel
+  - _self_
+env:
+  name: ant_semicircle
+  label: ant_semicircle

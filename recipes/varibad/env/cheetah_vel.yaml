@@ -1,0 +1,52 @@
+# @package _global_
+# HalfCheetahVel: run at a target velocity v* ~ U[0, 3]; reward -|v_x - v*| - 0.05 |a|^2; 2 episodes of
+# 200 steps per trial (gymnasium's HalfCheetah-v5 model stepped by MuJoCo's rollout module). The other
+# settings follow the reference implementation's cheetah-vel configuration (its frame budget: 1e8);
+# differences: a VAE buffer of 2000 trials instead of 10 000 (its memory and checkpoints on a small
+# machine), whole trials per batch (16 x 400 frames, as the reference), a tanh-squashed Gaussian policy.
+# The other MuJoCo families (env=cheetah_dir, ant_goal, ...) start from these settings.
+env:
+  name: cheetah_vel
+  label: cheetah_vel
+  horizon: 200
+  episodes: 2
+  num_envs: 16
+collector:
+  total_frames: 1.0e8
+network:
+  layers: [128, 128]
+  state_embedding: 64
+  latent_embedding: 64
+  normalize_inputs: true
+loss:
+  minibatches: 8
+  clip_epsilon: 0.1
+  entropy_coef: 0.01
+  gamma: 0.97
+  gae_lambda: 0.9
+  normalize_rewards: true
+vae:
+  hidden_size: 128
+  action_embedding: 16
+  state_embedding: 32
+  reward_embedding: 16
+  reward_decoder: regression
+  decoder_inputs: [state, action, next_state]
+  decoder_layers: [64, 32]
+  kl_weight: 0.1
+  buffer_trials: 2000
+  batch_trials: 10
+  updates: 1
+  tbptt: 50
+  elbo_subsample: 50
+  decode_subsample: 50
+rl2:
+  hidden_size: 128
+  state_embedding: 32
+  reward_embedding: 16
+  action_embedding: 16
+eval:
+  interval: 25
+  trials: 32
+  final_trials: 128
+  extra_episodes: 0

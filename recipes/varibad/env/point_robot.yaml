@@ -1,0 +1,53 @@
+# @package _global_
+# variBAD's sparse point robot: a 2-D point starts at (0, 0) and moves by 0.1 x clip(a, -1, 1); its goal
+# lies on the unit semicircle (angle U[0, pi]); reward 1 - |s' - g| within 0.2 of the goal, else 0;
+# 3 episodes of 100 steps per trial. The other settings follow the reference implementation's
+# pointrobot configuration (its frame budget: 5e7); differences: whole trials per batch (16 x 300
+# frames; the reference takes 200 steps per process), a tanh-squashed Gaussian policy, and the ELBO
+# subsampled (50 posteriors x 100 decoded steps per trial instead of all 301 x 300: 18x less decoder
+# work, which dominates an iteration on a CPU).
+env:
+  name: point_robot
+  label: point_robot_sparse
+  variant: varibad
+  reward: sparse
+  horizon: 100
+  episodes: 3
+  num_envs: 16
+collector:
+  total_frames: 5.0e7
+network:
+  layers: [128, 128, 128]
+  state_embedding: 64
+  latent_embedding: 64
+  normalize_inputs: true
+loss:
+  minibatches: 8
+  clip_epsilon: 0.1
+  entropy_coef: 0.001
+  gamma: 0.99
+  gae_lambda: 0.9
+  normalize_rewards: true
+vae:
+  hidden_size: 128
+  action_embedding: 16
+  state_embedding: 32
+  reward_embedding: 16
+  reward_decoder: regression
+  decoder_inputs: [next_state]
+  decoder_layers: [64, 32]
+  kl_weight: 1.0
+  batch_trials: 15
+  updates: 3
+  elbo_subsample: 50
+  decode_subsample: 100
+rl2:
+  hidden_size: 128
+  state_embedding: 32
+  reward_embedding: 16
+  action_embedding: 16
+eval:
+  interval: 25
+  trials: 64
+  final_trials: 256
+  extra_episodes: 0

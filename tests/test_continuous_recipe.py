@@ -1,0 +1,126 @@
+"""The meta-RL PPO recipes on the continuous families: point robots and MuJoCo meta-tasks with variBAD,
+RL², the oracle and the task-agnostic average policy; PPO's reward and input normalisation."""
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from brl_recipes.cli import load_config
+from brl_recipes.varibad.utils import Concat, RewardScaler, RunningNorm, load_checkpoint, make_agent, make_env
+from brl_recipes.varibad.varibad import run
+
+QUICK = ["logger.backend=none", "progress=false", "eval.interval=1", "eval.trials=4", "eval.final_trials=6"]
+# a small point robot: 2 episodes of 10 steps, 8 sub-envs, small networks
+SMALL_POINT = ["env=point_robot", "env.horizon=10", "env.episodes=2", "env.num_envs=8", "network.layers=[16]",
+               "network.state_embedding=8", "network.latent_embedding=8", "vae.hidden_size=16",
+               "vae.batch_trials=4", "vae.elbo_subsample=5", "vae.decode_subsample=5", "rl2.hidden_size=16"]
+SMALL_CHEETAH = ["env=cheetah_vel", "env.horizon=5", "env.episodes=2", "env.num_envs=4", "network.layers=[16]",
+                 "vae.hidden_size=16", "vae.batch_trials=2", "vae.tbptt=3", "vae.elbo_subsample=4",
+                 "vae.decode_subsample=4", "rl2.hidden_size=16", "eval.trials=2", "eval.final_trials=2"]
+
+
+@pytest.mark.parametrize("agent", ["varibad", "rl2", "oracle", "average"])
+def test_every_agent_trains_and_evaluates_on_the_point_robot(tmp_path, agent):
+    cfg = load_config("varibad", QUICK + SMALL_POINT + [f"agent={agent}", "collector.total_frames=320",
+                                                       f"output_dir={tmp_path}", "plot=false"])
+    out = run(cfg)
+    final = out["history"][-1]
+    assert final["frames"] == 320 and final["trials"] == 6
+    assert set(final) >= {"episode_1", "episode_2"} and "episode_3" not in final
+    # the sparse reward is in [0, 1] per step: an episode's return lies in [0, H]
+    assert all(0.0 <= final[f"episode_{e}"] <= 10.0 for e in (1, 2))
+    assert out["references"] == {}  # no exact references for the continuous tasks
+    assert out["out_dir"].name.startswith(f"varibad_{agent}-point_robot_sparse-seed0_")
+    for k, v in out["losses"].items():
+        assert math.isfinite(v), (k, v)
+    if agent == "varibad":
+        assert {"vae/loss_reward", "vae/loss_kl"} <= set(out["losses"])
+
+
+def test_continuous_varibad_policy_reads_the_encoders_belief_through_a_tanh_gaussian():
+    cfg = load_config("varibad", SMALL_POINT)
+    agent = make_agent(cfg, None, "cpu")
+    env = make_env(cfg, 3, 2, 0, "cpu", agent)
+    td = env.rollout(20, agent.policy, break_when_any_done=False)
+    a = td["action"]
+    assert a.shape == (3, 20, 2) and a.dtype == torch.float32
+    assert bool((a.abs() < 1.0).all())  # inside the bounds of the action spec
+    assert "belief_mean" in td.keys() and torch.isfinite(td["action_log_prob"]).all()
+    # the belief changes along the trial (the encoder reads every transition)
+    assert not torch.allclose(td["next", "belief_mean"][:, 0], td["next", "belief_mean"][:, -1])
+
+
+def test_a_cheetah_vel_run_writes_its_curves_and_behaviour_pictures(tmp_path):
+    out = run(load_config("varibad", QUICK + SMALL_CHEETAH + ["collector.total_frames=80", f"output_dir={tmp_path}"]))
+    assert (out["out_dir"] / "curves.png").stat().st_size > 0 and (out["out_dir"] / "behaviour.png").stat().st_size > 0
+    assert [row["frames"] for row in out["history"]] == [40, 80, 80]  # two iterations, then the final one
+
+
+@pytest.mark.parametrize("env", ["ant_goal", "walker_rand_params", "cheetah_dir"])
+def test_other_mujoco_families_train_with_their_pictures(tmp_path, env):
+    agent = "rl2" if env == "walker_rand_params" else "oracle"
+    over = [o for o in SMALL_CHEETAH if not o.startswith("env=")] + ["loss.minibatches=2"]
+    cfg = load_config("varibad", QUICK + over + [f"env={env}", f"agent={agent}", "collector.total_frames=20",
+                                                 f"output_dir={tmp_path}"])
+    out = run(cfg)
+    assert math.isfinite(out["history"][-1]["episode_1"])
+    assert (out["out_dir"] / "behaviour.png").stat().st_size > 0
+
+
+def test_the_reward_scaler_divides_by_the_std_of_discounted_returns():
+    gamma = 0.5
+    r = torch.tensor([[1.0, 2.0, 3.0, 4.0], [0.0, -1.0, 0.0, 1.0]]).unsqueeze(-1)
+    done = torch.zeros(2, 4, 1, dtype=torch.bool)
+    done[:, 1] = True  # a trial ends after step 1: the return restarts at step 2
+    batch = TensorDict({("next", "reward"): r, ("next", "done"): done}, [2, 4])
+    returns = torch.tensor([[1.0, 2.5, 3.0, 5.5], [0.0, -1.0, 0.0, 1.0]])
+    scaler = RewardScaler(gamma)
+    out = scaler(batch)
+    count = 1e-4 + 8  # the prior pseudo-count 1e-4 with mean 0, variance 1
+    mean = returns.mean().item() * 8 / count
+    var = (1e-4 * 1.0 + returns.var(unbiased=False).item() * 8 + returns.mean().item() ** 2 * 1e-4 * 8 / count) / count
+    assert scaler.mean == pytest.approx(mean) and scaler.var == pytest.approx(var)
+    assert torch.allclose(out["next", "reward"], r / math.sqrt(var + 1e-8))
+    assert torch.equal(batch["next", "reward"], r)  # the batch itself (the VAE's copy) is untouched
+
+
+def test_running_norm_matches_the_moments_of_all_batches_seen():
+    torch.manual_seed(0)
+    norm = RunningNorm(3)
+    data = [torch.randn(50, 3) * torch.tensor([1.0, 5.0, 0.1]) + 2.0 for _ in range(4)]
+    for x in data:
+        norm.update(x)
+    everything = torch.cat(data).double()
+    assert torch.allclose(norm.mean.double(), everything.mean(0), atol=1e-4)
+    assert torch.allclose(norm.var.double(), everything.var(0, unbiased=False), rtol=1e-3)
+    y = norm(everything.float())
+    assert torch.allclose(y.mean(0), torch.zeros(3), atol=1e-3) and torch.allclose(y.std(0), torch.ones(3), atol=1e-2)
+    concat = Concat({1: 4}, normalize=[3, 4])  # the one-hot part is never normalised
+    concat.update(torch.ones(5, 3), torch.zeros(5, 1))
+    assert torch.equal(concat(torch.ones(2, 3), torch.tensor([[1.0], [3.0]]))[:, 3:],
+                       torch.tensor([[0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]]))
+
+
+def test_a_task_outside_the_support_is_refused_at_set_tasks():
+    cfg = load_config("varibad", SMALL_CHEETAH)
+    env = make_env(cfg, 2, 2, 0, "cpu")
+    env.reset()
+    with pytest.raises(ValueError, match="target velocity must be >= 0"):
+        env.base_env.set_tasks(torch.tensor([[1.0], [-0.5]]))
+    env.close()
+
+
+def test_continuous_states_and_actions_are_refused_by_the_tabular_beliefs():
+    from torchrl.envs import TransformedEnv
+
+    from brl_envs import PointRobotEnv
+    from brl_envs.domains import chain
+    from brl_torchrl.beliefs import DirichletBelief
+
+    with pytest.raises(ValueError, match="continuous .* cannot be counted"):
+        TransformedEnv(PointRobotEnv(2), DirichletBelief()).reset()  # sizes from the specs: none to count
+    with pytest.raises(ValueError, match="continuous .* cannot be counted"):
+        TransformedEnv(PointRobotEnv(2), DirichletBelief.from_prior(chain(prior="tied"))).reset()
