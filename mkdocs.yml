@@ -12,6 +12,8 @@ nav:
       - Planning: planning.md
       - Classical Bayesian RL: classical.md
       - variBAD and RL²: varibad.md
+      - Continuous control: continuous.md
+      - Scaling out: scaling.md
       - Benchmarks: benchmarks.md
       - Reliability: reliability.md
   - API reference:
@@ -24,6 +26,8 @@ nav:
       - brl_torchrl.losses: api/losses.md
       - brl_torchrl.modules: api/modules.md
       - brl_torchrl.transforms: api/transforms.md
+      - brl_torchrl.scaling: api/scaling.md
+      - brl_torchrl.data: api/data.md
       - brl_envs: api/brl_envs.md
       - brl_envs.domains: api/brl_envs_domains.md
 markdown_extensions:

@@ -10,7 +10,9 @@ every weight sync (:func:`sync_weights`). variBAD: Zintgraf et al., ICLR 2020.
 """
 from __future__ import annotations
 
+import contextlib
 import functools
+import importlib.util
 import os
 from typing import Callable
 
@@ -121,6 +123,20 @@ def _probe(create_env_fn) -> tuple[int, list]:
             env.close()
 
 
+@contextlib.contextmanager
+def _environ(values: dict):
+    old = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def make_meta_collector(create_env_fn, policy, *, frames_per_batch: int, total_frames: int = -1,
                         workers: int = 1, backend: str = "local", reset_at_each_iter: bool = True,
                         device="cpu", launcher: str = "mp", tcp_port: int | None = None,
@@ -135,14 +151,15 @@ def make_meta_collector(create_env_fn, policy, *, frames_per_batch: int, total_f
       machine, each running one env from ``create_env_fn``.
     * ``"distributed"``: :class:`torchrl.collectors.distributed.DistributedCollector` (``sync=True``),
       ``workers`` torch.distributed ranks (gloo) running a ``Collector`` each, started by ``launcher``:
-      ``"mp"`` (processes on this machine, all traffic on 127.0.0.1) or ``"submitit"`` (SLURM jobs,
+      ``"mp"`` (processes on this machine, connected over 127.0.0.1) or ``"submitit"`` (SLURM jobs,
       ``slurm_kwargs`` for the executor; rank 0 is this process, reached at ``tcp_port``, default 10003).
 
     Every worker-based backend yields ``[workers·N, T]`` batches (worker-major) like the local one, with
     ``frames_per_batch / workers`` frames from each worker; the policy is sent to the workers once, and
     its current weights (:func:`sync_weights`) before each batch on ``"distributed"``. A worker-based
     backend refuses an env carrying ``VAEBelief`` (the worker would run a stale copy of the encoder):
-    compute the belief policy-side with :func:`policy_side_belief`.
+    compute the belief policy-side with :func:`policy_side_belief`. To check this and the batch size,
+    one env is built (and closed) in this process first.
 
     Args:
         create_env_fn: a callable returning the env (picklable for workers: a module-level function,
@@ -154,7 +171,8 @@ def make_meta_collector(create_env_fn, policy, *, frames_per_batch: int, total_f
         reset_at_each_iter: start each batch with fresh trials (on-policy variBAD/RL²: a batch holds
             whole trials when ``frames_per_batch / (workers × sub-envs)`` is the trial length).
         collector_kwargs: forwarded to the TorchRL collector (to each worker's ``Collector`` for
-            ``"distributed"``).
+            ``"distributed"``); ``auto_register_policy_transforms`` defaults to ``False`` (TorchRL's
+            default changes in 0.15).
 
     Examples:
         >>> import functools, torch
@@ -184,6 +202,9 @@ def make_meta_collector(create_env_fn, policy, *, frames_per_batch: int, total_f
                          f"{workers}; use backend='multiprocess' or 'distributed' for several workers")
     if backend == "distributed" and launcher not in LAUNCHERS:
         raise ValueError(f"make_meta_collector: launcher must be one of {LAUNCHERS}, got {launcher!r}")
+    if backend == "distributed" and launcher == "submitit" and importlib.util.find_spec("submitit") is None:
+        raise ImportError("make_meta_collector: launcher='submitit' needs the submitit package "
+                          "(pip install submitit) on the node running the trainer")
     fns = list(create_env_fn) if isinstance(create_env_fn, (list, tuple)) else [create_env_fn] * workers
     if len(fns) != workers:
         raise ValueError(f"make_meta_collector: create_env_fn is a list of {len(fns)} callables but "
@@ -222,40 +243,39 @@ def make_meta_collector(create_env_fn, policy, *, frames_per_batch: int, total_f
     from torchrl.collectors import Collector
     from torchrl.collectors.distributed import DistributedCollector
 
-    if launcher == "mp":
-        # rank 0 is reached at "localhost" by TorchRL's mp launcher; pin the weight-sync store and the gloo
-        # transport to the loopback interface too (TorchRL takes them from the hostname and the default NIC)
-        os.environ["MASTER_ADDR"] = LOOPBACK
-        os.environ.setdefault("GLOO_SOCKET_IFNAME", "lo")
-    return DistributedCollector(
-        fns, policy, frames_per_batch=frames_per_batch, total_frames=total_frames, sync=True,
-        launcher=launcher, tcp_port=tcp_port, slurm_kwargs=slurm_kwargs, collector_class=Collector,
-        collector_kwargs=collector_kwargs, reset_at_each_iter=reset_at_each_iter, device=device,
-        update_interval=1, postproc=_merge_workers,
-    )
+    # TorchRL's mp launcher reaches rank 0 at "localhost"; keep gloo's pairs on the loopback interface too
+    # (gloo otherwise binds the address the hostname resolves to). The workers start, and every process
+    # group and store is made, while the collector is built: the variables are restored afterwards.
+    env = {"MASTER_ADDR": LOOPBACK, "GLOO_SOCKET_IFNAME": "lo"} if launcher == "mp" else {}
+    with _environ(env):
+        return DistributedCollector(
+            fns, policy, frames_per_batch=frames_per_batch, total_frames=total_frames, sync=True,
+            launcher=launcher, tcp_port=tcp_port, slurm_kwargs=slurm_kwargs, collector_class=Collector,
+            collector_kwargs=collector_kwargs, reset_at_each_iter=reset_at_each_iter, device=device,
+            update_interval=1, postproc=_merge_workers,
+        )
 
 
 def sync_weights(collector, policy=None) -> None:
-    """Push the trainer's current policy weights (encoder included, with :func:`policy_side_belief`) to
-    the collector's workers; call it after each update.
+    """Push the trainer's current policy weights -- the encoder's included, with
+    :func:`policy_side_belief` -- to the collector's workers; call it after each update.
 
-    ``Collector`` runs the trainer's own policy object (nothing to send); ``MultiSyncCollector`` copies
-    the weights into its workers' policies (``update_policy_weights_``); the torch.distributed
-    ``DistributedCollector`` built by :func:`make_meta_collector` sends them before each batch itself,
-    and here they are sent at once.
+    It is TorchRL's ``collector.update_policy_weights_(policy)``; what it does depends on the collector:
+
+    * ``Collector`` runs the trainer's own policy object: nothing to send.
+    * ``MultiSyncCollector`` moves the policy's weights to shared memory when it starts its workers, so
+      in-place updates (optimiser steps, ``load_state_dict``) reach the workers at once; a parameter
+      replaced by a new tensor (``module.weight = nn.Parameter(...)``) reaches them only through this call.
+    * ``DistributedCollector`` (``"distributed"``) sends the weights over torch.distributed here and,
+      as built by :func:`make_meta_collector` (``update_interval=1``), before every batch anyway.
+
+    ``policy`` (default: the policy the collector was built with) is a module or a weights TensorDict.
 
     Examples:
         >>> # for batch in collector:
-        >>> #     ...; optimiser.step()
+        >>> #     loss(batch).backward(); optimiser.step()
         >>> #     sync_weights(collector)
     """
-    from torchrl.collectors.distributed import DistributedCollector
-
-    if isinstance(collector, DistributedCollector):
-        schemes = collector._weight_sync_schemes or {}
-        for scheme in schemes.values():
-            scheme.send()
-        return
     if policy is None:
         collector.update_policy_weights_()
     else:

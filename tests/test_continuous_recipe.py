@@ -124,3 +124,28 @@ def test_continuous_states_and_actions_are_refused_by_the_tabular_beliefs():
         TransformedEnv(PointRobotEnv(2), DirichletBelief()).reset()  # sizes from the specs: none to count
     with pytest.raises(ValueError, match="continuous .* cannot be counted"):
         TransformedEnv(PointRobotEnv(2), DirichletBelief.from_prior(chain(prior="tied"))).reset()
+
+
+@pytest.mark.parametrize("agent", ["varibad", "rl2"])
+def test_collection_in_two_worker_processes_trains_with_the_synced_weights(tmp_path, agent):
+    """``collector.backend=multiprocess collector.workers=2``: each worker steps half of the sub-envs (variBAD's
+    belief runs policy-side; that it equals the trainer's encoder's is tested in tests/test_scaling.py)."""
+    over = QUICK + SMALL_POINT + [f"agent={agent}", "collector.backend=multiprocess", "collector.workers=2",
+                                  "collector.total_frames=480", f"output_dir={tmp_path}", "plot=false",
+                                  "loss.minibatches=2"]
+    out = run(load_config("varibad", over))
+    assert out["frames"] == 480 and out["history"][-1]["frames"] == 480
+    for k, v in out["losses"].items():
+        assert math.isfinite(v), (k, v)
+
+
+def test_worker_collection_config_is_checked_at_start_up():
+    from brl_recipes.schema import ConfigError
+    from brl_recipes.varibad.utils import check_config
+
+    with pytest.raises(ConfigError, match="collector.workers=2: backend=local collects in this process"):
+        check_config(load_config("varibad", SMALL_POINT + ["collector.workers=2"]))
+    with pytest.raises(ConfigError, match="collector.workers=3: it must divide env.num_envs=8"):
+        check_config(load_config("varibad", SMALL_POINT + ["collector.workers=3", "collector.backend=multiprocess"]))
+    with pytest.raises(ConfigError, match="collector.backend='ray': must be one of local, multiprocess, distributed"):
+        check_config(load_config("varibad", SMALL_POINT + ["collector.backend=ray"]))

@@ -4,6 +4,7 @@ from __future__ import annotations
 from collections import OrderedDict
 
 import torch
+from torch import nn
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from tensordict.utils import NestedKey
@@ -26,6 +27,20 @@ def _sibling(key: NestedKey, suffix: str) -> NestedKey:
 def _add_layer_dim(hidden: torch.Tensor) -> torch.Tensor:
     """``[*B, H]`` (the carried key) → ``[*B, num_layers=1, H]`` (what :class:`GRUModule` reads)."""
     return hidden.unsqueeze(-2)
+
+
+class _EncoderMethod(nn.Module):
+    """``encoder.<name>(*args)`` as a module holding the encoder as a submodule. A ``TensorDictModule``
+    around a bound method pickles that method's encoder on its own: a policy sent to a worker process
+    would run the embedding and the head on private copies of the encoder that no weight sync reaches.
+    Held as a submodule, the encoder stays one object through pickling."""
+
+    def __init__(self, encoder: TrajectoryEncoder, name: str):
+        super().__init__()
+        self.encoder, self.name = encoder, name
+
+    def forward(self, *args):
+        return getattr(self.encoder, self.name)(*args)
 
 
 def _prior_at_trial_start(gru_out: torch.Tensor, is_init: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -95,17 +110,16 @@ class VAEBeliefModule(TensorDictSequential):
         gru = GRUModule(gru=encoder.gru, in_keys=[embedding, gru_hidden, init_key],
                         out_keys=[gru_out, gru_hidden_out])
         modules = OrderedDict(
-            embed=TensorDictModule(encoder.embed, in_keys=[prev_action_key, prev_reward_key, observation_key],
-                                   out_keys=[embedding]),
+            embed=TensorDictModule(_EncoderMethod(encoder, "embed"),
+                                   in_keys=[prev_action_key, prev_reward_key, observation_key], out_keys=[embedding]),
             to_gru=TensorDictModule(_add_layer_dim, in_keys=[hidden_key], out_keys=[gru_hidden]),
             gru=gru,
             prior_at_trial_start=TensorDictModule(_prior_at_trial_start, in_keys=[gru_out, init_key],
                                                   out_keys=[state, ("next", hidden_key)]),
-            head=TensorDictModule(encoder.posterior, in_keys=[state], out_keys=[mean_key, logvar_key]),
+            head=TensorDictModule(_EncoderMethod(encoder, "posterior"), in_keys=[state],
+                                  out_keys=[mean_key, logvar_key]),
         )
         super().__init__(modules, selected_out_keys=[mean_key, logvar_key, ("next", hidden_key)])
-        # Registered once more so that ``parameters()`` / ``state_dict()`` hold the embedding and head weights
-        # (the TensorDictModules above wrap bound methods, which nn.Module does not register).
         self.encoder = encoder
         self.hidden_key, self.mean_key, self.logvar_key = hidden_key, mean_key, logvar_key
 

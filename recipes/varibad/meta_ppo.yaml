@@ -22,6 +22,9 @@ env:
   threads: null           # MuJoCo families: physics threads (null: one per core)
 collector:
   total_frames: 2.0e7     # training frame budget (reference: 2e7); frames_per_batch = env.num_envs x trial length
+  workers: 1              # collection processes; > 1 needs backend multiprocess or distributed
+  backend: local          # local (this process) | multiprocess (MultiSyncCollector) | distributed (torch.distributed)
+  launcher: mp            # distributed only: mp (processes on this machine, loopback) | submitit (SLURM)
 time_limit_minutes: null  # stop training (and evaluate) after this wall time
 network:
   layers: [32, 32]        # actor and critic hidden layers

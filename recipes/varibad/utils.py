@@ -1,6 +1,7 @@
 """Builders of the variBAD / RL² / oracle recipes: envs, networks, losses, evaluation, checkpoints."""
 from __future__ import annotations
 
+import functools
 import hashlib
 import io
 from dataclasses import dataclass, field
@@ -20,6 +21,7 @@ from torchrl.objectives.value import GAE
 
 from brl_torchrl.beliefs import GoalPosterior, VAEBelief
 from brl_torchrl.results import write_bytes_atomic
+from brl_torchrl.scaling import BACKENDS, LAUNCHERS, policy_side_belief
 
 from brl_recipes.schema import ConfigError, RunConfig, check_output_dir, config_dict, setting, validate
 from brl_recipes.varibad.tasks import (ENVS, EnvInfo, check_env_config, env_info, make_env, make_prior,  # noqa: F401
@@ -66,6 +68,9 @@ class EnvConfig:
 @dataclass
 class CollectorConfig:
     total_frames: int = setting(20_000_000, ge=1)  # training frame budget (a whole float such as 2.0e7 is fine)
+    workers: int = setting(1, ge=1)  # collection processes (backend multiprocess / distributed)
+    backend: str = setting("local", choices=BACKENDS)  # local | multiprocess | distributed (torch.distributed)
+    launcher: str = setting("mp", choices=LAUNCHERS)  # distributed: mp (this machine) | submitit (SLURM)
 
 
 @dataclass
@@ -177,6 +182,13 @@ def check_config(cfg) -> dict:
         raise ConfigError(f"loss.minibatches={out['loss']['minibatches']}: for agent=rl2 it must divide "
                           f"env.num_envs={out['env']['num_envs']} (whole trials per minibatch)")
     check_env_config(out["env"], out["agent"], out["vae"])
+    col = out["collector"]
+    if col["backend"] == "local" and col["workers"] != 1:
+        raise ConfigError(f"collector.workers={col['workers']}: backend=local collects in this process; set "
+                          f"collector.backend=multiprocess (or distributed) for several workers")
+    if out["env"]["num_envs"] % col["workers"]:
+        raise ConfigError(f"collector.workers={col['workers']}: it must divide env.num_envs="
+                          f"{out['env']['num_envs']} (each worker steps num_envs / workers sub-envs)")
     return out
 
 
@@ -221,6 +233,37 @@ class Agent:
             env.append_transform(Compose(RL2Inputs(), InitTracker(), self.gru.make_tensordict_primer()))
         return env
 
+    def worker_envs(self, cfg, seeds: list[int]) -> tuple[list, nn.Module]:
+        """For collection in worker processes: one picklable env builder per seed (each worker steps
+        ``env.num_envs / len(seeds)`` sub-envs with its own seed) and the policy to send them. The
+        workers' envs carry no learned weights: variBAD's belief runs policy-side
+        (:func:`~brl_torchrl.scaling.policy_side_belief`: the encoder is part of the policy's weights and
+        travels with every weight sync); RL²'s inputs, the exact goal posterior and the oracle's task
+        are computed in the workers' envs from the data alone."""
+        from omegaconf import OmegaConf
+
+        plain = OmegaConf.to_container(cfg, resolve=True)
+        per_worker = cfg.env.num_envs // len(seeds)
+        extra = []
+        if self.kind == "rl2":
+            extra = [RL2Inputs(), InitTracker(), self.gru.make_tensordict_primer()]
+        elif self.kind == "belief_oracle":
+            extra = [GoalPosterior(self.prior)]
+        fns = [functools.partial(_worker_env, plain, per_worker, cfg.env.episodes, seed, extra) for seed in seeds]
+        if self.kind != "varibad":
+            return fns, self.actor
+        pairs = [policy_side_belief(fn, self.encoder, self.actor) for fn in fns]
+        return [fn for fn, _ in pairs], pairs[0][1]
+
+    @torch.no_grad()
+    def complete_beliefs(self, batch: TensorDict) -> TensorDict:
+        """A batch collected with the belief computed policy-side holds the belief at each state but not
+        under ``"next"`` (GAE's next values need it): re-run the encoder over the batch's trials
+        (``VAEBelief.forward``; the weights are the ones the workers collected with)."""
+        if self.kind == "varibad":
+            VAEBelief(self.encoder).forward(batch)
+        return batch
+
     def state_dict(self):
         out = {name: m.state_dict() for name, m in self.modules.items()}
         out["ppo_optim"] = self.ppo_optim.state_dict()
@@ -238,6 +281,17 @@ class Agent:
             self.vae_optim.load_state_dict(state["vae_optim"])
         if self.reward_scale is not None:
             self.reward_scale.load_state_dict(state["reward_scale"])
+
+
+def _worker_env(cfg: dict, num_envs: int, episodes: int, seed: int, transforms) -> TransformedEnv:
+    """A worker's env (built in the worker process from the plain config ``cfg``), with copies of the
+    weight-free input ``transforms``."""
+    from omegaconf import OmegaConf
+
+    env = make_env(OmegaConf.create(cfg), num_envs, episodes, seed, "cpu")
+    for t in transforms:
+        env.append_transform(t.clone())
+    return env
 
 
 class RewardScaler:

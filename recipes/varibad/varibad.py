@@ -38,6 +38,7 @@ from tqdm import tqdm
 
 from brl_torchrl.loggers import check_logger_config, finish_logger, log_image, log_metrics, make_logger
 from brl_torchrl.results import make_run_dir, register_resolvers, save_figure_atomic, write_csv_atomic
+from brl_torchrl.scaling import make_meta_collector, sync_weights
 
 # Absolute imports: the recipe runs the same through `brl run varibad` and as a script.
 from brl_recipes.varibad.references import reference_values
@@ -68,6 +69,7 @@ register_resolvers()  # ${generate_exp_name:...} in config.yaml's hydra.run.dir
 RESUMABLE = ("collector", "time_limit_minutes", "progress", "plot", "resume", "logger", "output_dir")
 # Seeds of the evaluation envs, offset from the training env's ``seed`` (distinct streams of tasks).
 EVAL_SEED_OFFSET, FINAL_EVAL_SEED_OFFSET = 7919, 15485863
+WORKER_SEED_OFFSET = 1_000_003  # collection workers: seed + offset × (worker + 1) + first iteration
 
 
 # ---------------------------------------------------------------------------------------------- what a run holds
@@ -154,13 +156,37 @@ def make_collector(setup: Setup, iterations: int) -> Collector:
     afterwards, so the collector's construction draws nothing and a resumed run (which builds a new
     collector after restoring the checkpoint's RNG states) collects the same trials as a straight run."""
     env_rng, torch_rng = env_rng_state(setup.env), torch.get_rng_state()
-    collector = Collector(setup.env, setup.agent.policy, frames_per_batch=setup.frames_per_batch,
-                          total_frames=iterations * setup.frames_per_batch, reset_at_each_iter=True,
-                          exploration_type=ExplorationType.RANDOM, auto_register_policy_transforms=False,
-                          device=setup.device, trust_policy=True)
+    col = setup.cfg.collector
+    total = iterations * setup.frames_per_batch
+    if col.backend == "local":
+        collector = Collector(setup.env, setup.agent.policy, frames_per_batch=setup.frames_per_batch,
+                              total_frames=total, reset_at_each_iter=True,
+                              exploration_type=ExplorationType.RANDOM, auto_register_policy_transforms=False,
+                              device=setup.device, trust_policy=True)
+    else:
+        collector = make_worker_collector(setup, iterations)
     set_env_rng_state(setup.env, env_rng)
     torch.set_rng_state(torch_rng)
     return collector
+
+
+def make_worker_collector(setup: Setup, iterations: int):
+    """Collection over ``collector.workers`` worker processes (``collector.backend``: TorchRL's
+    ``MultiSyncCollector``, or its torch.distributed ``DistributedCollector`` with ``collector.launcher``).
+    Each worker steps ``env.num_envs / workers`` sub-envs with a seed of its own, offset by the iteration
+    the collector starts at (so that a resumed run draws new tasks; worker-based collection is not
+    bit-reproducible across a resume, the single-process one is). The policy's weights -- variBAD's
+    encoder included, its belief computed policy-side -- go to the workers after every update
+    (``sync_weights``)."""
+    cfg = setup.cfg
+    col = cfg.collector
+    start = setup.iterations - iterations  # the first iteration this collector serves
+    seeds = [cfg.seed + WORKER_SEED_OFFSET * (w + 1) + start for w in range(col.workers)]
+    fns, policy = setup.agent.worker_envs(cfg, seeds)
+    return make_meta_collector(fns, policy, frames_per_batch=setup.frames_per_batch,
+                               total_frames=iterations * setup.frames_per_batch, workers=col.workers,
+                               backend=col.backend, launcher=col.launcher, reset_at_each_iter=True,
+                               exploration_type=ExplorationType.RANDOM, trust_policy=True)
 
 
 # ---------------------------------------------------------------------------------------------- resume
@@ -317,18 +343,23 @@ def vae_update(agent, buffer, cfg, iteration: int) -> dict:
     return {f"vae/{k}": v / cfg.vae.updates for k, v in sums.items()}
 
 
-def train_iteration(setup: Setup, progress: Progress, batches) -> tuple[dict, float]:
-    """Take the collector's next batch (one trial in every sub-env), then PPO and ELBO updates; returns
-    the mean losses and the mean trial return."""
+def train_iteration(setup: Setup, progress: Progress, batches, collector=None) -> tuple[dict, float]:
+    """Take the collector's next batch (one trial in every sub-env), then PPO and ELBO updates (and, for
+    worker-based collection, the new weights sent to the workers); returns the mean losses and the mean
+    trial return."""
     cfg, agent = setup.cfg, setup.agent
     t0 = time.perf_counter()
     batch = next(batches)
+    if cfg.collector.backend != "local":
+        agent.complete_beliefs(batch)
     if setup.buffer is not None:
         setup.buffer.extend(trials_of(batch))  # the VAE learns from the raw rewards
     ppo_batch = agent.reward_scale(batch) if agent.reward_scale is not None else batch
     losses = ppo_update(agent, ppo_batch, cfg, progress.iteration, setup.ppo_buffer)
     agent.update_input_statistics(batch)  # after the update: a batch is collected and trained on alike
     losses.update(vae_update(agent, setup.buffer, cfg, progress.iteration))
+    if collector is not None and cfg.collector.backend != "local":
+        sync_weights(collector)
     progress.iteration += 1
     progress.frames += setup.frames_per_batch
     progress.wall += time.perf_counter() - t0
@@ -349,17 +380,21 @@ def train(setup: Setup, progress: Progress, logger) -> dict:
         with tqdm(total=setup.iterations, initial=progress.iteration, disable=not cfg.progress,
                   desc=setup.name) as bar:
             while progress.iteration < setup.iterations and (limit_s is None or progress.wall < limit_s):
-                losses, train_return = _train_step(setup, progress, logger, batches, bar)
+                losses, train_return = _train_step(setup, progress, logger, batches, bar, collector)
     finally:
         batches.close()
-        collector.shutdown(close_env=False)
+        # the single-process collector runs the run's own env (kept for checkpoints); workers own theirs
+        if setup.cfg.collector.backend == "local":
+            collector.shutdown(close_env=False)
+        else:
+            collector.shutdown()
     return losses
 
 
-def _train_step(setup: Setup, progress: Progress, logger, batches, bar) -> tuple[dict, float]:
+def _train_step(setup: Setup, progress: Progress, logger, batches, bar, collector=None) -> tuple[dict, float]:
     """One iteration, then its logging, evaluation and checkpoint at their intervals."""
     cfg = setup.cfg
-    losses, train_return = train_iteration(setup, progress, batches)
+    losses, train_return = train_iteration(setup, progress, batches, collector)
     it = progress.iteration
     if it % 10 == 0 or it == setup.iterations:
         log_metrics(logger, {**losses, "train/trial_return": train_return,
