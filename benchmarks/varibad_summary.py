@@ -3,10 +3,13 @@
     .venv/bin/python benchmarks/varibad_summary.py RUN_DIR [RUN_DIR ...] [--png docs/img/varibad_curves.png]
 
 Each RUN_DIR is a run directory ``output_dir/<exp_name>`` written by ``brl run varibad`` /
-``brl run rl2`` (its ``eval.csv``; agent, grid and seed come from its ``.hydra/config.yaml``).
+``brl run rl2`` (its ``eval.csv``; agent, env and seed come from its ``.hydra/config.yaml``).
 Runs are grouped by agent; the table shows each episode's final
-evaluation return averaged over the group's seeds, beside the exact Bayes-optimal, oracle and
-posterior-sampling values computed from the env definition.
+evaluation return averaged over the group's seeds, beside (on the gridworld) the exact Bayes-optimal,
+oracle and posterior-sampling values computed from the env definition. Runs on a continuous env (the
+point robots, the MuJoCo meta-tasks) have no exact references: the table and curves show the agents
+alone, and ``--at-frames N`` adds each run's evaluation at the last point at or before N frames (the
+agents compared at equal frames).
 """
 from __future__ import annotations
 
@@ -26,8 +29,9 @@ from brl_recipes.varibad.references import reference_values  # noqa: E402
 
 
 def read(run_dir: Path):
-    """(agent, grid size, seed, eval rows) of a run directory: from its ``.hydra/config.yaml`` snapshot,
-    or, for run folders written before the snapshot, from the folder's name."""
+    """(agent, grid size or the env's label, seed, eval rows) of a run directory: from its
+    ``.hydra/config.yaml`` snapshot, or, for run folders written before the snapshot, from the folder's
+    name."""
     with open(run_dir / "eval.csv") as f:
         rows = [{k: float(v) for k, v in row.items() if v != ""} for row in csv.DictReader(f)]
     snap = run_dir / ".hydra" / "config.yaml"
@@ -35,7 +39,8 @@ def read(run_dir: Path):
         from omegaconf import OmegaConf
 
         cfg = OmegaConf.load(snap)
-        return str(cfg.agent), int(cfg.env.size), int(cfg.seed), rows
+        env = int(cfg.env.size) if cfg.env.name == "gridworld" else str(cfg.env.get("label", cfg.env.name))
+        return str(cfg.agent), env, int(cfg.seed), rows
     m = re.search(r"(?P<agent>[a-z_0-9]+)-gridworld(?P<size>\d+)-seed(?P<seed>\d+)", run_dir.name)
     if m is None:
         raise ValueError(f"{run_dir}: no .hydra/config.yaml and not a run folder name like "
@@ -49,14 +54,22 @@ def main():
     parser.add_argument("--png", type=Path, default=None)
     parser.add_argument("--horizon", type=int, default=15)
     parser.add_argument("--episodes", type=int, default=4)
+    parser.add_argument("--at-frames", type=float, default=None)
     args = parser.parse_args()
     groups = defaultdict(list)
     size = 5
+    envs = set()
     for d in args.runs:
         agent, size, seed, rows = read(d)
         groups[agent].append((seed, rows))
+        envs.add(size)
+    if len(envs) != 1:
+        raise SystemExit(f"the runs are on different envs: {sorted(map(str, envs))}")
     n_eval = sum(1 for k in groups[next(iter(groups))][0][1][-1] if k.startswith("episode_"))
-    refs = reference_values(varibad_gridworld(size), args.horizon, args.episodes, n_eval)
+    gridworld = isinstance(size, int)
+    refs = reference_values(varibad_gridworld(size), args.horizon, args.episodes, n_eval) if gridworld else {}
+    if not gridworld:
+        args.episodes = n_eval
     head = f"{'agent':14s} {'seeds':>5s} {'frames':>8s} {'wall s':>7s} " + " ".join(
         f"{'ep' + str(e + 1):>7s}" for e in range(n_eval))
     print(head)
@@ -70,10 +83,16 @@ def main():
             r = rows[-1]
             print(f"{'  seed ' + str(seed):14s} {'':5s} {r['frames']:8.3g} {r['wall_s']:7.0f} "
                   + " ".join(f"{r[f'episode_{e + 1}']:7.3f}" for e in range(n_eval)))
-    for name in ("bayes_optimal", "oracle", "posterior_sampling"):
+            if args.at_frames is not None:
+                before = [row for row in rows[:-1] if row["frames"] <= args.at_frames] or rows[:1]
+                r = before[-1]
+                print(f"{'    at frames':14s} {'':5s} {r['frames']:8.3g} {r['wall_s']:7.0f} "
+                      + " ".join(f"{r[f'episode_{e + 1}']:7.3f}" for e in range(n_eval)))
+    for name in refs:
         print(f"{name:14s} {'exact':>5s} {'':8s} {'':7s} " + " ".join(f"{v:7.3f}" for v in refs[name]))
     if args.png is not None:
-        fig, axes = plt.subplots(1, args.episodes, figsize=(3.2 * args.episodes, 3.2), sharey=True)
+        fig, axes = plt.subplots(1, args.episodes, figsize=(3.2 * args.episodes, 3.2), sharey=True, squeeze=False)
+        axes = axes[0]
         for e, ax in enumerate(axes):
             for agent, runs in groups.items():
                 # mean over seeds at the evaluation points the seeds share
@@ -81,9 +100,10 @@ def main():
                 xs = [runs[0][1][i]["frames"] for i in range(n)]
                 ys = [sum(rows[i][f"episode_{e + 1}"] for _, rows in runs) / len(runs) for i in range(n)]
                 ax.plot(xs, ys, label=f"{agent} ({len(runs)} seeds)")
-            ax.axhline(refs["bayes_optimal"][e], color="k", ls="--", lw=0.8, label="Bayes-optimal (exact)")
-            ax.axhline(refs["posterior_sampling"][e], color="gray", ls=":", lw=0.8,
-                       label="posterior sampling (exact)")
+            if refs:
+                ax.axhline(refs["bayes_optimal"][e], color="k", ls="--", lw=0.8, label="Bayes-optimal (exact)")
+                ax.axhline(refs["posterior_sampling"][e], color="gray", ls=":", lw=0.8,
+                           label="posterior sampling (exact)")
             ax.set_title(f"episode {e + 1}")
             ax.set_xlabel("training frames")
         axes[0].set_ylabel("undiscounted return (evaluation)")

@@ -52,11 +52,11 @@ def _guard_budget(monkeypatch, iterations):
     """Fail (instead of training to the default 2e7 frames) if a run goes past ``iterations``."""
     original = varibad.train_iteration
 
-    def guarded(setup, progress, batches):
+    def guarded(setup, progress, batches, *rest):
         if progress.iteration >= iterations:
             budget = setup.cfg.collector.total_frames
             raise AssertionError(f"trained past iteration {iterations} (budget {budget})")
-        return original(setup, progress, batches)
+        return original(setup, progress, batches, *rest)
     monkeypatch.setattr(varibad, "train_iteration", guarded)
 
 
