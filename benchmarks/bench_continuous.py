@@ -82,7 +82,8 @@ def whole_loop_fps(num_envs: int, iterations: int) -> tuple[float, float]:
     with tempfile.TemporaryDirectory() as out:
         cfg = load_config("varibad", ["env=cheetah_vel", f"env.num_envs={num_envs}", "logger.backend=none",
                                       "progress=false", "plot=false", f"eval.interval={10 ** 6}",
-                                      "eval.final_trials=2", f"collector.total_frames={iterations * num_envs * 400}",
+                                      "eval.final_trials=2",
+                                      f"collector.total_frames={iterations * num_envs * 400}",
                                       f"output_dir={out}"])
         result = run(cfg)
     return result["fps"], result["wall"]
@@ -106,7 +107,8 @@ def main(argv=None):
     on = collection_fps(cfg, True, args.batches)
     print(f"collection, {args.num_envs} sub-envs x 400 steps per batch, {args.batches} batches:")
     print(f"  without VAEBelief: {off:8.0f} frames/s")
-    print(f"  with VAEBelief:    {on:8.0f} frames/s   ({100 * (off / on - 1):+.1f} % time per frame; goal <= +20 %)")
+    print(f"  with VAEBelief:    {on:8.0f} frames/s   ({100 * (off / on - 1):+.1f} % time per frame; "
+          f"goal <= +20 %)")
     fps, wall = whole_loop_fps(args.num_envs, args.iterations)
     print(f"whole loop (brl run varibad env=cheetah_vel, {args.iterations} iterations of {args.num_envs} x 400 "
           f"frames): {fps:.0f} frames/s ({wall:.1f} s)")

@@ -442,7 +442,8 @@ class _RandomParams(MetaTask):
         model = super().model()
         size = sum(getattr(model, f).size for f, _ in self.fields)
         if size != self.task_dim:
-            raise ValueError(f"{self.name}: {self.xml_file or self.xml} has {size} physics parameters, the task {self.task_dim}")
+            raise ValueError(f"{self.name}: {self.xml_file or self.xml} has {size} physics parameters, the task "
+                             f"{self.task_dim}")
         return model
 
     def sample_tasks(self, n, generator):

@@ -2,6 +2,29 @@ import pytest
 import torch
 
 
+class ReplayActions(torch.nn.Module):
+    """A policy that plays a fixed action sequence: ``actions[:, t % T]`` at its ``t``-th call, after
+    running the module ``pre`` (e.g. a policy-side belief) on the tensordict if given; the same actions
+    in several envs make their rollouts comparable."""
+
+    def __init__(self, actions: torch.Tensor, pre=None):
+        super().__init__()
+        self.actions, self.t, self.pre = actions, 0, pre
+
+    def forward(self, td):
+        if self.pre is not None:
+            self.pre(td)
+        td["action"] = self.actions[:, self.t % self.actions.shape[1]]
+        self.t += 1
+        return td
+
+
+@pytest.fixture
+def replay_actions():
+    """:class:`ReplayActions`, the class (``replay_actions(actions, pre=None)`` builds one)."""
+    return ReplayActions
+
+
 @pytest.fixture(autouse=True)
 def _threads():
     torch.set_num_threads(2)

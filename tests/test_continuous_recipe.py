@@ -9,7 +9,7 @@ import torch
 from tensordict import TensorDict
 
 from brl_recipes.cli import load_config
-from brl_recipes.varibad.utils import Concat, RewardScaler, RunningNorm, load_checkpoint, make_agent, make_env
+from brl_recipes.varibad.utils import Concat, RewardScaler, RunningNorm, make_agent, make_env
 from brl_recipes.varibad.varibad import run
 
 QUICK = ["logger.backend=none", "progress=false", "eval.interval=1", "eval.trials=4", "eval.final_trials=6"]
@@ -54,8 +54,10 @@ def test_continuous_varibad_policy_reads_the_encoders_belief_through_a_tanh_gaus
 
 
 def test_a_cheetah_vel_run_writes_its_curves_and_behaviour_pictures(tmp_path):
-    out = run(load_config("varibad", QUICK + SMALL_CHEETAH + ["collector.total_frames=80", f"output_dir={tmp_path}"]))
-    assert (out["out_dir"] / "curves.png").stat().st_size > 0 and (out["out_dir"] / "behaviour.png").stat().st_size > 0
+    out = run(load_config("varibad", QUICK + SMALL_CHEETAH + ["collector.total_frames=80",
+                                                              f"output_dir={tmp_path}"]))
+    for picture in ("curves.png", "behaviour.png"):
+        assert (out["out_dir"] / picture).stat().st_size > 0
     assert [row["frames"] for row in out["history"]] == [40, 80, 80]  # two iterations, then the final one
 
 
@@ -81,7 +83,8 @@ def test_the_reward_scaler_divides_by_the_std_of_discounted_returns():
     out = scaler(batch)
     count = 1e-4 + 8  # the prior pseudo-count 1e-4 with mean 0, variance 1
     mean = returns.mean().item() * 8 / count
-    var = (1e-4 * 1.0 + returns.var(unbiased=False).item() * 8 + returns.mean().item() ** 2 * 1e-4 * 8 / count) / count
+    m, v = returns.mean().item(), returns.var(unbiased=False).item()
+    var = (1e-4 * 1.0 + v * 8 + m ** 2 * 1e-4 * 8 / count) / count
     assert scaler.mean == pytest.approx(mean) and scaler.var == pytest.approx(var)
     assert torch.allclose(out["next", "reward"], r / math.sqrt(var + 1e-8))
     assert torch.equal(batch["next", "reward"], r)  # the batch itself (the VAE's copy) is untouched
@@ -97,7 +100,8 @@ def test_running_norm_matches_the_moments_of_all_batches_seen():
     assert torch.allclose(norm.mean.double(), everything.mean(0), atol=1e-4)
     assert torch.allclose(norm.var.double(), everything.var(0, unbiased=False), rtol=1e-3)
     y = norm(everything.float())
-    assert torch.allclose(y.mean(0), torch.zeros(3), atol=1e-3) and torch.allclose(y.std(0), torch.ones(3), atol=1e-2)
+    assert torch.allclose(y.mean(0), torch.zeros(3), atol=1e-3)
+    assert torch.allclose(y.std(0), torch.ones(3), atol=1e-2)
     concat = Concat({1: 4}, normalize=[3, 4])  # the one-hot part is never normalised
     concat.update(torch.ones(5, 3), torch.zeros(5, 1))
     assert torch.equal(concat(torch.ones(2, 3), torch.tensor([[1.0], [3.0]]))[:, 3:],
@@ -146,6 +150,7 @@ def test_worker_collection_config_is_checked_at_start_up():
     with pytest.raises(ConfigError, match="collector.workers=2: backend=local collects in this process"):
         check_config(load_config("varibad", SMALL_POINT + ["collector.workers=2"]))
     with pytest.raises(ConfigError, match="collector.workers=3: it must divide env.num_envs=8"):
-        check_config(load_config("varibad", SMALL_POINT + ["collector.workers=3", "collector.backend=multiprocess"]))
-    with pytest.raises(ConfigError, match="collector.backend='ray': must be one of local, multiprocess, distributed"):
+        check_config(load_config("varibad", SMALL_POINT + ["collector.workers=3",
+                                                           "collector.backend=multiprocess"]))
+    with pytest.raises(ConfigError, match="collector.backend='ray': must be one of local, multiprocess"):
         check_config(load_config("varibad", SMALL_POINT + ["collector.backend=ray"]))

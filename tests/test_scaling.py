@@ -68,7 +68,7 @@ def _check_batch(batch, encoder, actor, envs):
 
 
 # ------------------------------------------------------------------------------------ policy-side belief
-def test_policy_side_belief_equals_the_transform_on_the_continuous_point_robot():
+def test_policy_side_belief_equals_the_transform_on_the_continuous_point_robot(replay_actions):
     enc, actor = _encoder(), _actor()
     env_t = TransformedEnv(_point_robot(3)(), VAEBelief(enc))
     env_m, policy = policy_side_belief(_point_robot(3)(), enc, actor)
@@ -77,20 +77,8 @@ def test_policy_side_belief_equals_the_transform_on_the_continuous_point_robot()
     steps = T + 3  # a whole trial, the reset, and a new trial
     actions = torch.rand(N, steps, 2) * 2 - 1
 
-    class Replay(nn.Module):  # the same continuous actions in both envs
-        def __init__(self, pre=None):
-            super().__init__()
-            self.t, self.pre = 0, pre
-
-        def forward(self, td):
-            if self.pre is not None:
-                self.pre(td)
-            td["action"] = actions[:, self.t]
-            self.t += 1
-            return td
-
-    a = env_t.rollout(steps, Replay(), break_when_any_done=False)
-    b = env_m.rollout(steps, Replay(policy.module[0]), break_when_any_done=False)
+    a = env_t.rollout(steps, replay_actions(actions), break_when_any_done=False)
+    b = env_m.rollout(steps, replay_actions(actions, policy.module[0]), break_when_any_done=False)
     assert bool(b["is_init"][:, T].all())
     assert torch.equal(a["observation"], b["observation"])
     assert torch.allclose(a["belief_mean"], b["belief_mean"], atol=1e-6)

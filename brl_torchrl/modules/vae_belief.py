@@ -111,7 +111,8 @@ class VAEBeliefModule(TensorDictSequential):
                         out_keys=[gru_out, gru_hidden_out])
         modules = OrderedDict(
             embed=TensorDictModule(_EncoderMethod(encoder, "embed"),
-                                   in_keys=[prev_action_key, prev_reward_key, observation_key], out_keys=[embedding]),
+                                   in_keys=[prev_action_key, prev_reward_key, observation_key],
+                                   out_keys=[embedding]),
             to_gru=TensorDictModule(_add_layer_dim, in_keys=[hidden_key], out_keys=[gru_hidden]),
             gru=gru,
             prior_at_trial_start=TensorDictModule(_prior_at_trial_start, in_keys=[gru_out, init_key],

@@ -57,7 +57,8 @@ def make_base_env(cfg, num_envs: int, episodes: int, seed: int, device, *, split
     e = cfg.env
     if e.name == "gridworld":
         return TabularBAMDPEnv(make_prior(cfg), num_envs=num_envs, episodes_per_trial=episodes, horizon=e.horizon,
-                               tasks="prior", observation_mode="coords", expose_task=True, device=device, seed=seed)
+                               tasks="prior", observation_mode="coords", expose_task=True, device=device,
+                               seed=seed)
     if e.name == "point_robot":
         return PointRobotEnv(num_envs, variant=e.variant, reward=e.reward, horizon=e.horizon,
                              episodes_per_trial=episodes, expose_task=True, split=split, device=device, seed=seed,
@@ -145,10 +146,11 @@ def check_env_config(env: dict, agent: str, vae: dict) -> None:
         except (TypeError, ValueError) as err:
             raise ConfigError(f"env.task: {err}") from None
         if agent == "varibad" and name in TERMINATING:
+            fixed = ", ".join(n for n in ("point_robot", *MUJOCO_ENVS) if n not in TERMINATING)
             raise ConfigError(f"env.name={name!r} with agent=varibad: its inner episodes end early when the robot "
                               f"falls, so trials have no fixed length, and the VAE is trained on whole trials of "
                               f"k x H steps; use it with agent=rl2, oracle or average (families with fixed-length "
-                              f"trials: {', '.join(n for n in ('point_robot', *MUJOCO_ENVS) if n not in TERMINATING)})")
+                              f"trials: {fixed})")
 
 
 def set_env_tasks(env: TransformedEnv, tasks: torch.Tensor) -> None:

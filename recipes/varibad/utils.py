@@ -389,7 +389,8 @@ class Concat(nn.Module):
     def forward(self, *xs):
         parts = self._parts(xs)
         if self.groups:
-            parts = [emb(torch.cat([parts[i] for i in idx], -1)) for idx, emb in zip(self.groups, self.embeddings)]
+            parts = [emb(torch.cat([parts[i] for i in idx], -1))
+                     for idx, emb in zip(self.groups, self.embeddings, strict=True)]
         return torch.cat(parts, -1)
 
     def update(self, *xs) -> None:

@@ -182,7 +182,8 @@ def task_figure(agent, cfg, seed: int = 0, tasks_shown: int = 4, title: str = ""
         if xy:
             pos = td["next", "final_observation"][i, :, :2]
             start = td["observation"][i, :, :2]
-            radius = base.goal_radius if isinstance(base, PointRobotEnv) else getattr(base.task, "goal_radius", None)
+            radius = (base.goal_radius if isinstance(base, PointRobotEnv)
+                      else getattr(base.task, "goal_radius", None))
             if cfg.env.name in ("point_robot", "ant_semicircle", "ant_semicircle_sparse"):
                 a = torch.linspace(0, torch.pi, 100)
                 ax.plot(a.cos(), a.sin(), ":", color="grey", lw=0.8)

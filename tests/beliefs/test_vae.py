@@ -89,7 +89,7 @@ def test_at_least_one_input_is_fed():
         TrajectoryEncoder(2, 5, action_embedding=0, reward_embedding=0, state_embedding=0)
 
 
-def test_policy_side_module_gives_the_same_beliefs_as_the_transform():
+def test_policy_side_module_gives_the_same_beliefs_as_the_transform(replay_actions):
     from torchrl.envs import InitTracker
 
     from brl_torchrl.modules import VAEBeliefModule
@@ -108,22 +108,10 @@ def test_policy_side_module_gives_the_same_beliefs_as_the_transform():
     check_env_specs(env_m)
     actions = torch.randint(5, (5, 8))
 
-    class Replay(torch.nn.Module):  # the same action sequence in both envs
-        def __init__(self, pre=None):
-            super().__init__()
-            self.t, self.pre = 0, pre
-
-        def forward(self, td):
-            if self.pre is not None:
-                self.pre(td)
-            td["action"] = actions[:, self.t % 8]
-            self.t += 1
-            return td
-
     from tensordict.nn import TensorDictModule  # noqa: F401  (policies are plain callables here)
 
-    a = env_t.rollout(8, Replay(), break_when_any_done=False)
-    b = env_m.rollout(8, Replay(module), break_when_any_done=False)
+    a = env_t.rollout(8, replay_actions(actions), break_when_any_done=False)
+    b = env_m.rollout(8, replay_actions(actions, module), break_when_any_done=False)
     assert torch.allclose(a["belief_mean"], b["belief_mean"], atol=1e-6)
     assert torch.allclose(a["belief_logvar"], b["belief_logvar"], atol=1e-6)
 

@@ -107,7 +107,7 @@ def test_belief_module_is_built_on_gru_module_sharing_the_encoders_gru():
     assert torch.equal(module.gru_module.gru.weight_hh_l0, enc.gru.weight_hh_l0)
 
 
-def test_belief_module_gives_the_same_beliefs_as_the_transform_on_a_rollout():
+def test_belief_module_gives_the_same_beliefs_as_the_transform_on_a_rollout(replay_actions):
     torch.manual_seed(0)
     enc = TrajectoryEncoder(obs_dim=2, action_dim=5, latent_dim=3, hidden_size=16)
     module = VAEBeliefModule(enc)
@@ -119,20 +119,8 @@ def test_belief_module_gives_the_same_beliefs_as_the_transform_on_a_rollout():
     steps = 11  # one whole trial (8 steps), a reset, then a new trial
     actions = torch.randint(5, (5, steps))
 
-    class Replay(torch.nn.Module):
-        def __init__(self, pre=None):
-            super().__init__()
-            self.t, self.pre = 0, pre
-
-        def forward(self, td):
-            if self.pre is not None:
-                self.pre(td)
-            td["action"] = actions[:, self.t]
-            self.t += 1
-            return td
-
-    a = env_t.rollout(steps, Replay(), break_when_any_done=False)
-    b = env_m.rollout(steps, Replay(module), break_when_any_done=False)
+    a = env_t.rollout(steps, replay_actions(actions), break_when_any_done=False)
+    b = env_m.rollout(steps, replay_actions(actions, module), break_when_any_done=False)
     assert bool(b["is_init"][:, 8].all())  # the second trial started
     assert torch.allclose(a["belief_mean"], b["belief_mean"], atol=1e-6)
     assert torch.allclose(a["belief_logvar"], b["belief_logvar"], atol=1e-6)
