@@ -154,3 +154,23 @@ def test_worker_collection_config_is_checked_at_start_up():
                                                            "collector.backend=multiprocess"]))
     with pytest.raises(ConfigError, match="collector.backend='ray': must be one of local, multiprocess"):
         check_config(load_config("varibad", SMALL_POINT + ["collector.backend=ray"]))
+
+
+def test_per_episode_returns_stop_at_the_end_of_a_trial_that_ends_early():
+    """Hopper falls within a few steps under random actions, so its trial (2 episodes) ends before the
+    rollout's k·H steps; the steps a rollout takes past the trial's end belong to no episode."""
+    from brl_recipes.varibad.utils import per_episode_returns
+
+    cfg = load_config("varibad", ["env=hopper_rand_params", "agent=rl2", "env.horizon=50", "env.episodes=2"])
+    env = make_env(cfg, 6, 2, 0, "cpu")
+    torch.manual_seed(0)
+    td = env.rollout(100, auto_reset=False, tensordict=env.reset(), break_when_any_done=False)
+    env.close()
+    done = td["next", "done"].squeeze(-1)
+    assert bool(done[:, :-1].any()), "no trial ended early: the test needs a falling robot"
+    returns = per_episode_returns(td, 2)
+    for i in range(6):
+        end = int(done[i].nonzero()[0]) if bool(done[i].any()) else 99
+        r, ep = td["next", "reward"][i, : end + 1, 0].double(), td["episode"][i, : end + 1]
+        expected = [float(r[ep == e].sum()) for e in (0, 1)]
+        assert returns[i].tolist() == pytest.approx(expected), i

@@ -584,11 +584,16 @@ def rollout_trial(env: TransformedEnv, policy, steps: int, exploration: Explorat
 
 
 def per_episode_returns(td: TensorDict, episodes: int) -> torch.Tensor:
-    """Undiscounted return of each inner episode ``[N, episodes]`` of a ``[N, T]`` rollout."""
+    """Undiscounted return of each inner episode ``[N, episodes]`` of a ``[N, T]`` rollout of one trial
+    per sub-env: the steps up to the trial's end (its first ``("next", "done")``). A trial of a family whose
+    robot can fall ends before the rollout's ``k·H`` steps; what an env does after its trial's end belongs
+    to no episode of it."""
     ep = td["episode"]
     r = td["next", "reward"].squeeze(-1).to(torch.float64)
+    done = td["next", "done"].reshape(r.shape).long()
+    in_trial = (done.cumsum(-1) - done) == 0  # up to and including the first done
     onehot = nn.functional.one_hot(ep, episodes).to(torch.float64)
-    return (onehot * r.unsqueeze(-1)).sum(1)
+    return (onehot * (r * in_trial).unsqueeze(-1)).sum(1)
 
 
 # ---------------------------------------------------------------------------------------------- checkpoints
