@@ -174,3 +174,13 @@ def test_per_episode_returns_stop_at_the_end_of_a_trial_that_ends_early():
         r, ep = td["next", "reward"][i, : end + 1, 0].double(), td["episode"][i, : end + 1]
         expected = [float(r[ep == e].sum()) for e in (0, 1)]
         assert returns[i].tolist() == pytest.approx(expected), i
+
+
+def test_the_training_trial_return_counts_finished_trials_only():
+    from brl_recipes.varibad.utils import mean_trial_return
+
+    r = torch.tensor([[1.0, 1.0, 1.0, 1.0], [2.0, 2.0, 5.0, 7.0]]).unsqueeze(-1)
+    done = torch.tensor([[False, False, False, True], [False, True, False, False]]).unsqueeze(-1)
+    batch = TensorDict({("next", "reward"): r, ("next", "done"): done}, [2, 4])
+    # row 0: one trial of 4 (return 4); row 1: a trial ended early (return 4), then an unfinished one
+    assert mean_trial_return(batch) == pytest.approx(4.0)

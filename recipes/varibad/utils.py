@@ -596,6 +596,16 @@ def per_episode_returns(td: TensorDict, episodes: int) -> torch.Tensor:
     return (onehot * (r * in_trial).unsqueeze(-1)).sum(1)
 
 
+def mean_trial_return(batch: TensorDict) -> float:
+    """Mean undiscounted return of the trials a ``[N, T]`` training batch completes. A row holds one trial
+    of k·H steps, or, for a family whose robot can fall, trials that end early followed by the start of
+    another: the steps after a row's last trial end (an unfinished trial) are left out."""
+    r = batch["next", "reward"].reshape(batch.shape).to(torch.float64)
+    done = batch["next", "done"].reshape(batch.shape).long()
+    finished = done.flip(-1).cumsum(-1).flip(-1) > 0  # at or before the row's last trial end
+    return float((r * finished).sum() / done.sum().clamp_min(1))
+
+
 # ---------------------------------------------------------------------------------------------- checkpoints
 CHECKPOINT_FORMAT = "brl-checkpoint"
 CHECKPOINT_VERSION = 1

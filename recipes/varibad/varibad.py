@@ -53,6 +53,7 @@ from brl_recipes.varibad.utils import (
     make_env,
     make_prior,
     make_vae_buffer,
+    mean_trial_return,
     per_episode_returns,
     rollout_trial,
     load_checkpoint,
@@ -363,7 +364,7 @@ def train_iteration(setup: Setup, progress: Progress, batches, collector=None) -
     progress.iteration += 1
     progress.frames += setup.frames_per_batch
     progress.wall += time.perf_counter() - t0
-    return losses, float(batch["next", "reward"].sum((1, 2)).mean())
+    return losses, mean_trial_return(batch)
 
 
 def train(setup: Setup, progress: Progress, logger) -> dict:
