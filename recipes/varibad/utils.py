@@ -294,6 +294,12 @@ def _worker_env(cfg: dict, num_envs: int, episodes: int, seed: int, transforms) 
     return env
 
 
+def merge_moments(mean, var, count, batch_mean, batch_var, n):
+    """Running (mean, variance, count) merged with a batch's (Chan et al.'s parallel update)."""
+    delta, total = batch_mean - mean, count + n
+    return mean + delta * n / total, (var * count + batch_var * n + delta ** 2 * count * n / total) / total, total
+
+
 class RewardScaler:
     """PPO's reward normalisation: rewards divided by the running standard deviation of the discounted
     return ``R_t = γ R_{t−1} + r_t`` (reset when a trial ends), as in the variBAD reference's MuJoCo runs;
@@ -304,11 +310,8 @@ class RewardScaler:
         self.mean, self.var, self.count = 0.0, 1.0, 1e-4
 
     def _update(self, x: torch.Tensor) -> None:
-        m, v, n = float(x.mean()), float(x.var(unbiased=False)), x.numel()
-        delta, total = m - self.mean, self.count + n
-        self.mean += delta * n / total
-        self.var = (self.var * self.count + v * n + delta ** 2 * self.count * n / total) / total
-        self.count = total
+        self.mean, self.var, self.count = merge_moments(self.mean, self.var, self.count, float(x.mean()),
+                                                        float(x.var(unbiased=False)), x.numel())
 
     @torch.no_grad()
     def __call__(self, batch: TensorDict) -> TensorDict:
@@ -352,11 +355,11 @@ class RunningNorm(nn.Module):
     @torch.no_grad()
     def update(self, x: torch.Tensor) -> None:
         x = x.reshape(-1, x.shape[-1]).double()
-        m, v, n = x.mean(0), x.var(0, unbiased=False), x.shape[0]
-        delta, total = m - self.mean.double(), self.count + n
-        self.mean.copy_((self.mean + delta * n / total).float())
-        self.var.copy_(((self.var * self.count + v * n + delta.square() * self.count * n / total) / total).float())
-        self.count.copy_(total)
+        mean, var, count = merge_moments(self.mean.double(), self.var.double(), self.count, x.mean(0),
+                                         x.var(0, unbiased=False), x.shape[0])
+        self.mean.copy_(mean)
+        self.var.copy_(var)
+        self.count.copy_(count)
 
 
 class Concat(nn.Module):
