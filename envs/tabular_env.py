@@ -21,6 +21,7 @@ from .priors import TabularPrior
 __all__ = ["TabularBAMDPEnv", "OBSERVATION_MODES"]
 
 OBSERVATION_MODES = ("index", "one_hot", "coords")
+STARTS = ("prior", "uniform")
 
 
 def _positive_int(name, value, allow_none=False):
@@ -48,6 +49,8 @@ class TabularBAMDPEnv(EnvBase):
         action_encoding: ``"categorical"`` (long index) or ``"one_hot"``.
         expose_task: add the privileged ``"task"`` observation (the task's parameter vector), for
             oracles and belief-oracles only.
+        start: where every inner episode starts: ``"prior"`` (the prior's initial distribution) or
+            ``"uniform"`` (uniform over the non-terminal states: BOReL's random-start data collection).
         device, seed: where tensors live; the seed of the env's own generators.
 
     Keys written at each step (under ``"next"``): ``observation``; ``final_observation`` (the state
@@ -77,6 +80,7 @@ class TabularBAMDPEnv(EnvBase):
         observation_mode: str = "index",
         action_encoding: str = "categorical",
         expose_task: bool = False,
+        start: str = "prior",
         device=None,
         seed: int | None = None,
     ):
@@ -91,6 +95,8 @@ class TabularBAMDPEnv(EnvBase):
             raise ValueError(f"observation_mode='coords' needs a grid domain; {prior.name} has no coordinates")
         if action_encoding not in ("categorical", "one_hot"):
             raise ValueError(f"action_encoding must be 'categorical' or 'one_hot', got {action_encoding!r}")
+        if start not in STARTS:
+            raise ValueError(f"start must be one of {STARTS}, got {start!r}")
         if tasks not in ("auto", "prior", "true"):
             raise ValueError(f"tasks must be 'auto', 'prior' or 'true', got {tasks!r}")
         true_task = prior.true_task() if tasks in ("auto", "true") else None
@@ -101,6 +107,7 @@ class TabularBAMDPEnv(EnvBase):
         self.observation_mode = observation_mode
         self.action_encoding = action_encoding
         self.expose_task = expose_task
+        self.start = start
         self.fixed_task = true_task is not None or prior.is_point_mass
         S, A, K = prior.num_states, prior.num_actions, prior.num_successors
         self.num_states, self.num_actions, self.num_successors = S, A, K
@@ -108,6 +115,9 @@ class TabularBAMDPEnv(EnvBase):
         self._succ = prior.successors.to(dev).reshape(S * A, K)
         self._terminal = prior.terminal.to(dev)
         init = prior.initial.to(dev, torch.float32)
+        if start == "uniform":  # every non-terminal state equally likely (BOReL's collection starts)
+            init = (~prior.terminal.to(dev)).to(torch.float32)
+            init = init / init.sum()
         self._init_cdf = init.cumsum(0)
         self._init_state = int(init.argmax()) if bool((init == 1).any()) else None
         self._coords = prior.coords.to(dev, torch.float32) if prior.coords is not None else None

@@ -522,6 +522,20 @@ class DatasetWriter:
             raise ValueError(_COMPLETE)
         return {int(k): self.num_trials(int(k)) for k in self.journal["tasks"]}
 
+    def committed_trials(self, task_id: int) -> TensorDict | None:
+        """The committed trials of task ``task_id`` ``[n, T]`` in the order they were added, as stored (with
+        ``task`` / ``task_id``), read from the chunks (``None`` when there are none): what a resumed
+        collection reloads into its agent's replay buffer."""
+        if self.journal is None:
+            raise ValueError(_COMPLETE)
+        entry = self.journal["tasks"].get(str(int(task_id)))
+        if entry is None or not entry["chunks"]:
+            return None
+        what = f"unfinished dataset {str(self.partial)!r}"
+        T, schema = self.journal["trial_length"], self.journal["schema"]
+        parts = [_map_leaves(self.partial / c["dir"], schema, [c["trials"], T], what) for c in entry["chunks"]]
+        return torch.cat([p.clone() for p in parts], 0)
+
     def _prepare(self, task_id: int, task: list[float], trials: TensorDictBase) -> TensorDictBase:
         what = f"add_trials(task {task_id})"
         if not isinstance(trials, TensorDictBase) or trials.batch_dims != 2:

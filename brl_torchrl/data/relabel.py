@@ -59,7 +59,8 @@ from brl_torchrl.priors import GoalPrior
 
 from .datasets import MANIFEST, DatasetWriter, TrialDataset, _jsonable, load_dataset
 
-__all__ = ["RewardRelabel", "StateRelabel", "relabel_states", "goal_reward_function", "check_encoder"]
+__all__ = ["RewardRelabel", "StateRelabel", "relabel_states", "goal_reward_function", "check_encoder",
+           "state_dict_sha256"]
 
 RewardFn = Callable[..., torch.Tensor]
 _KEEP = ("task", "task_id", ("next", "task"), ("next", "task_id"))
@@ -325,7 +326,9 @@ class StateRelabel(Transform):
         return self.forward(tensordict)
 
 
-def _state_dict_sha256(module: torch.nn.Module) -> str:
+def state_dict_sha256(module: torch.nn.Module) -> str:
+    """The sha256 of a module's weights (its ``state_dict`` on the CPU, as ``torch.save`` writes it): how a
+    state-relabelled dataset's manifest names the encoder that relabelled it."""
     buf = io.BytesIO()
     torch.save({k: v.detach().cpu() for k, v in module.state_dict().items()}, buf)
     return hashlib.sha256(buf.getvalue()).hexdigest()
@@ -352,7 +355,7 @@ def relabel_states(dataset: TrialDataset, encoder: TrajectoryEncoder, out_path, 
         "source_manifest_sha256": hashlib.sha256(src_manifest.read_bytes()).hexdigest(),
         "encoder": {"obs_dim": encoder.obs_dim, "action_dim": encoder.action_dim,
                     "latent_dim": encoder.latent_dim, "hidden_size": encoder.hidden_size,
-                    "state_dict_sha256": _state_dict_sha256(encoder)},
+                    "state_dict_sha256": state_dict_sha256(encoder)},
         "hyperstate_key": hyperstate_key if hyperstate_key is None or isinstance(hyperstate_key, str)
         else list(hyperstate_key),
     }

@@ -1,0 +1,248 @@
+"""The networks and update steps of the BOReL recipe: the per-task DQNs that collect the data, the VAE
+trained offline, and the DQN trained offline on hyper-states (TorchRL's ``DQNLoss`` both times)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.data import Categorical
+from torchrl.modules import MLP, EGreedyModule, QValueActor
+from torchrl.objectives import DQNLoss, SoftUpdate
+
+from brl_torchrl.losses import VariBADLoss
+from brl_torchrl.modules import MultiHeadBernoulliRewardDecoder, TrajectoryEncoder, grid_cell_index
+
+__all__ = ["TaskEnsembleMLP", "CollectionAgent", "make_collection_agent", "make_vae", "make_offline_agent",
+           "OfflineAgent", "hyper_state_policy", "TaskBatchSampler", "PerTaskBuffer"]
+
+
+# ---------------------------------------------------------------------------------------------- collection
+class TaskEnsembleMLP(nn.Module):
+    """``K`` independent MLPs evaluated in one batched call: row ``b`` of the input goes through member
+    ``slot[b]`` (``h ← act(h·W[slot] + b[slot])``). Each member's weights are initialised as
+    ``nn.Linear`` initialises its own, and only the rows routed to a member reach its gradients, so
+    training the ensemble on a mixed batch trains ``K`` separate networks (Adam's per-parameter steps
+    make the shared optimiser no coupling either).
+
+    Examples:
+        >>> net = TaskEnsembleMLP(3, in_dim=2, out_dim=5, layers=[16, 16])
+        >>> net(torch.zeros(4, 2), torch.tensor([0, 1, 2, 0])).shape
+        torch.Size([4, 5])
+    """
+
+    def __init__(self, num_members: int, in_dim: int, out_dim: int, layers: list[int], activation=nn.ReLU):
+        super().__init__()
+        dims = [in_dim, *layers, out_dim]
+        self.weights, self.biases = nn.ParameterList(), nn.ParameterList()
+        for i, o in zip(dims[:-1], dims[1:], strict=True):
+            lins = [nn.Linear(i, o) for _ in range(num_members)]
+            self.weights.append(nn.Parameter(torch.stack([lin.weight.detach().T for lin in lins])))
+            self.biases.append(nn.Parameter(torch.stack([lin.bias.detach() for lin in lins])))
+        self.activation = activation()
+        self.num_members = num_members
+
+    def forward(self, x: torch.Tensor, slot: torch.Tensor) -> torch.Tensor:
+        slot = slot.reshape(x.shape[:-1]).long()
+        last = len(self.weights) - 1
+        K = self.num_members
+        # a batch stratified by member ([K, B, in], row k all of member k): one batched matmul per layer
+        stratified = x.ndim == 3 and x.shape[0] == K and bool(
+            (slot == torch.arange(K, device=slot.device).unsqueeze(-1)).all())
+        h = x
+        for n, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            if stratified:
+                h = torch.baddbmm(b.unsqueeze(1), h, w)
+            else:
+                h = torch.einsum("...i,...io->...o", h, w[slot]) + b[slot]
+            if n < last:
+                h = self.activation(h)
+        return h
+
+
+class _GoalSlotQ(nn.Module):
+    """Q-values of the DQN of each row's task: the task vector (the goal cell) picks the member."""
+
+    def __init__(self, goal_cells: torch.Tensor, num_states: int, ensemble: TaskEnsembleMLP):
+        super().__init__()
+        slot = torch.full((num_states,), -1, dtype=torch.long)
+        slot[goal_cells.long()] = torch.arange(len(goal_cells))
+        self.register_buffer("slot_of_cell", slot)
+        self.ensemble = ensemble
+
+    def forward(self, observation: torch.Tensor, task: torch.Tensor) -> torch.Tensor:
+        slot = self.slot_of_cell[task[..., 0].round().long()]
+        if bool((slot < 0).any()):
+            raise ValueError("collection DQN: a sub-env's task is not one of the collected goals")
+        return self.ensemble(observation, slot)
+
+
+class PerTaskBuffer:
+    """The collecting DQNs' replay buffers, one per task, in one ``[K, capacity]`` TensorDict: ``extend``
+    takes ``[K, n]`` transitions (n new ones of every task), ``sample(B)`` returns ``[K, B]`` (B uniform
+    draws from each task's own transitions), so every DQN learns from its own task's data alone."""
+
+    def __init__(self, num_tasks: int, capacity: int, generator: torch.Generator | None = None):
+        self.K, self.capacity, self.count = num_tasks, capacity, 0
+        self.data: TensorDict | None = None
+        self.gen = generator
+
+    def __len__(self) -> int:
+        return self.count
+
+    def extend(self, transitions: TensorDict) -> None:
+        K, n = transitions.batch_size
+        if self.count + n > self.capacity:
+            raise ValueError(f"PerTaskBuffer: {self.count} + {n} transitions exceed the capacity {self.capacity}")
+        if self.data is None:
+            self.data = transitions[:, :1].expand(K, self.capacity).clone().zero_()
+        self.data[:, self.count:self.count + n] = transitions
+        self.count += n
+
+    def sample(self, batch_size: int) -> TensorDict:
+        dev = self.data.device
+        idx = torch.randint(self.count, (self.K, batch_size), device=dev)
+        return self.data[torch.arange(self.K, device=dev).unsqueeze(-1), idx]
+
+
+@dataclass
+class CollectionAgent:
+    """One DQN per task (an ensemble evaluated in one call), its ε-greedy exploration, loss, optimiser,
+    target-network updater and replay buffer of transitions."""
+
+    actor: QValueActor
+    explore: EGreedyModule
+    loss: DQNLoss
+    optim: torch.optim.Optimizer
+    target: SoftUpdate
+    buffer: PerTaskBuffer
+
+    @property
+    def policy(self) -> nn.Module:
+        return TensorDictSequential(self.actor, self.explore)
+
+    def update(self, batch_size: int) -> float:
+        batch = self.buffer.sample(batch_size)
+        loss = self.loss(batch)["loss"]
+        self.optim.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optim.step()
+        self.target.step()
+        return float(loss.detach())
+
+    def state_dict(self) -> dict:
+        return {"loss": self.loss.state_dict(), "optim": self.optim.state_dict(),
+                "explore": self.explore.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.loss.load_state_dict(state["loss"])
+        self.optim.load_state_dict(state["optim"])
+        self.explore.load_state_dict(state["explore"])
+
+
+def make_collection_agent(c, goal_cells: torch.Tensor, num_states: int, obs_dim: int, action_spec,
+                          capacity: int, device) -> CollectionAgent:
+    """The per-task DQNs of ``collect`` (config ``c``: layers, lr, gamma, epsilon schedule, target
+    averaging ``target_tau``); ``capacity``: transitions the replay buffer keeps (all of them: the dataset is the
+    whole buffer)."""
+    num_actions = int(action_spec.space.n)
+    action_spec = Categorical(num_actions, device=device)  # per sample (the env's is batched)
+    ensemble = TaskEnsembleMLP(len(goal_cells), obs_dim, num_actions, list(c.layers))
+    qnet = TensorDictModule(_GoalSlotQ(goal_cells, num_states, ensemble), in_keys=["observation", "task"],
+                            out_keys=["action_value"])
+    actor = QValueActor(qnet, spec=action_spec).to(device)
+    explore = EGreedyModule(action_spec, eps_init=c.eps_init, eps_end=c.eps_end,
+                            annealing_num_steps=1).to(device)  # (the recipe sets eps per iteration)
+    loss = DQNLoss(actor, loss_function="smooth_l1", delay_value=True, double_dqn=True, action_space=action_spec)
+    loss.make_value_estimator(gamma=c.gamma)
+    optim = torch.optim.Adam(loss.parameters(), lr=c.lr)
+    target = SoftUpdate(loss, tau=c.target_tau)
+    return CollectionAgent(actor, explore, loss, optim, target, PerTaskBuffer(len(goal_cells), capacity))
+
+
+# ---------------------------------------------------------------------------------------------- VAE
+def make_vae(v, prior, obs_dim: int, num_actions: int, size: int, device) -> VariBADLoss:
+    """variBAD's encoder and multi-head Bernoulli reward decoder (one head per cell) in a
+    :class:`~brl_torchrl.losses.VariBADLoss`, config ``v`` (latent, GRU size, embeddings, KL weight)."""
+    encoder = TrajectoryEncoder(obs_dim, num_actions, v.latent_dim, v.hidden_size,
+                                action_embedding=v.action_embedding, reward_embedding=v.reward_embedding,
+                                state_embedding=v.state_embedding, discrete_actions=True)
+    decoder = MultiHeadBernoulliRewardDecoder(v.latent_dim, prior.num_states, list(v.decoder_layers),
+                                              cell_index=grid_cell_index(size), positive_reward=prior.goal_reward)
+    return VariBADLoss(encoder, reward_decoder=decoder, kl_weight=v.kl_weight, kl_to=v.kl_to).to(device)
+
+
+# ---------------------------------------------------------------------------------------------- offline RL
+HYPER_STATE = "hyper_state"
+
+
+class _Concat(nn.Module):
+    def forward(self, *xs):
+        return torch.cat([x.to(torch.float32) for x in xs], -1)
+
+
+def hyper_state_policy(actor: QValueActor, observation_key="observation", mean_key="belief_mean",
+                       logvar_key="belief_logvar") -> TensorDictSequential:
+    """The acting policy of an offline-trained DQN: ``hyper_state = (s, μ, logvar)`` (what
+    :func:`~brl_torchrl.data.relabel_states` wrote into the dataset) from the keys
+    :class:`~brl_torchrl.beliefs.VAEBelief` writes online, then the greedy action."""
+    concat = TensorDictModule(_Concat(), in_keys=[observation_key, mean_key, logvar_key], out_keys=[HYPER_STATE])
+    return TensorDictSequential(concat, actor)
+
+
+@dataclass
+class OfflineAgent:
+    """The DQN trained on the hyper-state dataset: Q-network, loss (with its target network), optimiser."""
+
+    actor: QValueActor
+    loss: DQNLoss
+    optim: torch.optim.Optimizer
+    target: SoftUpdate
+
+    def update(self, batch: TensorDict) -> float:
+        loss = self.loss(batch)["loss"]
+        self.optim.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optim.step()
+        self.target.step()
+        return float(loss.detach())
+
+
+def make_offline_agent(t, in_dim: int, action_spec, device) -> OfflineAgent:
+    """DQN (double, Huber, Polyak-averaged target) on ``hyper_state``, config ``t``."""
+    action_spec = Categorical(int(action_spec.space.n), device=device)  # per sample
+    net = MLP(in_features=in_dim, out_features=int(action_spec.space.n), num_cells=list(t.layers),
+              activation_class=nn.ReLU)
+    actor = QValueActor(net, in_keys=[HYPER_STATE], spec=action_spec).to(device)
+    loss = DQNLoss(actor, loss_function="smooth_l1", delay_value=True, double_dqn=True, action_space=action_spec)
+    loss.make_value_estimator(gamma=t.gamma)
+    optim = torch.optim.Adam(loss.parameters(), lr=t.lr)
+    return OfflineAgent(actor, loss, optim, SoftUpdate(loss, tau=t.target_tau))
+
+
+class TaskBatchSampler:
+    """BOReL's meta-batches: ``tasks`` tasks drawn without replacement, ``per_task`` transitions of each
+    (uniform over the task's trials and steps), from ``data`` ``[N, T]`` whose task ``k`` holds rows
+    ``offsets[k] : offsets[k] + counts[k]``. The trial's last step is marked terminal (a trial's value
+    ends with it)."""
+
+    def __init__(self, data: TensorDict, offsets: torch.Tensor, counts: torch.Tensor, tasks: int, per_task: int,
+                 generator: torch.Generator):
+        if tasks > len(offsets):
+            raise ValueError(f"train.tasks_per_batch={tasks}: the dataset has only {len(offsets)} tasks")
+        self.data, self.offsets, self.counts = data, offsets, counts
+        self.tasks, self.per_task, self.gen = tasks, per_task, generator
+        self.T = data.batch_size[1]
+
+    def sample(self) -> TensorDict:
+        k = torch.randperm(len(self.offsets), generator=self.gen)[: self.tasks].repeat_interleave(self.per_task)
+        n = k.numel()
+        rows = self.offsets[k] + (torch.rand(n, generator=self.gen) * self.counts[k]).long().clamp_max(
+            self.counts[k] - 1)
+        ts = torch.randint(self.T, (n,), generator=self.gen)
+        batch = self.data[rows, ts]
+        done = batch.get(("next", "done"))
+        batch.set(("next", "terminated"), done.clone())
+        return batch

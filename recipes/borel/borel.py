@@ -1,0 +1,544 @@
+"""BOReL (Dorfman, Shenfeld & Tamar 2021): offline meta-RL from per-task logged data, on the gridworld.
+
+    brl run borel [stage=collect|vae|relabel|train|eval|all] [relabel.enabled=true|false] [seed=S]
+                  [inputs.dataset=PATH] [inputs.vae=PATH] [inputs.hyper_dataset=PATH] [inputs.policy=PATH]
+    python recipes/borel/borel.py [-m] [key=value ...]
+
+The stages, each writing into the run's directory and reading its predecessor's output by path:
+
+1. ``collect``: one DQN per task (TorchRL's ``DQNLoss``; the 21 goals' networks evaluated as one
+   batched ensemble), each trained on its own task's trial env with random start cells; every trial it
+   collects is kept, so the dataset is its whole replay buffer (``dataset/``: memory-mapped, manifest,
+   atomic, resumable -- ``collect.path=`` an unfinished dataset continues it).
+2. ``vae``: variBAD's encoder and multi-head reward decoder trained offline on whole trials of the
+   dataset, with reward relabelling (``relabel.enabled``): a trial's first ``relabel.episodes`` episodes
+   replaced by other tasks' and their rewards recomputed for this trial's goal (``vae/``).
+3. ``relabel``: every transition's state augmented with the trained encoder's posterior
+   (``hyper_dataset/``, a new dataset whose manifest names the source and the encoder's weights).
+4. ``train``: DQN on the hyper-states, meta-batches of ``train.tasks_per_batch`` tasks
+   (``policy/``), evaluated online along the way.
+5. ``eval``: the policy online and greedy, the encoder updating the belief at every step, on every goal;
+   the undiscounted return of each episode next to the exact Bayes-optimal values (``eval.csv``,
+   ``curves.png``, ``belief.png``).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from types import SimpleNamespace
+
+import hydra
+import torch
+from omegaconf import OmegaConf
+from tensordict import TensorDict
+from torchrl.envs import TransformedEnv
+from torchrl.envs.utils import ExplorationType
+from tqdm import tqdm
+
+from brl_envs import TabularBAMDPEnv
+from brl_envs.domains import varibad_gridworld
+from brl_torchrl.beliefs import VAEBelief
+from brl_torchrl.data import DatasetWriter, RewardRelabel, env_metadata, goal_reward_function, load_dataset
+from brl_torchrl.data.relabel import check_encoder, relabel_states, state_dict_sha256
+from brl_torchrl.loggers import check_logger_config, finish_logger, log_image, log_metrics, make_logger
+from brl_torchrl.results import make_run_dir, register_resolvers, save_figure_atomic, write_bytes_atomic, \
+    write_csv_atomic
+
+from brl_recipes.borel.agents import (HYPER_STATE, TaskBatchSampler, hyper_state_policy, make_collection_agent,
+                                      make_offline_agent, make_vae)
+from brl_recipes.schema import (ConfigError, RunConfig, check_output_dir, config_dict, recipe_main, setting,
+                                validate)
+from brl_recipes.varibad.references import reference_values
+from brl_recipes.varibad.utils import load_checkpoint, per_episode_returns, rollout_trial, save_checkpoint
+from brl_recipes.varibad.visualise import belief_figure, curves_figure
+
+register_resolvers()
+
+STAGES = ("collect", "vae", "relabel", "train", "eval", "all")
+STAGE_FORMAT = "brl-borel-stage"
+#: the rollout keys a dataset keeps (the writer adds ``task`` and ``task_id``)
+DATASET_KEYS = ["observation", "action", "episode", ("next", "observation"), ("next", "final_observation"),
+                ("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated"),
+                ("next", "inner_done"), ("next", "episode"), ("next", "task")]
+EVAL_SEED_OFFSET = 15485863
+
+
+# ---------------------------------------------------------------------------------------------- config
+@dataclass
+class EnvConfig:
+    name: str = setting("gridworld", choices=("gridworld",))
+    size: int = setting(5, ge=3, le=64)
+    horizon: int = setting(15, ge=1)
+    episodes: int = setting(4, ge=2)
+
+
+def _existing_dir(value: str | None) -> str | None:
+    return None if value is None or Path(value).is_dir() else "no such directory"
+
+
+@dataclass
+class InputsConfig:
+    dataset: str | None = setting(None, check=_existing_dir)
+    vae: str | None = setting(None, check=_existing_dir)
+    hyper_dataset: str | None = setting(None, check=_existing_dir)
+    policy: str | None = setting(None, check=_existing_dir)
+
+
+@dataclass
+class CollectConfig:
+    path: str | None = setting(None)
+    trials_per_task: int = setting(510, ge=1)
+    initial_trials: int = setting(10, ge=0)
+    trials_per_iteration: int = setting(5, ge=1)
+    updates_per_iteration: int = setting(200, ge=0)
+    batch_size: int = setting(256, ge=1)
+    layers: list[int] = setting([16, 16], ge=1)
+    lr: float = setting(3e-4, gt=0.0, le=1.0)
+    gamma: float = setting(0.99, ge=0.0, le=1.0)
+    target_tau: float = setting(0.005, gt=0.0, le=1.0)
+    eps_init: float = setting(1.0, ge=0.0, le=1.0)
+    eps_end: float = setting(0.0, ge=0.0, le=1.0)
+    eps_trials: int = setting(250, ge=1)
+    start: str = setting("uniform", choices=("uniform", "prior"))
+    write_every: int = setting(10, ge=1)
+
+
+@dataclass
+class VAEConfig:
+    lr: float = setting(3e-4, gt=0.0, le=1.0)
+    latent_dim: int = setting(5, ge=1)
+    hidden_size: int = setting(64, ge=1)
+    action_embedding: int = setting(0, ge=0)
+    reward_embedding: int = setting(8, ge=0)
+    state_embedding: int = setting(32, ge=0)
+    decoder_layers: list[int] = setting([32, 32], ge=1)
+    kl_weight: float = setting(0.05, ge=0.0)
+    kl_to: str = setting("previous", choices=("previous", "prior"))
+    batch_trials: int = setting(64, ge=1)
+    updates: int = setting(3000, ge=1)
+
+
+@dataclass
+class RelabelConfig:
+    enabled: bool = setting(True)
+    episodes: int = setting(2, ge=1)
+
+
+@dataclass
+class TrainConfig:
+    layers: list[int] = setting([64, 64], ge=1)
+    lr: float = setting(3e-4, gt=0.0, le=1.0)
+    gamma: float = setting(0.99, ge=0.0, le=1.0)
+    target_tau: float = setting(0.005, gt=0.0, le=1.0)
+    tasks_per_batch: int = setting(16, ge=1)
+    transitions_per_task: int = setting(256, ge=1)
+    updates: int = setting(30000, ge=1)
+    eval_interval: int = setting(2500, ge=1)
+
+
+@dataclass
+class EvalConfig:
+    extra_episodes: int = setting(2, ge=0)
+
+
+@dataclass
+class BorelConfig(RunConfig):
+    """``brl run borel``: the offline meta-RL recipe's config."""
+
+    stage: str = setting("all", choices=STAGES)
+    threads: int = setting(1, ge=1, le=1024)
+    env: EnvConfig = setting(EnvConfig)
+    inputs: InputsConfig = setting(InputsConfig)
+    collect: CollectConfig = setting(CollectConfig)
+    vae: VAEConfig = setting(VAEConfig)
+    relabel: RelabelConfig = setting(RelabelConfig)
+    train: TrainConfig = setting(TrainConfig)
+    eval: EvalConfig = setting(EvalConfig)
+    progress: bool = setting(True)
+    plot: bool = setting(True)
+    output_dir: str = setting("runs/borel", check=check_output_dir)
+
+
+#: the input each stage run alone needs
+NEEDS = {"vae": "dataset", "relabel": "vae", "train": "hyper_dataset", "eval": "policy"}
+
+
+def check_config(cfg) -> dict:
+    """The config against :class:`BorelConfig`, then what ties fields together (``ConfigError`` naming the
+    field), before anything is built or written."""
+    out = validate(config_dict(cfg), BorelConfig)
+    e, c = out["env"], out["collect"]
+    if out["relabel"]["episodes"] >= e["episodes"]:
+        raise ConfigError(f"relabel.episodes={out['relabel']['episodes']}: it must be below env.episodes="
+                          f"{e['episodes']} (the trial's last episodes keep their own task's data)")
+    if c["initial_trials"] > c["trials_per_task"]:
+        raise ConfigError(f"collect.initial_trials={c['initial_trials']}: it must not exceed "
+                          f"collect.trials_per_task={c['trials_per_task']}")
+    need = NEEDS.get(out["stage"])
+    if need is not None and out["inputs"][need] is None:
+        raise ConfigError(f"stage={out['stage']} reads the previous stage's output: set inputs.{need}=PATH "
+                          f"(or run stage=all)")
+    if c["path"] is not None and out["stage"] in ("collect", "all"):
+        p = Path(c["path"])
+        if p.exists():
+            raise ConfigError(f"collect.path={c['path']}: a dataset exists there already (a dataset is written "
+                              f"once); an unfinished collection is the folder {p.name}.partial, which is resumed")
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- stage files
+def _sha256_file(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def write_stage(folder: Path, stage: str, weights: dict, sources: dict, info: dict) -> Path:
+    """``folder/weights.pt`` (a verified checkpoint) and ``folder/manifest.json`` naming the stage, its
+    sources (paths and the sha256 of their manifests) and the weights' sha256; the manifest is written
+    last, so a folder without one is an interrupted stage."""
+    folder.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(folder / "weights.pt", weights)
+    manifest = {"format": STAGE_FORMAT, "stage": stage, "weights": "weights.pt",
+                "weights_sha256": _sha256_file(folder / "weights.pt"),
+                "sources": {k: {"path": str(Path(p).resolve()),
+                                "manifest_sha256": _sha256_file(Path(p) / "manifest.json")}
+                            for k, p in sources.items()},
+                **info}
+    write_bytes_atomic(folder / "manifest.json", json.dumps(manifest, indent=1).encode())
+    return folder
+
+
+def read_stage(folder, stage: str) -> tuple[dict, dict]:
+    """The manifest and weights of a stage folder, checked: its manifest's format and stage, the weights'
+    checksum, and that every source it was made from still has the manifest it had (``ValueError``
+    naming the file and field otherwise)."""
+    folder = Path(folder)
+    mpath = folder / "manifest.json"
+    if not mpath.is_file():
+        raise ValueError(f"{stage} folder {str(folder)!r}: no manifest.json (not a {stage} stage's output, or the "
+                         f"stage was interrupted)")
+    try:
+        manifest = json.loads(mpath.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ValueError(f"manifest {str(mpath)!r}: not valid JSON ({err})") from None
+    if manifest.get("format") != STAGE_FORMAT or manifest.get("stage") != stage:
+        raise ValueError(f"manifest {str(mpath)!r}: field format/stage is {manifest.get('format')!r}/"
+                         f"{manifest.get('stage')!r}, expected {STAGE_FORMAT!r}/{stage!r}")
+    weights = folder / manifest.get("weights", "weights.pt")
+    if not weights.is_file() or _sha256_file(weights) != manifest.get("weights_sha256"):
+        raise ValueError(f"{stage} weights {str(weights)!r}: missing or their sha256 differs from field "
+                         f"weights_sha256 of {str(mpath)!r}")
+    for name, src in manifest.get("sources", {}).items():
+        m = Path(src["path"]) / "manifest.json"
+        if not m.is_file() or _sha256_file(m) != src["manifest_sha256"]:
+            raise ValueError(f"manifest {str(mpath)!r}: field sources.{name} names {src['path']!r}, which is "
+                             f"missing or has changed since this stage was made")
+    return manifest, load_checkpoint(weights)
+
+
+# ---------------------------------------------------------------------------------------------- envs
+def make_prior(cfg):
+    return varibad_gridworld(size=cfg.env.size)
+
+
+def make_base_env(cfg, num_envs: int, episodes: int, seed: int, start: str = "prior") -> TabularBAMDPEnv:
+    e = cfg.env
+    return TabularBAMDPEnv(make_prior(cfg), num_envs=num_envs, episodes_per_trial=episodes, horizon=e.horizon,
+                           tasks="prior", observation_mode="coords", expose_task=True, start=start,
+                           device=torch.device(cfg.device), seed=seed)
+
+
+# ---------------------------------------------------------------------------------------------- 1. collect
+def _collection_state_path(path: Path) -> Path:
+    return path.with_name(path.name + ".collect-state.pt")
+
+
+def collect(cfg, run_dir: Path, logger) -> Path:
+    """Stage 1: the per-task DQNs' whole replay buffers as a dataset; returns its path."""
+    c, dev = cfg.collect, torch.device(cfg.device)
+    path = Path(c.path) if c.path is not None else run_dir / "dataset"
+    prior = make_prior(cfg)
+    goals = prior.goal_cells.to(dev)
+    K, m, T = len(goals), c.trials_per_iteration, cfg.env.horizon * cfg.env.episodes
+    env = TransformedEnv(make_base_env(cfg, K * m, cfg.env.episodes, cfg.seed, start=c.start))
+    tasks = goals.repeat_interleave(m)  # sub-env j runs task j // m
+    iterations = math.ceil(c.trials_per_task / m)
+    capacity = iterations * m * T  # per task: every transition is kept
+    agent = make_collection_agent(c, goals.cpu(), prior.num_states, 2, env.action_spec, capacity, dev)
+    meta = env_metadata(env)
+    settings = {k: v for k, v in OmegaConf.to_container(c, resolve=True).items()
+                if k not in ("path", "write_every")}
+    writer = DatasetWriter(path, env=meta, agent={"name": "DQN", "per_task": True, "seed": cfg.seed, **settings},
+                           resume=True)
+    state_path = _collection_state_path(path)
+    start_it = 0
+    if not writer.complete and writer.progress() and state_path.is_file():
+        # resume from the collector's state saved after a commit; trials committed after it (a crash
+        # between the commit and the state) are collected again identically and skipped by add_trials
+        state = load_checkpoint(state_path)
+        start_it = state["iteration"]
+        done = [writer.num_trials(k) for k in range(K)]
+        if any(d < start_it * m for d in done):
+            raise ValueError(f"{state_path}: the collector's state (iteration {start_it}) is ahead of the trials "
+                             f"committed in {writer.partial} ({done}); delete both to collect afresh")
+        agent.buffer.extend(torch.stack([writer.committed_trials(k)[: start_it * m] for k in range(K)], 0)
+                            .reshape(K, -1).to(dev))
+        agent.load_state_dict(state["agent"])
+        torch.set_rng_state(state["torch_rng"])
+        env.base_env.set_rng_state(state["env_rng"])
+        print(f"collect: resuming {path} at iteration {start_it} ({start_it * m} trials per task)", flush=True)
+    pending: list[TensorDict] = []
+    bar = tqdm(range(start_it, iterations), disable=not cfg.progress, desc="collect")
+    initial_its = math.ceil(c.initial_trials / m)
+    eps_steps = c.eps_trials * T  # frames per task over which epsilon anneals
+    for it in bar if not writer.complete else []:
+        # epsilon: 1 over the initial random trials, then annealed linearly over eps_trials per task
+        frames = max(0, it - initial_its) * m * T
+        eps = 1.0 if it < initial_its else c.eps_init + min(1.0, frames / eps_steps) * (c.eps_end - c.eps_init)
+        agent.explore.eps.fill_(eps)
+        td = rollout_trial(env, agent.policy, T, ExplorationType.RANDOM, tasks)
+        td["task"] = td["next", "task"]  # (the root entry at t = 0 is the previous trial's: set_tasks)
+        batch = td.select(*DATASET_KEYS, "task")
+        batch.set("task_id", torch.arange(K, device=dev).repeat_interleave(m).unsqueeze(-1).expand(K * m, T))
+        agent.buffer.extend(batch.reshape(K, -1))  # (sub-envs are task-major: rows k*m .. k*m+m-1)
+        pending.append(batch.cpu())
+        updates = c.updates_per_iteration if it >= initial_its else 0
+        losses = [agent.update(c.batch_size) for _ in range(updates)]
+        if (it + 1) % c.write_every == 0 or it + 1 == iterations:
+            block = torch.stack(pending, 0)  # [iterations, K*m, T]
+            for k in range(K):
+                trials = block[:, k * m:(k + 1) * m].reshape(-1, T)
+                writer.add_trials(k, [float(goals[k])], trials, first_trial=(it + 1 - len(pending)) * m)
+            pending.clear()
+            save_checkpoint(state_path, {"iteration": it + 1, "agent": agent.state_dict(),
+                                         "torch_rng": torch.get_rng_state(), "env_rng": env.base_env.rng_state()})
+        ret = float(td["next", "reward"].sum() / (K * m))
+        log_metrics(logger, {"collect/trial_return": ret, "collect/epsilon": eps,
+                             **({"collect/loss": sum(losses) / len(losses)} if losses else {})}, it)
+        bar.set_postfix(ret=f"{ret:.2f}", eps=f"{eps:.2f}")
+    dataset = writer.finalize()
+    state_path.unlink(missing_ok=True)
+    print(f"collect: {dataset.num_trials} trials, {dataset.num_transitions} transitions -> {path}", flush=True)
+    return path
+
+
+# ---------------------------------------------------------------------------------------------- 2. vae
+def train_vae(cfg, run_dir: Path, dataset_path, logger) -> Path:
+    """Stage 2: the VAE trained offline on whole trials (reward relabelling with ``relabel.enabled``)."""
+    v, dev = cfg.vae, torch.device(cfg.device)
+    prior = make_prior(cfg)
+    ds = load_dataset(dataset_path, expect_env=make_base_env(cfg, 1, cfg.env.episodes, 0))
+    vae = make_vae(v, prior, 2, prior.num_actions, cfg.env.size, dev)
+    check_encoder(vae.encoder, ds)
+    optim = torch.optim.Adam(vae.parameters(), lr=v.lr)
+    relabel = RewardRelabel(ds, goal_reward_function(prior, "coords"), episodes=cfg.relabel.episodes,
+                            enabled=cfg.relabel.enabled, seed=cfg.seed)
+    rb = ds.replay_buffer(v.batch_trials, transform=relabel)
+    history = []
+    bar = tqdm(range(v.updates), disable=not cfg.progress, desc="vae")
+    for i in bar:
+        batch = rb.sample().to(dev)
+        out = vae(batch)
+        terms = {k: val for k, val in out.items() if k.startswith("loss_")}
+        total = sum(terms.values())
+        if not torch.isfinite(total):
+            raise RuntimeError(f"vae: the ELBO is {float(total)} at update {i}; stopping (nothing written)")
+        optim.zero_grad(set_to_none=True)
+        total.backward()
+        optim.step()
+        if i % 100 == 0 or i + 1 == v.updates:
+            row = {f"vae/{k}": float(val.detach()) for k, val in terms.items()}
+            log_metrics(logger, row, i)
+            history.append({"update": i, **row})
+            bar.set_postfix(loss=f"{float(total.detach()):.3f}")
+    info = {"config": OmegaConf.to_container(v, resolve=True), "relabel": OmegaConf.to_container(cfg.relabel),
+            "final": history[-1], "env": OmegaConf.to_container(cfg.env)}
+    return write_stage(run_dir / "vae", "vae", {"vae": vae.state_dict()}, {"dataset": dataset_path}, info)
+
+
+def load_vae(cfg, folder) -> tuple[dict, object]:
+    manifest, weights = read_stage(folder, "vae")
+    v = OmegaConf.create(manifest["config"])
+    prior = make_prior(cfg)
+    vae = make_vae(v, prior, 2, prior.num_actions, cfg.env.size, torch.device(cfg.device))
+    vae.load_state_dict(weights["vae"])
+    return manifest, vae
+
+
+# ---------------------------------------------------------------------------------------------- 3. relabel
+def relabel(cfg, run_dir: Path, vae_dir) -> Path:
+    """Stage 3: the dataset with every state augmented by the encoder's posterior (a new dataset)."""
+    manifest, vae = load_vae(cfg, vae_dir)
+    ds = load_dataset(manifest["sources"]["dataset"]["path"])
+    out = run_dir / "hyper_dataset"
+    relabel_states(ds, vae.encoder.eval(), out, hyperstate_key=HYPER_STATE)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- 4. train
+def _vae_of_hyper_dataset(cfg, hyper) -> tuple[Path, object]:
+    """The VAE folder whose encoder relabelled ``hyper`` (found next to it or through ``inputs.vae``),
+    checked against the encoder's sha256 in the dataset's manifest."""
+    rec = hyper.agent.get("state_relabelling", {})
+    candidates = [Path(p) for p in (cfg.inputs.vae, Path(hyper.path).parent / "vae") if p is not None]
+    for folder in candidates:
+        if (folder / "manifest.json").is_file():
+            _, vae = load_vae(cfg, folder)
+            if state_dict_sha256(vae.encoder) == rec.get("encoder", {}).get("state_dict_sha256"):
+                return folder, vae
+    raise ValueError(f"dataset {str(hyper.path)!r}: no VAE folder whose encoder matches field "
+                     f"agent.state_relabelling.encoder.state_dict_sha256 of its manifest (looked in "
+                     f"{[str(p) for p in candidates]}; pass inputs.vae=PATH)")
+
+
+def evaluate(cfg, actor, encoder, episodes: int, seed: int) -> torch.Tensor:
+    """Per-episode returns ``[goals, episodes]`` of the greedy policy online, one trial per goal (the
+    env and the policy are deterministic: one trial per goal is exact), the belief updated every step."""
+    prior = make_prior(cfg)
+    goals = prior.goal_cells
+    env = TransformedEnv(make_base_env(cfg, len(goals), episodes, seed), VAEBelief(encoder))
+    policy = hyper_state_policy(actor)
+    td = rollout_trial(env, policy, episodes * cfg.env.horizon, ExplorationType.DETERMINISTIC,
+                       goals.to(env.device))
+    return per_episode_returns(td, episodes)
+
+
+def train(cfg, run_dir: Path, hyper_path, logger) -> tuple[Path, list]:
+    """Stage 4: DQN on hyper-state transitions in meta-batches of tasks; evaluated online every
+    ``train.eval_interval`` updates."""
+    t, dev = cfg.train, torch.device(cfg.device)
+    hyper = load_dataset(hyper_path, expect_env=make_base_env(cfg, 1, cfg.env.episodes, 0))
+    vae_dir, vae = _vae_of_hyper_dataset(cfg, hyper)
+    keys = [HYPER_STATE, "action", ("next", HYPER_STATE), ("next", "reward"), ("next", "done")]
+    missing = [k for k in keys if k not in hyper.data.keys(include_nested=True)]
+    if missing:
+        raise ValueError(f"dataset {str(hyper.path)!r}: field schema lacks {missing} (not a state-relabelled "
+                         f"dataset: run stage=relabel first)")
+    data = hyper.data.select(*keys).to_tensordict().to(dev)
+    entries = hyper.manifest["tasks"]
+    gen = torch.Generator().manual_seed(cfg.seed)
+    sampler = TaskBatchSampler(data, torch.tensor([e["offset"] for e in entries]),
+                               torch.tensor([e["trials"] for e in entries]), t.tasks_per_batch,
+                               t.transitions_per_task, gen)
+    env = make_base_env(cfg, 1, cfg.env.episodes, 0)
+    agent = make_offline_agent(t, data[HYPER_STATE].shape[-1], env.action_spec, dev)
+    episodes = cfg.env.episodes + cfg.eval.extra_episodes
+    history, losses = [], []
+    start = time.perf_counter()
+    bar = tqdm(range(1, t.updates + 1), disable=not cfg.progress, desc="train")
+    for i in bar:
+        losses.append(agent.update(sampler.sample()))
+        if i % t.eval_interval == 0 or i == t.updates:
+            returns = evaluate(cfg, agent.actor, vae.encoder, episodes, cfg.seed + EVAL_SEED_OFFSET).mean(0)
+            row = {"updates": i, "wall_s": round(time.perf_counter() - start, 2),
+                   "loss": round(sum(losses) / len(losses), 6),
+                   **{f"episode_{e + 1}": round(float(r), 4) for e, r in enumerate(returns)}}
+            losses.clear()
+            history.append(row)
+            log_metrics(logger, {f"train/{k}": v for k, v in row.items() if k != "updates"}, i)
+            bar.set_postfix(ep=" ".join(f"{float(r):.2f}" for r in returns[: cfg.env.episodes]))
+    info = {"config": OmegaConf.to_container(t, resolve=True), "history": history,
+            "vae": str(Path(vae_dir).resolve()), "env": OmegaConf.to_container(cfg.env)}
+    folder = write_stage(run_dir / "policy", "policy", {"actor": agent.actor.state_dict()},
+                         {"hyper_dataset": hyper_path}, info)
+    return folder, history
+
+
+# ---------------------------------------------------------------------------------------------- 5. eval
+def final_evaluation(cfg, run_dir: Path, policy_dir, logger, history=None) -> dict:
+    """Stage 5: per-episode returns on every goal beside the exact references; eval.csv and pictures."""
+    manifest, weights = read_stage(policy_dir, "policy")
+    hyper = load_dataset(manifest["sources"]["hyper_dataset"]["path"])
+    cfg_vae = OmegaConf.merge(cfg, {"inputs": {"vae": manifest["vae"]}})
+    _, vae = _vae_of_hyper_dataset(cfg_vae, hyper)
+    env = make_base_env(cfg, 1, cfg.env.episodes, 0)
+    agent = make_offline_agent(OmegaConf.create(manifest["config"]), hyper.data[HYPER_STATE].shape[-1],
+                               env.action_spec, torch.device(cfg.device))
+    agent.actor.load_state_dict(weights["actor"])
+    episodes = cfg.env.episodes + cfg.eval.extra_episodes
+    returns = evaluate(cfg, agent.actor, vae.encoder, episodes, cfg.seed + EVAL_SEED_OFFSET).mean(0)
+    prior = make_prior(cfg)
+    refs = reference_values(prior, cfg.env.horizon, cfg.env.episodes, episodes)
+    label = "borel" + ("" if cfg.relabel.enabled else " (no relabelling)")
+    rows = [[label, *[round(float(r), 4) for r in returns]]]
+    rows += [[name, *[round(v, 4) for v in vals]] for name, vals in refs.items()]
+    write_csv_atomic(run_dir / "eval.csv", ["agent", *[f"episode_{e + 1}" for e in range(episodes)]], rows)
+    log_metrics(logger, {f"final/episode_{e + 1}": float(r) for e, r in enumerate(returns)}, 0)
+    if cfg.plot:
+        hist = history if history is not None else manifest.get("history", [])
+        if hist:
+            title = f"BOReL offline DQN ({'with' if cfg.relabel.enabled else 'no'} reward relabelling)"
+            rows_x = [{**r, "frames": r["updates"]} for r in hist]
+            curves = curves_figure(rows_x, refs, cfg.env.episodes, title=title)
+            curves.axes[0].set_xlabel("offline DQN updates")
+            save_figure_atomic(curves, run_dir / "curves.png", dpi=110, bbox_inches="tight")
+            log_image(logger, "eval/curves", run_dir / "curves.png", 0)
+        fig = belief_figure(_PictureAgent(prior, vae, agent.actor), _picture_cfg(cfg), seed=cfg.seed)
+        save_figure_atomic(fig, run_dir / "belief.png", dpi=110)
+        log_image(logger, "eval/belief", run_dir / "belief.png", 0)
+    return {"returns": [float(r) for r in returns], "references": refs}
+
+
+class _PictureAgent(SimpleNamespace):
+    """What ``belief_figure`` reads of an agent: its policy, prior, VAE and how it attaches to an env."""
+
+    def __init__(self, prior, vae, actor):
+        super().__init__(prior=prior, vae_loss=vae, encoder=vae.encoder, policy=hyper_state_policy(actor))
+
+    def attach(self, env):
+        env.append_transform(VAEBelief(self.encoder))
+        return env
+
+
+def _picture_cfg(cfg):
+    return OmegaConf.create({"env": {"name": "gridworld", "size": cfg.env.size, "horizon": cfg.env.horizon,
+                                     "episodes": cfg.env.episodes, "task": {}},
+                             "device": cfg.device, "eval": {"exploration": "deterministic"}})
+
+
+# ---------------------------------------------------------------------------------------------- the recipe
+def run(cfg, overrides=None):
+    """Run ``cfg.stage`` (or all stages in order) into the run's own directory; returns what it made."""
+    check_config(cfg)
+    check_logger_config(cfg.logger)
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.threads)
+    run_dir = make_run_dir(cfg, "borel", overrides)
+    logger = make_logger(cfg.logger, run_dir, OmegaConf.to_container(cfg, resolve=True))
+    stage, out = cfg.stage, {"out_dir": run_dir}
+    try:
+        dataset = cfg.inputs.dataset
+        if stage in ("collect", "all"):
+            dataset = out["dataset"] = collect(cfg, run_dir, logger)
+        vae_dir = cfg.inputs.vae
+        if stage in ("vae", "all"):
+            vae_dir = out["vae"] = train_vae(cfg, run_dir, dataset, logger)
+        hyper = cfg.inputs.hyper_dataset
+        if stage in ("relabel", "all"):
+            hyper = out["hyper_dataset"] = relabel(cfg, run_dir, vae_dir)
+        policy, history = cfg.inputs.policy, None
+        if stage in ("train", "all"):
+            policy, history = train(cfg, run_dir, hyper, logger)
+            out["policy"], out["history"] = policy, history
+        if stage in ("eval", "all"):
+            out["final"] = final_evaluation(cfg, run_dir, policy, logger, history)
+            final = out["final"]
+            print("BOReL per-episode returns: " + " / ".join(f"{r:.3f}" for r in final["returns"])
+                  + "   (Bayes-optimal " + " / ".join(f"{r:.3f}" for r in final["references"]["bayes_optimal"])
+                  + ")", flush=True)
+    finally:
+        finish_logger(logger)
+    return out
+
+
+@hydra.main(config_path=".", config_name="config", version_base=None)
+@recipe_main
+def main(cfg) -> None:
+    run(cfg)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,75 @@
+# brl run borel [stage=collect|vae|relabel|train|eval|all] [relabel.enabled=true|false] [inputs.X=PATH] ...
+#   or: python recipes/borel/borel.py [-m] [key=value ...]   (Hydra: --help, --cfg job, multirun)
+# Defaults follow the BOReL reference's gridworld configuration (collection, VAE and offline stages).
+stage: all                # collect | vae | relabel | train | eval | all (the stages in order)
+seed: 0
+device: cpu
+threads: 1                # torch intra-op threads
+env:
+  name: gridworld
+  size: 5
+  horizon: 15
+  episodes: 4
+inputs:                   # a stage run alone reads its predecessor's output by path (its manifest names the rest)
+  dataset: null           #   vae, relabel: the collected dataset
+  vae: null               #   relabel, eval: the VAE stage's folder
+  hyper_dataset: null     #   train: the state-relabelled dataset
+  policy: null            #   eval: the train stage's folder
+collect:                  # one DQN per task, trained on that task's trial env alone; the dataset is its whole buffer
+  path: null              # where the dataset goes (null: <run dir>/dataset); an unfinished one there is resumed
+  trials_per_task: 510    # 10 initial random trials + 100 iterations x 5 (30 600 transitions per task)
+  initial_trials: 10      # collected with uniformly random actions before any update
+  trials_per_iteration: 5 # per task
+  updates_per_iteration: 200
+  batch_size: 256         # transitions per task and update
+  layers: [16, 16]
+  lr: 3.0e-4
+  gamma: 0.99
+  target_tau: 0.005
+  eps_init: 1.0
+  eps_end: 0.0
+  eps_trials: 250         # trials per task over which epsilon anneals (50 iterations x 5)
+  start: uniform          # uniform (random start cell, as the reference) | prior (the start cell)
+  write_every: 10         # iterations between durable commits of the dataset (and of the collector's state)
+vae:
+  lr: 3.0e-4
+  latent_dim: 5
+  hidden_size: 64
+  action_embedding: 0
+  reward_embedding: 8
+  state_embedding: 32
+  decoder_layers: [32, 32]
+  kl_weight: 0.05
+  kl_to: previous
+  batch_trials: 64        # 8 tasks x 8 trials in the reference
+  updates: 3000
+relabel:
+  enabled: true           # reward relabelling while training the VAE (false: the "no relabelling" ablation)
+  episodes: 2             # leading episodes of a trial replaced by another task's (2 of the gridworld's 4)
+train:                    # DQN on hyper-states (s, mean, logvar)
+  layers: [64, 64]
+  lr: 3.0e-4
+  gamma: 0.99
+  target_tau: 0.005
+  tasks_per_batch: 16
+  transitions_per_task: 256
+  updates: 30000
+  eval_interval: 2500     # updates between online evaluations
+eval:
+  extra_episodes: 2       # episodes beyond the trained k
+progress: true
+plot: true
+output_dir: runs/borel
+logger:
+  backend: wandb          # wandb | csv | tensorboard | none
+  mode: offline
+  project_name: brl-torchrl
+  exp_name: borel-${env.name}-rr${relabel.enabled}-seed${seed}
+hydra:
+  run:
+    dir: ${output_dir}/${generate_exp_name:borel,${logger.exp_name}}
+  sweep:
+    dir: ${output_dir}
+    subdir: ${generate_exp_name:borel,${logger.exp_name}}
+  job:
+    chdir: false

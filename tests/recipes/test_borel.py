@@ -1,0 +1,162 @@
+"""The BOReL recipe: its collection agents, the resumable collection, the stage files and its refusals."""
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+import torch
+from torch import nn
+from torchrl.envs.utils import check_env_specs
+
+from brl_envs import TabularBAMDPEnv
+from brl_envs.domains import varibad_gridworld
+from brl_recipes.borel import borel
+from brl_recipes.borel.agents import PerTaskBuffer, TaskEnsembleMLP
+from brl_recipes.cli import load_config, main
+from brl_torchrl.data import load_dataset
+
+TINY = ["collect.trials_per_task=4", "collect.initial_trials=2", "collect.trials_per_iteration=1",
+        "collect.updates_per_iteration=3", "collect.batch_size=16", "collect.write_every=1",
+        "collect.eps_trials=2",
+        "vae.updates=3", "vae.batch_trials=8", "train.updates=4", "train.eval_interval=2",
+        "train.transitions_per_task=8", "logger.backend=none", "progress=false", "plot=false"]
+
+
+def test_uniform_starts_cover_every_cell_and_pass_the_spec_checks():
+    env = TabularBAMDPEnv(varibad_gridworld(), num_envs=64, episodes_per_trial=2, horizon=3, tasks="prior",
+                          observation_mode="coords", start="uniform", seed=0)
+    check_env_specs(env)
+    td = env.rollout(6, auto_reset=True, break_when_any_done=False)
+    # starts: the reset state and the in-step reset after episode 1 (step 3's next observation)
+    starts = torch.cat([td["observation"][:, 0], td["next", "observation"][:, 2]])
+    cells = {tuple(c) for c in starts.long().tolist()}
+    assert len(cells) >= 20  # 128 uniform draws over 25 cells: (24/25)^128 ~ 0.5% per cell to be missed
+    fixed = TabularBAMDPEnv(varibad_gridworld(), num_envs=8, tasks="prior", observation_mode="coords", seed=0)
+    assert (fixed.reset()["observation"] == 0).all()
+    with pytest.raises(ValueError, match="start must be one of"):
+        TabularBAMDPEnv(varibad_gridworld(), start="random")
+
+
+def test_the_ensemble_is_independent_mlps_and_both_paths_agree():
+    torch.manual_seed(0)
+    net = TaskEnsembleMLP(3, in_dim=2, out_dim=4, layers=[5])
+    x = torch.randn(3, 7, 2)
+    slot = torch.arange(3).unsqueeze(-1).expand(3, 7)
+    stratified = net(x, slot)  # the batched-matmul path
+    mixed = net(x.reshape(21, 2), slot.reshape(21)).reshape(3, 7, 4)  # the gathered path
+    torch.testing.assert_close(stratified, mixed)
+    for k in range(3):  # member k is the MLP with its own weights
+        ref = nn.Sequential(nn.Linear(2, 5), nn.ReLU(), nn.Linear(5, 4))
+        ref[0].weight.data, ref[0].bias.data = net.weights[0][k].T, net.biases[0][k]
+        ref[2].weight.data, ref[2].bias.data = net.weights[1][k].T, net.biases[1][k]
+        torch.testing.assert_close(stratified[k], ref(x[k]))
+    stratified[0].sum().backward()  # only member 0's weights get gradients from member 0's rows
+    assert net.weights[0].grad[1:].abs().sum() == 0 and net.weights[0].grad[0].abs().sum() > 0
+
+
+def test_a_per_task_buffer_samples_each_task_from_its_own_transitions():
+    from tensordict import TensorDict
+
+    buf = PerTaskBuffer(3, capacity=10)
+    buf.extend(TensorDict({"task_id": torch.arange(3).unsqueeze(-1).expand(3, 4).clone()}, [3, 4]))
+    sample = buf.sample(50)
+    assert sample.batch_size == (3, 50)
+    assert (sample["task_id"] == torch.arange(3).unsqueeze(-1)).all()
+    with pytest.raises(ValueError, match="exceed the capacity"):
+        buf.extend(TensorDict({"task_id": torch.zeros(3, 7, dtype=torch.long)}, [3, 7]))
+
+
+def _data(path):
+    ds = load_dataset(path)
+    return ds, ds.data.to_tensordict()
+
+
+def test_a_killed_collection_resumes_to_exactly_the_uninterrupted_dataset(tmp_path, monkeypatch):
+    whole = tmp_path / "whole"
+    cut = tmp_path / "cut"
+    base = ["stage=collect", *TINY]
+    borel.run(load_config("borel", [*base, f"collect.path={whole}", f"output_dir={tmp_path / 'r1'}"]))
+    calls = {"n": 0}
+    real = borel.save_checkpoint
+
+    def dies_after_two_commits(path, state):
+        real(path, state)
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt("killed")
+
+    monkeypatch.setattr(borel, "save_checkpoint", dies_after_two_commits)
+    with pytest.raises(KeyboardInterrupt):
+        borel.run(load_config("borel", [*base, f"collect.path={cut}", f"output_dir={tmp_path / 'r2'}"]))
+    assert not cut.exists() and (tmp_path / "cut.partial").is_dir()
+    monkeypatch.setattr(borel, "save_checkpoint", real)
+    borel.run(load_config("borel", [*base, f"collect.path={cut}", f"output_dir={tmp_path / 'r3'}"]))
+    (a, ta), (b, tb) = _data(whole), _data(cut)
+    assert a.num_trials == b.num_trials == 21 * 4
+    assert a.manifest["tasks"] == b.manifest["tasks"]
+    assert (ta == tb).all()
+    assert not (tmp_path / "cut.collect-state.pt").exists()
+    # each task's trials are that task's: the goal recorded is the env's
+    assert (ta["next", "task"] == ta["task"]).all()
+    # the random starts: episode starts are spread over the grid
+    assert len({tuple(c) for c in ta["observation"][:, 0].long().tolist()}) > 5
+
+
+def test_all_stages_run_and_each_stage_reads_the_previous_ones_output(tmp_path):
+    out = borel.run(load_config("borel", [*TINY, f"output_dir={tmp_path / 'all'}"]))
+    run_dir = out["out_dir"]
+    for name in ("dataset", "vae", "hyper_dataset", "policy"):
+        assert (run_dir / name / "manifest.json").is_file()
+    assert len(out["final"]["returns"]) == 6
+    assert out["final"]["references"]["bayes_optimal"][:2] == pytest.approx([4.0, 11.071], abs=1e-3)
+    rows = (run_dir / "eval.csv").read_text().splitlines()
+    assert rows[0].startswith("agent,episode_1") and rows[1].startswith("borel,")
+    # eval alone, from the policy folder: the same numbers
+    again = borel.run(load_config("borel", [*TINY, "stage=eval", f"inputs.policy={run_dir / 'policy'}",
+                                            f"output_dir={tmp_path / 'eval'}"]))
+    assert again["final"]["returns"] == out["final"]["returns"]
+    # a damaged weights file, a changed source: refused with the file named
+    shutil.copytree(run_dir, tmp_path / "copy")
+    (tmp_path / "copy" / "policy" / "weights.pt").write_bytes(b"garbage")
+    with pytest.raises(ValueError, match="policy weights .*weights.pt.*sha256 differs"):
+        borel.run(load_config("borel", [*TINY, "stage=eval", f"inputs.policy={tmp_path / 'copy' / 'policy'}",
+                                        f"output_dir={tmp_path / 'e2'}"]))
+    manifest = run_dir / "hyper_dataset" / "manifest.json"
+    m = json.loads(manifest.read_text())
+    m["created"] = "changed"
+    manifest.write_text(json.dumps(m))
+    with pytest.raises(ValueError, match="field sources.hyper_dataset .* has changed since this stage was made"):
+        borel.run(load_config("borel", [*TINY, "stage=eval", f"inputs.policy={run_dir / 'policy'}",
+                                        f"output_dir={tmp_path / 'e3'}"]))
+
+
+def test_a_dataset_of_another_env_is_refused_before_training(tmp_path):
+    out = borel.run(load_config("borel", [*TINY, "stage=collect", f"output_dir={tmp_path / 'c'}"]))
+    with pytest.raises(ValueError, match="horizon"):
+        borel.run(load_config("borel", [*TINY, "stage=vae", "env.horizon=10", f"inputs.dataset={out['dataset']}",
+                                        f"output_dir={tmp_path / 'v'}"]))
+
+
+@pytest.mark.parametrize(("overrides", "message"), [
+    (["stage=vae"], "stage=vae reads the previous stage's output: set inputs.dataset=PATH"),
+    (["stage=eval"], "stage=eval reads the previous stage's output: set inputs.policy=PATH"),
+    (["inputs.dataset=/no/such/dataset", "stage=vae"], "inputs.dataset='/no/such/dataset': no such directory"),
+    (["relabel.episodes=4"], "relabel.episodes=4: it must be below env.episodes=4"),
+    (["collect.initial_trials=600"], "collect.initial_trials=600: it must not exceed collect.trials_per_task=510"),
+    (["stage=fit"], "stage='fit': must be one of collect, vae, relabel, train, eval, all"),
+    (["env.name=point_robot"], "env.name='point_robot': must be one of gridworld"),
+    (["+train.lr_=1"], "unknown key 'train.lr_' (did you mean 'train.lr'?)"),
+])
+def test_bad_borel_config_is_refused_before_anything_is_written(tmp_path, capsys, overrides, message):
+    out = tmp_path / "out"
+    assert main(["run", "borel", *overrides, f"output_dir={out}"]) == 2
+    err = capsys.readouterr().err
+    assert message in err, err
+    assert not out.exists()
+
+
+def test_an_existing_collect_path_is_refused(tmp_path, capsys):
+    (tmp_path / "ds").mkdir()
+    assert main(["run", "borel", f"collect.path={tmp_path / 'ds'}", f"output_dir={tmp_path / 'out'}"]) == 2
+    assert "a dataset exists there already" in capsys.readouterr().err
