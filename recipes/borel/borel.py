@@ -4,7 +4,9 @@
                   [inputs.dataset=PATH] [inputs.vae=PATH] [inputs.hyper_dataset=PATH] [inputs.policy=PATH]
     python recipes/borel/borel.py [-m] [key=value ...]
 
-The stages, each writing into the run's directory and reading its predecessor's output by path:
+The stages, each writing into the run's directory and reading its predecessor's output by path
+(``stage=all`` runs them in order, skipping those whose output is given, e.g. ``inputs.dataset=PATH``
+trains on an existing dataset):
 
 1. ``collect``: one DQN per task (TorchRL's ``DQNLoss``; the 21 goals' networks evaluated as one
    batched ensemble), each trained on its own task's trial env with random start cells; every trial it
@@ -20,6 +22,9 @@ The stages, each writing into the run's directory and reading its predecessor's 
 5. ``eval``: the policy online and greedy, the encoder updating the belief at every step, on every goal;
    the undiscounted return of each episode next to the exact Bayes-optimal values (``eval.csv``,
    ``curves.png``, ``belief.png``).
+
+``stage=online`` is online off-policy variBAD instead ("online BOReL", ``recipes/borel/online.py``): the
+same VAE and DQN trained online from a replay buffer of trials, evaluated against environment frames.
 """
 from __future__ import annotations
 
@@ -48,6 +53,7 @@ from brl_torchrl.loggers import check_logger_config, finish_logger, log_image, l
 from brl_torchrl.results import make_run_dir, register_resolvers, save_figure_atomic, write_bytes_atomic, \
     write_csv_atomic
 
+from brl_recipes.borel.online import online
 from brl_recipes.borel.agents import (HYPER_STATE, TaskBatchSampler, hyper_state_policy, make_collection_agent,
                                       make_offline_agent, make_vae)
 from brl_recipes.schema import (ConfigError, RunConfig, check_output_dir, config_dict, recipe_main, setting,
@@ -58,7 +64,7 @@ from brl_recipes.varibad.visualise import belief_figure, curves_figure
 
 register_resolvers()
 
-STAGES = ("collect", "vae", "relabel", "train", "eval", "all")
+STAGES = ("collect", "vae", "relabel", "train", "eval", "all", "online")
 STAGE_FORMAT = "brl-borel-stage"
 #: the rollout keys a dataset keeps (the writer adds ``task`` and ``task_id``)
 DATASET_KEYS = ["observation", "action", "episode", ("next", "observation"), ("next", "final_observation"),
@@ -146,6 +152,21 @@ class EvalConfig:
 
 
 @dataclass
+class OnlineConfig:
+    frames: int = setting(1_000_000, ge=1)
+    num_envs: int = setting(16, ge=1)
+    initial_trials: int = setting(320, ge=0)
+    buffer_trials: int = setting(10000, ge=1)
+    vae_updates: int = setting(10, ge=0)
+    rl_updates: int = setting(50, ge=0)
+    rl_batch_trials: int = setting(16, ge=1)
+    eps_init: float = setting(1.0, ge=0.0, le=1.0)
+    eps_end: float = setting(0.1, ge=0.0, le=1.0)
+    eps_frames: int = setting(200_000, ge=1)
+    eval_interval: int = setting(20, ge=1)
+
+
+@dataclass
 class BorelConfig(RunConfig):
     """``brl run borel``: the offline meta-RL recipe's config."""
 
@@ -158,6 +179,7 @@ class BorelConfig(RunConfig):
     relabel: RelabelConfig = setting(RelabelConfig)
     train: TrainConfig = setting(TrainConfig)
     eval: EvalConfig = setting(EvalConfig)
+    online: OnlineConfig = setting(OnlineConfig)
     progress: bool = setting(True)
     plot: bool = setting(True)
     output_dir: str = setting("runs/borel", check=check_output_dir)
@@ -510,19 +532,29 @@ def run(cfg, overrides=None):
     logger = make_logger(cfg.logger, run_dir, OmegaConf.to_container(cfg, resolve=True))
     stage, out = cfg.stage, {"out_dir": run_dir}
     try:
-        dataset = cfg.inputs.dataset
-        if stage in ("collect", "all"):
+        given = cfg.inputs  # with stage=all, a stage whose output is given as an input is skipped
+
+        def runs(name: str, output: str) -> bool:
+            return stage == name or (stage == "all" and given[output] is None)
+
+        dataset = given.dataset
+        if runs("collect", "dataset"):
             dataset = out["dataset"] = collect(cfg, run_dir, logger)
-        vae_dir = cfg.inputs.vae
-        if stage in ("vae", "all"):
+        vae_dir = given.vae
+        if runs("vae", "vae"):
             vae_dir = out["vae"] = train_vae(cfg, run_dir, dataset, logger)
-        hyper = cfg.inputs.hyper_dataset
-        if stage in ("relabel", "all"):
+        hyper = given.hyper_dataset
+        if runs("relabel", "hyper_dataset"):
             hyper = out["hyper_dataset"] = relabel(cfg, run_dir, vae_dir)
-        policy, history = cfg.inputs.policy, None
-        if stage in ("train", "all"):
+        policy, history = given.policy, None
+        if runs("train", "policy"):
             policy, history = train(cfg, run_dir, hyper, logger)
             out["policy"], out["history"] = policy, history
+        if stage == "online":
+            out["online"] = online(cfg, run_dir, logger, make_base_env, evaluate, write_stage)
+            h = out["online"]["history"][-1]
+            shown = [f"{h[f'episode_{e + 1}']:.3f}" for e in range(cfg.env.episodes + cfg.eval.extra_episodes)]
+            print(f"online BOReL after {h['frames']} frames: " + " / ".join(shown), flush=True)
         if stage in ("eval", "all"):
             out["final"] = final_evaluation(cfg, run_dir, policy, logger, history)
             final = out["final"]

@@ -1,7 +1,7 @@
 # brl run borel [stage=collect|vae|relabel|train|eval|all] [relabel.enabled=true|false] [inputs.X=PATH] ...
 #   or: python recipes/borel/borel.py [-m] [key=value ...]   (Hydra: --help, --cfg job, multirun)
 # Defaults follow the BOReL reference's gridworld configuration (collection, VAE and offline stages).
-stage: all                # collect | vae | relabel | train | eval | all (the stages in order)
+stage: all                # collect | vae | relabel | train | eval | all (the stages in order) | online
 seed: 0
 device: cpu
 threads: 1                # torch intra-op threads
@@ -57,6 +57,18 @@ train:                    # DQN on hyper-states (s, mean, logvar)
   eval_interval: 2500     # updates between online evaluations
 eval:
   extra_episodes: 2       # episodes beyond the trained k
+online:                   # stage=online: off-policy variBAD (the vae and train groups' networks), trained online
+  frames: 1.0e6           # environment frames
+  num_envs: 16            # one trial each per iteration
+  initial_trials: 320     # collected with uniformly random actions before any update
+  buffer_trials: 10000
+  vae_updates: 10         # ELBO steps per iteration (vae.batch_trials trials each)
+  rl_updates: 50          # DQN steps per iteration
+  rl_batch_trials: 16     # trials per DQN step (their hyper-states recomputed with the current encoder)
+  eps_init: 1.0
+  eps_end: 0.1
+  eps_frames: 2.0e5       # frames over which epsilon anneals
+  eval_interval: 20       # iterations between evaluations on every goal
 progress: true
 plot: true
 output_dir: runs/borel

@@ -160,3 +160,17 @@ def test_an_existing_collect_path_is_refused(tmp_path, capsys):
     (tmp_path / "ds").mkdir()
     assert main(["run", "borel", f"collect.path={tmp_path / 'ds'}", f"output_dir={tmp_path / 'out'}"]) == 2
     assert "a dataset exists there already" in capsys.readouterr().err
+
+
+def test_online_borel_trains_from_its_buffer_and_writes_its_curves(tmp_path):
+    out = borel.run(load_config("borel", ["stage=online", "online.frames=3840", "online.num_envs=16",
+                                          "online.initial_trials=16", "online.vae_updates=2", "online.rl_updates=2",
+                                          "online.rl_batch_trials=4", "online.eval_interval=2", "vae.batch_trials=8",
+                                          "logger.backend=none", "progress=false", "plot=false",
+                                          f"output_dir={tmp_path}"]))
+    history = out["online"]["history"]
+    assert [h["frames"] for h in history] == [1920, 3840]  # 16 trials of 60 steps per iteration
+    assert all(len([k for k in h if k.startswith("episode_")]) == 6 for h in history)
+    manifest, weights = borel.read_stage(out["out_dir"] / "online", "online")
+    assert set(weights) == {"vae", "actor"} and manifest["history"] == history
+    assert (out["out_dir"] / "online_eval.csv").read_text().startswith("iteration,frames,wall_s,episode_1")

@@ -1,0 +1,106 @@
+"""Online off-policy variBAD ("online BOReL"): the variBAD VAE and a DQN on hyper-states, both trained
+online from a replay buffer of whole trials.
+
+Each iteration collects one trial in each of ``online.num_envs`` sub-envs with the ε-greedy DQN acting
+on ``(s, μ, logvar)`` (the belief updated online by ``VAEBelief``), stores the trials, then takes
+``online.vae_updates`` ELBO steps on sampled trials and ``online.rl_updates`` DQN steps, each on the
+transitions of ``online.rl_batch_trials`` sampled trials whose hyper-states are recomputed with the
+current encoder (``StateRelabel``: old trials see the belief the encoder gives now, not the one they
+were collected with). The DQN's settings are the ``train`` group's, the VAE's the ``vae`` group's.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+from tensordict.nn import TensorDictSequential
+from torchrl.data import Categorical, LazyTensorStorage, ReplayBuffer
+from torchrl.data.replay_buffers.samplers import RandomSampler
+from torchrl.envs import TransformedEnv
+from torchrl.envs.utils import ExplorationType
+from torchrl.modules import EGreedyModule
+from tqdm import tqdm
+
+from brl_torchrl.beliefs import VAEBelief
+from brl_torchrl.data import StateRelabel
+from brl_torchrl.loggers import log_image, log_metrics
+from brl_torchrl.results import save_figure_atomic, write_csv_atomic
+
+from brl_recipes.borel.agents import HYPER_STATE, hyper_state_policy, make_offline_agent, make_vae
+from brl_recipes.varibad.references import reference_values
+from brl_recipes.varibad.utils import rollout_trial
+from brl_recipes.varibad.visualise import curves_figure
+
+__all__ = ["TRIAL_KEYS", "online"]
+
+TRIAL_KEYS = ["observation", "action", "task", ("next", "observation"), ("next", "final_observation"),
+              ("next", "reward"), ("next", "done")]
+
+
+def online(cfg, run_dir: Path, logger, make_base_env, evaluate, write_stage) -> dict:
+    """Train online; evaluate on every goal every ``online.eval_interval`` iterations. Writes
+    ``online/`` (weights and manifest), ``online_eval.csv`` and ``online_curves.png``; returns the
+    history (frames and per-episode returns)."""
+    o, v, dev = cfg.online, cfg.vae, torch.device(cfg.device)
+    T = cfg.env.horizon * cfg.env.episodes
+    env = TransformedEnv(make_base_env(cfg, o.num_envs, cfg.env.episodes, cfg.seed))
+    prior = env.base_env.prior
+    vae = make_vae(v, prior, 2, prior.num_actions, cfg.env.size, dev)
+    vae_optim = torch.optim.Adam(vae.parameters(), lr=v.lr)
+    env.append_transform(VAEBelief(vae.encoder))
+    agent = make_offline_agent(cfg.train, 2 + 2 * v.latent_dim, env.action_spec, dev)
+    explore = EGreedyModule(Categorical(prior.num_actions, device=dev), eps_init=o.eps_init, eps_end=o.eps_end,
+                            annealing_num_steps=1).to(dev)
+    policy = TensorDictSequential(hyper_state_policy(agent.actor), explore)
+    buffer = ReplayBuffer(storage=LazyTensorStorage(o.buffer_trials, device=dev), sampler=RandomSampler())
+    relabel = StateRelabel(vae.encoder, hyperstate_key=HYPER_STATE)
+    episodes = cfg.env.episodes + cfg.eval.extra_episodes
+    refs = reference_values(prior, cfg.env.horizon, cfg.env.episodes, episodes)
+    iterations = max(1, int(float(o.frames)) // (o.num_envs * T))
+    initial = -(-o.initial_trials // o.num_envs)  # iterations of uniformly random actions, no updates
+    history, frames, start = [], 0, time.perf_counter()
+    bar = tqdm(range(1, iterations + 1), disable=not cfg.progress, desc="online")
+    for it in bar:
+        anneal = min(1.0, frames / float(o.eps_frames))
+        eps = 1.0 if it <= initial else o.eps_init + anneal * (o.eps_end - o.eps_init)
+        explore.eps.fill_(eps)
+        td = rollout_trial(env, policy, T, ExplorationType.RANDOM)
+        td["task"] = td["next", "task"]
+        buffer.extend(td.select(*TRIAL_KEYS))
+        frames += o.num_envs * T
+        logs = {"online/trial_return": float(td["next", "reward"].sum() / o.num_envs), "online/epsilon": eps}
+        if it > initial:
+            for _ in range(o.vae_updates):
+                out = vae(buffer.sample(v.batch_trials))
+                loss = sum(val for k, val in out.items() if k.startswith("loss_"))
+                vae_optim.zero_grad(set_to_none=True)
+                loss.backward()
+                vae_optim.step()
+            logs["online/vae_loss"] = float(loss.detach())
+            for _ in range(o.rl_updates):
+                batch = relabel(buffer.sample(o.rl_batch_trials)).reshape(-1)
+                batch.set(("next", "terminated"), batch.get(("next", "done")).clone())
+                logs["online/dqn_loss"] = agent.update(batch)
+        log_metrics(logger, logs, frames)
+        if it % o.eval_interval == 0 or it == iterations:
+            returns = evaluate(cfg, agent.actor, vae.encoder, episodes, cfg.seed + 7919).mean(0)
+            row = {"iteration": it, "frames": frames, "wall_s": round(time.perf_counter() - start, 2),
+                   **{f"episode_{e + 1}": round(float(r), 4) for e, r in enumerate(returns)}}
+            history.append(row)
+            log_metrics(logger, {f"online/eval/episode_{e + 1}": float(r) for e, r in enumerate(returns)}, frames)
+            bar.set_postfix(ep=" ".join(f"{float(r):.2f}" for r in returns[: cfg.env.episodes]))
+    header = list(history[0])
+    write_csv_atomic(run_dir / "online_eval.csv", header, [[r[h] for h in header] for r in history])
+    if cfg.plot:
+        fig = curves_figure(history, refs, cfg.env.episodes, title="online off-policy variBAD (DQN)")
+        save_figure_atomic(fig, run_dir / "online_curves.png", dpi=110, bbox_inches="tight")
+        log_image(logger, "online/curves", run_dir / "online_curves.png", frames)
+    info = {"config": OmegaConf.to_container(cfg.online, resolve=True), "history": history,
+            "vae_config": OmegaConf.to_container(v, resolve=True),
+            "train_config": OmegaConf.to_container(cfg.train, resolve=True),
+            "env": OmegaConf.to_container(cfg.env)}
+    write_stage(run_dir / "online", "online", {"vae": vae.state_dict(), "actor": agent.actor.state_dict()}, {},
+                info)
+    return {"history": history, "references": refs, "frames": frames}
