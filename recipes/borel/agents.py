@@ -10,7 +10,7 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.data import Categorical
 from torchrl.modules import MLP, EGreedyModule, QValueActor
-from torchrl.objectives import DQNLoss, SoftUpdate
+from torchrl.objectives import DiscreteCQLLoss, DQNLoss, SoftUpdate
 
 from brl_torchrl.losses import VariBADLoss
 from brl_torchrl.modules import MultiHeadBernoulliRewardDecoder, TrajectoryEncoder, grid_cell_index
@@ -197,12 +197,15 @@ class OfflineAgent:
     """The DQN trained on the hyper-state dataset: Q-network, loss (with its target network), optimiser."""
 
     actor: QValueActor
-    loss: DQNLoss
+    loss: DQNLoss | DiscreteCQLLoss
     optim: torch.optim.Optimizer
     target: SoftUpdate
+    cql_weight: float = 1.0  # α of the conservative term (cql only)
 
     def update(self, batch: TensorDict) -> float:
-        loss = self.loss(batch)["loss"]
+        out = self.loss(batch)
+        loss = sum(v * (self.cql_weight if k == "loss_cql" else 1.0) for k, v in out.items()
+                   if k.startswith("loss"))
         self.optim.zero_grad(set_to_none=True)
         loss.backward()
         self.optim.step()
@@ -211,15 +214,22 @@ class OfflineAgent:
 
 
 def make_offline_agent(t, in_dim: int, action_spec, device) -> OfflineAgent:
-    """DQN (double, Huber, Polyak-averaged target) on ``hyper_state``, config ``t``."""
+    """DQN (double, Huber, Polyak-averaged target) on ``hyper_state``, config ``t``; ``t.loss="cql"``:
+    TorchRL's ``DiscreteCQLLoss`` instead (the TD loss plus ``t.cql_weight`` times
+    ``logsumexp_a Q(s, a) − Q(s, a_data)``, which
+    keeps the Q-values of actions the data lack from being overestimated)."""
     action_spec = Categorical(int(action_spec.space.n), device=device)  # per sample
     net = MLP(in_features=in_dim, out_features=int(action_spec.space.n), num_cells=list(t.layers),
               activation_class=nn.ReLU)
     actor = QValueActor(net, in_keys=[HYPER_STATE], spec=action_spec).to(device)
-    loss = DQNLoss(actor, loss_function="smooth_l1", delay_value=True, double_dqn=True, action_space=action_spec)
+    if t.get("loss", "dqn") == "cql":
+        loss = DiscreteCQLLoss(actor, loss_function="smooth_l1", delay_value=True, action_space=action_spec)
+    else:
+        loss = DQNLoss(actor, loss_function="smooth_l1", delay_value=True, double_dqn=True,
+                       action_space=action_spec)
     loss.make_value_estimator(gamma=t.gamma)
     optim = torch.optim.Adam(loss.parameters(), lr=t.lr)
-    return OfflineAgent(actor, loss, optim, SoftUpdate(loss, tau=t.target_tau))
+    return OfflineAgent(actor, loss, optim, SoftUpdate(loss, tau=t.target_tau), float(t.get("cql_weight", 1.0)))
 
 
 class TaskBatchSampler:

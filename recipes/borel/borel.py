@@ -136,6 +136,8 @@ class RelabelConfig:
 
 @dataclass
 class TrainConfig:
+    loss: str = setting("dqn", choices=("dqn", "cql"))
+    cql_weight: float = setting(1.0, ge=0.0)
     layers: list[int] = setting([64, 64], ge=1)
     lr: float = setting(3e-4, gt=0.0, le=1.0)
     gamma: float = setting(0.99, ge=0.0, le=1.0)

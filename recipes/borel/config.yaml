@@ -47,6 +47,8 @@ relabel:
   enabled: true           # reward relabelling while training the VAE (false: the "no relabelling" ablation)
   episodes: 2             # leading episodes of a trial replaced by another task's (2 of the gridworld's 4)
 train:                    # DQN on hyper-states (s, mean, logvar)
+  loss: dqn               # dqn (double DQN) | cql (discrete CQL: TD loss + conservative term)
+  cql_weight: 1.0         # cql: weight of the conservative term
   layers: [64, 64]
   lr: 3.0e-4
   gamma: 0.99

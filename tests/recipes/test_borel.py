@@ -131,6 +131,14 @@ def test_all_stages_run_and_each_stage_reads_the_previous_ones_output(tmp_path):
                                         f"output_dir={tmp_path / 'e3'}"]))
 
 
+def test_the_conservative_loss_option_trains_on_the_same_hyper_states(tmp_path):
+    out = borel.run(load_config("borel", [*TINY, "train.loss=cql", "train.cql_weight=2.0",
+                                          f"output_dir={tmp_path}"]))
+    manifest, _ = borel.read_stage(out["out_dir"] / "policy", "policy")
+    assert manifest["config"]["loss"] == "cql" and manifest["config"]["cql_weight"] == 2.0
+    assert len(out["final"]["returns"]) == 6
+
+
 def test_a_dataset_of_another_env_is_refused_before_training(tmp_path):
     out = borel.run(load_config("borel", [*TINY, "stage=collect", f"output_dir={tmp_path / 'c'}"]))
     with pytest.raises(ValueError, match="horizon"):
