@@ -13,6 +13,7 @@ nav:
       - Classical Bayesian RL: classical.md
       - variBAD and RL²: varibad.md
       - Continuous control: continuous.md
+      - BOReL (offline meta-RL): borel.md
       - Scaling out: scaling.md
       - Benchmarks: benchmarks.md
       - Reliability: reliability.md
