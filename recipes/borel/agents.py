@@ -16,7 +16,7 @@ from brl_torchrl.losses import VariBADLoss
 from brl_torchrl.modules import MultiHeadBernoulliRewardDecoder, TrajectoryEncoder, grid_cell_index
 
 __all__ = ["TaskEnsembleMLP", "CollectionAgent", "make_collection_agent", "make_vae", "make_offline_agent",
-           "OfflineAgent", "hyper_state_policy", "TaskBatchSampler", "PerTaskBuffer"]
+           "OfflineAgent", "hyper_state_policy", "TaskBatchSampler", "PerTaskBuffer", "mark_terminal", "TERMINALS"]
 
 
 # ---------------------------------------------------------------------------------------------- collection
@@ -235,15 +235,15 @@ def make_offline_agent(t, in_dim: int, action_spec, device) -> OfflineAgent:
 class TaskBatchSampler:
     """BOReL's meta-batches: ``tasks`` tasks drawn without replacement, ``per_task`` transitions of each
     (uniform over the task's trials and steps), from ``data`` ``[N, T]`` whose task ``k`` holds rows
-    ``offsets[k] : offsets[k] + counts[k]``. The trial's last step is marked terminal (a trial's value
-    ends with it)."""
+    ``offsets[k] : offsets[k] + counts[k]``. ``("next", "terminated")`` is set by :func:`mark_terminal`."""
 
     def __init__(self, data: TensorDict, offsets: torch.Tensor, counts: torch.Tensor, tasks: int, per_task: int,
-                 generator: torch.Generator):
+                 generator: torch.Generator, terminal: str = "goal", goal_reward: float = 1.0):
         if tasks > len(offsets):
             raise ValueError(f"train.tasks_per_batch={tasks}: the dataset has only {len(offsets)} tasks")
         self.data, self.offsets, self.counts = data, offsets, counts
         self.tasks, self.per_task, self.gen = tasks, per_task, generator
+        self.terminal, self.goal_reward = terminal, goal_reward
         self.T = data.batch_size[1]
 
     def sample(self) -> TensorDict:
@@ -252,7 +252,23 @@ class TaskBatchSampler:
         rows = self.offsets[k] + (torch.rand(n, generator=self.gen) * self.counts[k]).long().clamp_max(
             self.counts[k] - 1)
         ts = torch.randint(self.T, (n,), generator=self.gen)
-        batch = self.data[rows, ts]
-        done = batch.get(("next", "done"))
-        batch.set(("next", "terminated"), done.clone())
-        return batch
+        return mark_terminal(self.data[rows, ts], self.terminal, self.goal_reward)
+
+
+TERMINALS = ("goal", "trial_end")
+
+
+def mark_terminal(batch: TensorDict, terminal: str, goal_reward: float = 1.0) -> TensorDict:
+    """Set ``("next", "terminated")``, where the Q-target stops bootstrapping: ``"goal"`` at a transition
+    that pays the goal reward (the reference's choice: reaching the goal ends the value, so Q-learning
+    learns the discounted time to find the goal under the belief; the hyper-state has no clock, and
+    values bootstrapped through the rest of the trial alias states of different times), ``"trial_end"``
+    at the trial's last step."""
+    if terminal == "goal":
+        term = batch.get(("next", "reward")) >= goal_reward
+    elif terminal == "trial_end":
+        term = batch.get(("next", "done")).clone()
+    else:
+        raise ValueError(f"terminal must be one of {TERMINALS}, got {terminal!r}")
+    batch.set(("next", "terminated"), term)
+    return batch

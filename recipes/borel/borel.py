@@ -53,9 +53,9 @@ from brl_torchrl.loggers import check_logger_config, finish_logger, log_image, l
 from brl_torchrl.results import make_run_dir, register_resolvers, save_figure_atomic, write_bytes_atomic, \
     write_csv_atomic
 
+from brl_recipes.borel.agents import (HYPER_STATE, TERMINALS, TaskBatchSampler, hyper_state_policy,
+                                      make_collection_agent, make_offline_agent, make_vae)
 from brl_recipes.borel.online import online
-from brl_recipes.borel.agents import (HYPER_STATE, TaskBatchSampler, hyper_state_policy, make_collection_agent,
-                                      make_offline_agent, make_vae)
 from brl_recipes.schema import (ConfigError, RunConfig, check_output_dir, config_dict, recipe_main, setting,
                                 validate)
 from brl_recipes.varibad.references import reference_values
@@ -137,6 +137,7 @@ class RelabelConfig:
 @dataclass
 class TrainConfig:
     loss: str = setting("dqn", choices=("dqn", "cql"))
+    terminal: str = setting("goal", choices=TERMINALS)
     cql_weight: float = setting(1.0, ge=0.0)
     layers: list[int] = setting([64, 64], ge=1)
     lr: float = setting(3e-4, gt=0.0, le=1.0)
@@ -446,7 +447,8 @@ def train(cfg, run_dir: Path, hyper_path, logger) -> tuple[Path, list]:
     gen = torch.Generator().manual_seed(cfg.seed)
     sampler = TaskBatchSampler(data, torch.tensor([e["offset"] for e in entries]),
                                torch.tensor([e["trials"] for e in entries]), t.tasks_per_batch,
-                               t.transitions_per_task, gen)
+                               t.transitions_per_task, gen, terminal=t.terminal,
+                               goal_reward=float(make_prior(cfg).goal_reward))
     env = make_base_env(cfg, 1, cfg.env.episodes, 0)
     agent = make_offline_agent(t, data[HYPER_STATE].shape[-1], env.action_spec, dev)
     episodes = cfg.env.episodes + cfg.eval.extra_episodes

@@ -49,6 +49,8 @@ relabel:
 train:                    # DQN on hyper-states (s, mean, logvar)
   loss: dqn               # dqn (double DQN) | cql (discrete CQL: TD loss + conservative term)
   cql_weight: 1.0         # cql: weight of the conservative term
+  terminal: goal          # where Q-targets stop bootstrapping: goal (a transition reaching the goal, as the
+                          #   reference) | trial_end (the trial's last step)
   layers: [64, 64]
   lr: 3.0e-4
   gamma: 0.99

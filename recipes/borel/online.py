@@ -28,7 +28,7 @@ from brl_torchrl.data import StateRelabel
 from brl_torchrl.loggers import log_image, log_metrics
 from brl_torchrl.results import save_figure_atomic, write_csv_atomic
 
-from brl_recipes.borel.agents import HYPER_STATE, hyper_state_policy, make_offline_agent, make_vae
+from brl_recipes.borel.agents import HYPER_STATE, hyper_state_policy, make_offline_agent, make_vae, mark_terminal
 from brl_recipes.varibad.references import reference_values
 from brl_recipes.varibad.utils import rollout_trial
 from brl_recipes.varibad.visualise import curves_figure
@@ -81,7 +81,7 @@ def online(cfg, run_dir: Path, logger, make_base_env, evaluate, write_stage) -> 
             logs["online/vae_loss"] = float(loss.detach())
             for _ in range(o.rl_updates):
                 batch = relabel(buffer.sample(o.rl_batch_trials)).reshape(-1)
-                batch.set(("next", "terminated"), batch.get(("next", "done")).clone())
+                mark_terminal(batch, cfg.train.terminal, float(prior.goal_reward))
                 logs["online/dqn_loss"] = agent.update(batch)
         log_metrics(logger, logs, frames)
         if it % o.eval_interval == 0 or it == iterations:

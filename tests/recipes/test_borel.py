@@ -67,6 +67,20 @@ def test_a_per_task_buffer_samples_each_task_from_its_own_transitions():
         buf.extend(TensorDict({"task_id": torch.zeros(3, 7, dtype=torch.long)}, [3, 7]))
 
 
+def test_q_targets_stop_at_the_goal_or_at_the_trial_end():
+    from tensordict import TensorDict
+
+    from brl_recipes.borel.agents import mark_terminal
+
+    batch = TensorDict({"next": {"reward": torch.tensor([[-0.1], [1.0], [-0.1]]),
+                                 "done": torch.tensor([[False], [False], [True]])}}, [3])
+    assert mark_terminal(batch.clone(), "goal")["next", "terminated"].squeeze(-1).tolist() == [False, True, False]
+    assert mark_terminal(batch.clone(), "trial_end")["next", "terminated"].squeeze(-1).tolist() == [False, False,
+                                                                                                     True]
+    with pytest.raises(ValueError, match="terminal must be one of"):
+        mark_terminal(batch, "never")
+
+
 def _data(path):
     ds = load_dataset(path)
     return ds, ds.data.to_tensordict()
@@ -155,6 +169,7 @@ def test_a_dataset_of_another_env_is_refused_before_training(tmp_path):
     (["stage=fit"], "stage='fit': must be one of collect, vae, relabel, train, eval, all"),
     (["env.name=point_robot"], "env.name='point_robot': must be one of gridworld"),
     (["+train.lr_=1"], "unknown key 'train.lr_' (did you mean 'train.lr'?)"),
+    (["train.terminal=never"], "train.terminal='never': must be one of goal, trial_end"),
 ])
 def test_bad_borel_config_is_refused_before_anything_is_written(tmp_path, capsys, overrides, message):
     out = tmp_path / "out"
@@ -171,11 +186,11 @@ def test_an_existing_collect_path_is_refused(tmp_path, capsys):
 
 
 def test_online_borel_trains_from_its_buffer_and_writes_its_curves(tmp_path):
-    out = borel.run(load_config("borel", ["stage=online", "online.frames=3840", "online.num_envs=16",
-                                          "online.initial_trials=16", "online.vae_updates=2", "online.rl_updates=2",
-                                          "online.rl_batch_trials=4", "online.eval_interval=2", "vae.batch_trials=8",
-                                          "logger.backend=none", "progress=false", "plot=false",
-                                          f"output_dir={tmp_path}"]))
+    overrides = ["stage=online", "online.frames=3840", "online.num_envs=16", "online.initial_trials=16",
+                 "online.vae_updates=2", "online.rl_updates=2", "online.rl_batch_trials=4",
+                 "online.eval_interval=2", "vae.batch_trials=8", "logger.backend=none", "progress=false",
+                 "plot=false", f"output_dir={tmp_path}"]
+    out = borel.run(load_config("borel", overrides))
     history = out["online"]["history"]
     assert [h["frames"] for h in history] == [1920, 3840]  # 16 trials of 60 steps per iteration
     assert all(len([k for k in h if k.startswith("episode_")]) == 6 for h in history)
