@@ -78,7 +78,7 @@ def online(cfg, run_dir: Path, logger, make_base_env, evaluate, write_stage) -> 
                 vae_optim.zero_grad(set_to_none=True)
                 loss.backward()
                 vae_optim.step()
-            logs["online/vae_loss"] = float(loss.detach())
+                logs["online/vae_loss"] = float(loss.detach())
             for _ in range(o.rl_updates):
                 batch = relabel(buffer.sample(o.rl_batch_trials)).reshape(-1)
                 mark_terminal(batch, cfg.train.terminal, float(prior.goal_reward))

@@ -185,9 +185,10 @@ def test_an_existing_collect_path_is_refused(tmp_path, capsys):
     assert "a dataset exists there already" in capsys.readouterr().err
 
 
-def test_online_borel_trains_from_its_buffer_and_writes_its_curves(tmp_path):
+@pytest.mark.parametrize("vae_updates", [0, 2])
+def test_online_borel_trains_from_its_buffer_and_writes_its_curves(tmp_path, vae_updates):
     overrides = ["stage=online", "online.frames=3840", "online.num_envs=16", "online.initial_trials=16",
-                 "online.vae_updates=2", "online.rl_updates=2", "online.rl_batch_trials=4",
+                 f"online.vae_updates={vae_updates}", "online.rl_updates=2", "online.rl_batch_trials=4",
                  "online.eval_interval=2", "vae.batch_trials=8", "logger.backend=none", "progress=false",
                  "plot=false", f"output_dir={tmp_path}"]
     out = borel.run(load_config("borel", overrides))
