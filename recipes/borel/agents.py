@@ -15,6 +15,8 @@ from torchrl.objectives import DiscreteCQLLoss, DQNLoss, SoftUpdate
 from brl_torchrl.losses import VariBADLoss
 from brl_torchrl.modules import MultiHeadBernoulliRewardDecoder, TrajectoryEncoder, grid_cell_index
 
+from brl_recipes.varibad.utils import Concat
+
 __all__ = ["TaskEnsembleMLP", "CollectionAgent", "make_collection_agent", "make_vae", "make_offline_agent",
            "OfflineAgent", "hyper_state_policy", "TaskBatchSampler", "PerTaskBuffer", "mark_terminal", "TERMINALS"]
 
@@ -79,6 +81,20 @@ class _GoalSlotQ(nn.Module):
         return self.ensemble(observation, slot)
 
 
+def q_learning_step(loss_module, optim, target: SoftUpdate, batch: TensorDict, weights: dict | None = None
+                    ) -> float:
+    """One gradient step on the sum of ``loss_module(batch)``'s ``loss*`` terms (each times its entry in
+    ``weights``, default 1), then the target network's Polyak update; returns the loss."""
+    weights = weights or {}
+    out = loss_module(batch)
+    loss = sum(v * weights.get(k, 1.0) for k, v in out.items() if k.startswith("loss"))
+    optim.zero_grad(set_to_none=True)
+    loss.backward()
+    optim.step()
+    target.step()
+    return float(loss.detach())
+
+
 class PerTaskBuffer:
     """The collecting DQNs' replay buffers, one per task, in one ``[K, capacity]`` TensorDict: ``extend``
     takes ``[K, n]`` transitions (n new ones of every task), ``sample(B)`` returns ``[K, B]`` (B uniform
@@ -124,13 +140,7 @@ class CollectionAgent:
         return TensorDictSequential(self.actor, self.explore)
 
     def update(self, batch_size: int) -> float:
-        batch = self.buffer.sample(batch_size)
-        loss = self.loss(batch)["loss"]
-        self.optim.zero_grad(set_to_none=True)
-        loss.backward()
-        self.optim.step()
-        self.target.step()
-        return float(loss.detach())
+        return q_learning_step(self.loss, self.optim, self.target, self.buffer.sample(batch_size))
 
     def state_dict(self) -> dict:
         return {"loss": self.loss.state_dict(), "optim": self.optim.state_dict(),
@@ -178,17 +188,12 @@ def make_vae(v, prior, obs_dim: int, num_actions: int, size: int, device) -> Var
 HYPER_STATE = "hyper_state"
 
 
-class _Concat(nn.Module):
-    def forward(self, *xs):
-        return torch.cat([x.to(torch.float32) for x in xs], -1)
-
-
 def hyper_state_policy(actor: QValueActor, observation_key="observation", mean_key="belief_mean",
                        logvar_key="belief_logvar") -> TensorDictSequential:
     """The acting policy of an offline-trained DQN: ``hyper_state = (s, μ, logvar)`` (what
     :func:`~brl_torchrl.data.relabel_states` wrote into the dataset) from the keys
     :class:`~brl_torchrl.beliefs.VAEBelief` writes online, then the greedy action."""
-    concat = TensorDictModule(_Concat(), in_keys=[observation_key, mean_key, logvar_key], out_keys=[HYPER_STATE])
+    concat = TensorDictModule(Concat(), in_keys=[observation_key, mean_key, logvar_key], out_keys=[HYPER_STATE])
     return TensorDictSequential(concat, actor)
 
 
@@ -203,14 +208,7 @@ class OfflineAgent:
     cql_weight: float = 1.0  # α of the conservative term (cql only)
 
     def update(self, batch: TensorDict) -> float:
-        out = self.loss(batch)
-        loss = sum(v * (self.cql_weight if k == "loss_cql" else 1.0) for k, v in out.items()
-                   if k.startswith("loss"))
-        self.optim.zero_grad(set_to_none=True)
-        loss.backward()
-        self.optim.step()
-        self.target.step()
-        return float(loss.detach())
+        return q_learning_step(self.loss, self.optim, self.target, batch, {"loss_cql": self.cql_weight})
 
 
 def make_offline_agent(t, in_dim: int, action_spec, device) -> OfflineAgent:
