@@ -5,6 +5,7 @@ variBAD encoder in :mod:`brl_torchrl.modules`."""
 from .bonus import BONUS_KINDS, ExplorationBonus, check_beta, exploration_bonus
 from .dirichlet import BELIEF_OUTPUTS, REWARD_MODELS, DirichletBelief, TransitionTying
 from .goal_posterior import GOAL_OBSERVATION_MODES, GoalPosterior, cells_from_observation, goal_prior_probs
+from .pearl import PEARLPosterior
 from .vae import VAEBelief
 
 __all__ = [
@@ -17,6 +18,7 @@ __all__ = [
     "check_beta",
     "BONUS_KINDS",
     "VAEBelief",
+    "PEARLPosterior",
     "GoalPosterior",
     "GOAL_OBSERVATION_MODES",
     "goal_prior_probs",

@@ -3,8 +3,9 @@ memory-mapped TorchRL storages with a manifest, and the reward / state relabelli
 transforms."""
 from .datasets import (DATASET_FORMAT, DATASET_VERSION, DatasetWriter, TrialDataset, env_metadata,
                        library_versions, load_dataset)
+from .multitask import MultiTaskReplayBuffer
 from .relabel import RewardRelabel, StateRelabel, goal_reward_function, relabel_states
 
 __all__ = ["DATASET_FORMAT", "DATASET_VERSION", "DatasetWriter", "TrialDataset", "load_dataset",
            "env_metadata", "library_versions", "RewardRelabel", "StateRelabel", "relabel_states",
-           "goal_reward_function"]
+           "goal_reward_function", "MultiTaskReplayBuffer"]

@@ -1,9 +1,10 @@
 """TorchRL loss modules of the library."""
 from .bayesian_q import BayesianQLearningLoss
+from .pearl import PEARLLoss
 from .varibad import KL_TARGETS, VariBADLoss, gaussian_kl
 from .td import ExpectedSARSALoss, QLearningLoss, SARSALoss, TD0Loss, add_next_actions
 
 __all__ = [
     "BayesianQLearningLoss", "QLearningLoss", "SARSALoss", "ExpectedSARSALoss", "TD0Loss",
-    "add_next_actions", "VariBADLoss", "gaussian_kl", "KL_TARGETS",
+    "add_next_actions", "VariBADLoss", "gaussian_kl", "KL_TARGETS", "PEARLLoss",
 ]

@@ -10,6 +10,7 @@ from .varibad import (
     grid_cell_index,
     mlp,
 )
+from .pearl import ContextEncoder, posterior_from_statistics, prior_kl, product_of_gaussians
 from .vae_belief import VAEBeliefModule
 
 __all__ = [
@@ -17,4 +18,5 @@ __all__ = [
     "TabularQFunction", "TabularValueFunction", "BoltzmannActionSelector",
     "TrajectoryEncoder", "MultiHeadBernoulliRewardDecoder", "RewardRegressionDecoder",
     "StateTransitionDecoder", "TaskDecoder", "grid_cell_index", "mlp", "VAEBeliefModule",
+    "ContextEncoder", "product_of_gaussians", "posterior_from_statistics", "prior_kl",
 ]

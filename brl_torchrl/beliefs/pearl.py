@@ -1,0 +1,164 @@
+"""PEARL's posterior over the task latent as an env transform (Rakelly et al., ICML 2019)."""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import Composite, Unbounded
+from torchrl.envs.transforms.utils import _get_reset
+
+from brl_torchrl.encoding import action_size, observation_size
+from brl_torchrl.modules.pearl import ContextEncoder
+from brl_torchrl.transforms.utils import EnvCheckedTransform, add_state_specs, reset_where
+
+__all__ = ["PEARLPosterior"]
+
+
+class PEARLPosterior(EnvCheckedTransform):
+    """Posterior sampling of PEARL's task latent ``z`` along a trial, for the policy ``π(a | s, z)``.
+
+    The transform carries the posterior's sufficient statistics ``Σ_n 1/σ²_n`` and ``Σ_n μ_n/σ²_n`` of
+    the trial's transitions so far (each transition's factor comes from the
+    :class:`~brl_torchrl.modules.ContextEncoder`, so ``q(z | c)`` is their product with the prior, see
+    :func:`~brl_torchrl.modules.product_of_gaussians`), updated at every step, and the sample ``z`` the
+    policy reads. ``z`` is drawn from the prior when a trial starts and is held fixed during an inner
+    episode; once ``prior_episodes`` inner episodes have ended, each new inner episode starts with a fresh
+    ``z ~ q(z | c)`` of the context gathered so far. ``prior_episodes=1`` is posterior sampling per
+    episode (the per-episode protocol of variBAD's comparisons); PEARL's own evaluation keeps the prior
+    sample for its first two trajectories (``prior_episodes=2``). With ``sample=False`` the posterior mean
+    is used instead of a sample. The statistics restart only at a trial's start (a sub-env reset), never
+    at an inner episode end. The encoder module is the one the :class:`~brl_torchrl.losses.PEARLLoss`
+    trains (its outputs here carry no gradient); keep the transform on the outer env in the main process.
+
+    Args:
+        encoder: the :class:`~brl_torchrl.modules.ContextEncoder` (its sizes are checked against the env).
+        prior_episodes: inner episodes played with the trial's prior sample before posterior sampling
+            starts (``≥ 1``).
+        sample: draw ``z`` (PEARL) or take the posterior mean.
+        observation_key, action_key: env keys; ``reward_key`` is the reward the context holds (e.g.
+            the sparse one when the critic learns from a dense one); ``next_observation_key`` (used by an
+            encoder with ``next_observation=True``) defaults to ``"final_observation"`` when present.
+        inner_done_key: the env's inner-episode-end flag (``None`` or absent: one episode per trial).
+        latent_key, precision_key, weighted_mean_key, episodes_key: keys written (``episodes_key``: the
+            number of inner episodes ended in the trial).
+
+    Examples:
+        >>> from torchrl.envs import TransformedEnv
+        >>> from brl_envs import PointRobotEnv
+        >>> from brl_torchrl.modules import ContextEncoder
+        >>> enc = ContextEncoder(obs_dim=2, action_dim=2, layers=[32])
+        >>> env = TransformedEnv(PointRobotEnv(num_envs=3, variant="pearl", seed=0), PEARLPosterior(enc))
+        >>> td = env.rollout(40)           # 2 episodes of 20 steps: z is redrawn once, at step 20
+        >>> z = td["latent"]
+        >>> bool((z[:, 0] == z[:, 19]).all()), bool((z[:, 19] != z[:, 20]).all())
+        (True, True)
+    """
+
+    def __init__(self, encoder: ContextEncoder, *, prior_episodes: int = 1, sample: bool = True,
+                 observation_key="observation", next_observation_key=None, action_key="action",
+                 reward_key="reward", inner_done_key="inner_done", latent_key="latent",
+                 precision_key="pearl_precision", weighted_mean_key="pearl_weighted_mean",
+                 episodes_key="pearl_episodes"):
+        if not isinstance(encoder, ContextEncoder):
+            raise TypeError(f"PEARLPosterior: encoder must be a ContextEncoder, got {type(encoder).__name__}")
+        if isinstance(prior_episodes, bool) or not isinstance(prior_episodes, int) or prior_episodes < 1:
+            raise ValueError(f"PEARLPosterior: prior_episodes must be an integer >= 1, got {prior_episodes!r}")
+        super().__init__(in_keys=[], out_keys=[latent_key, precision_key, weighted_mean_key, episodes_key])
+        self.encoder, self.prior_episodes, self.sample = encoder, prior_episodes, bool(sample)
+        self.observation_key, self.action_key, self.reward_key = observation_key, action_key, reward_key
+        self._next_obs_key_arg = next_observation_key
+        self.next_observation_key = next_observation_key or observation_key
+        self.inner_done_key = inner_done_key
+        self.latent_key, self.precision_key = latent_key, precision_key
+        self.weighted_mean_key, self.episodes_key = weighted_mean_key, episodes_key
+        self._checked = False
+
+    # ------------------------------------------------------------------ specs
+    def _check_env(self, parent) -> None:
+        obs_specs = parent.full_observation_spec
+        spec = obs_specs.get(self.observation_key, None)
+        if spec is None:
+            raise ValueError(f"PEARLPosterior: the env has no {self.observation_key!r} observation")
+        d = observation_size(spec, "PEARLPosterior", self.observation_key)
+        nk = self._next_obs_key_arg or ("final_observation" if "final_observation" in obs_specs.keys()
+                                        else self.observation_key)
+        self.next_observation_key = nk
+        act_spec = parent.full_action_spec.get(self.action_key, None)
+        if act_spec is None:
+            raise ValueError(f"PEARLPosterior: the env has no {self.action_key!r} action")
+        a, discrete = action_size(act_spec)
+        if self.reward_key not in parent.full_reward_spec.keys() and self.reward_key not in obs_specs.keys():
+            raise ValueError(f"PEARLPosterior: the env has no {self.reward_key!r} reward")
+        enc = self.encoder
+        if (d, a, discrete) != (enc.obs_dim, enc.action_dim, enc.discrete_actions):
+            raise ValueError(
+                f"PEARLPosterior: the encoder was built for obs_dim={enc.obs_dim}, action_dim={enc.action_dim} "
+                f"({'discrete' if enc.discrete_actions else 'continuous'} actions) but the env's specs give "
+                f"obs_dim={d}, action_dim={a} ({'discrete' if discrete else 'continuous'} {self.action_key!r}); "
+                f"build the encoder from the env's specs")
+        if self.inner_done_key is not None and self.inner_done_key not in obs_specs.keys():
+            self.inner_done_key = None  # a plain env: one episode per trial
+        self._checked = True
+
+    def _new_specs(self, batch, device) -> Composite:
+        D = self.encoder.latent_dim
+        return Composite({self.latent_key: Unbounded((*batch, D), device=device),
+                          self.precision_key: Unbounded((*batch, D), device=device),
+                          self.weighted_mean_key: Unbounded((*batch, D), device=device),
+                          self.episodes_key: Unbounded((*batch,), dtype=torch.long, device=device)},
+                         shape=batch, device=device)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        if self.parent is not None and not self._checked:
+            self._check_env(self.parent)
+        observation_spec.update(self._new_specs(observation_spec.shape, observation_spec.device))
+        return observation_spec
+
+    def transform_input_spec(self, input_spec: Composite) -> Composite:
+        return add_state_specs(input_spec, self._new_specs(input_spec.shape, input_spec.device))
+
+    # ------------------------------------------------------------------ hooks
+    def _draw(self, mean: torch.Tensor, var: torch.Tensor) -> torch.Tensor:
+        return mean + var.sqrt() * torch.randn_like(mean) if self.sample else mean
+
+    @torch.no_grad()
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        batch, dev = tensordict_reset.batch_size, tensordict_reset.device
+        D = self.encoder.latent_dim
+        zeros = torch.zeros(*batch, D, device=dev)
+        fresh = {self.precision_key: zeros, self.weighted_mean_key: zeros.clone(),
+                 self.episodes_key: torch.zeros(batch, dtype=torch.long, device=dev),
+                 self.latent_key: self._draw(zeros, torch.ones_like(zeros))}
+        reset = _get_reset("_reset", tensordict) if tensordict is not None else None
+        for key, value in fresh.items():
+            old = tensordict.get(key, None) if tensordict is not None else None
+            if old is not None and reset is not None:
+                value = reset_where(reset.reshape(batch), old, value)
+            tensordict_reset.set(key, value)
+        return tensordict_reset
+
+    @torch.no_grad()
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        enc = self.encoder
+        reward = next_tensordict.get(self.reward_key)
+        s2 = next_tensordict.get(self.next_observation_key) if enc.next_observation else None
+        x = enc.features(tensordict.get(self.observation_key), tensordict.get(self.action_key), reward, s2)
+        d_precision, d_weighted = enc.statistics(x)
+        precision = tensordict.get(self.precision_key) + d_precision
+        weighted = tensordict.get(self.weighted_mean_key) + d_weighted
+        episodes = tensordict.get(self.episodes_key)
+        z = tensordict.get(self.latent_key)
+        if self.inner_done_key is not None:
+            ended = next_tensordict.get(self.inner_done_key).reshape(episodes.shape)
+            episodes = episodes + ended.long()
+            redraw = (ended & (episodes >= self.prior_episodes)).unsqueeze(-1)
+            z = torch.where(redraw, self._draw(*enc.posterior(precision, weighted)), z)
+        next_tensordict.set(self.precision_key, precision)
+        next_tensordict.set(self.weighted_mean_key, weighted)
+        next_tensordict.set(self.episodes_key, episodes)
+        next_tensordict.set(self.latent_key, z)
+        return next_tensordict
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        raise NotImplementedError(
+            "PEARLPosterior runs on an env (it samples z along a trial); for stored transitions compute the "
+            "posterior with ContextEncoder(...)(context) and sample z yourself")
