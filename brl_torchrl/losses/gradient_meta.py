@@ -493,16 +493,20 @@ class EMAMLLoss(_GradientMetaLoss):
     """E-MAML's meta-objective (Stadie, Yang, Houthooft, Chen, Duan, Wu, Abbeel & Sutskever, "Some
     Considerations on Learning to Explore via Meta-Reinforcement Learning", 2018), to be minimised:
 
-    ``L(θ) = −mean_T J^CLIP_T(θ'_T) − λ mean_T [ mean_{pre} log π_θ(a|s) · Â'_T ]``,
-    ``θ'_T = θ + α ∇_θ J^VPG_T(θ)``
+    ``L(θ) = −mean_T J^CLIP_T(θ'_T) − λ mean_T mean_{pre} min(ρ Â'_T, clip(ρ, 1 ± ε) Â'_T)``,
+    ``θ'_T = θ + α ∇_θ J^VPG_T(θ)``, ``ρ = π_θ(a|s) / π_θo(a|s)`` on the pre-update samples.
 
     The first term is MAML's (VPG inner step, :func:`inner_objective` ``"vpg"``; the same clipped outer
     objective as :class:`ProMPLoss` so the two differ only in the estimator and the extra term). The second
-    is E-MAML's exploration term: the score function of the pre-update trajectories times the task's
-    post-update return, so that the sampling distribution of the pre-update episode gets credit for what
-    the adaptation achieves. ``Â'_T`` is the task's mean post-update reward standardised over the batch's
-    tasks (a baseline and a scale, which keep the term's expectation's direction); ``λ = exploration_coef``;
-    the ``1/(M H)`` of the mean over a task's samples is folded into ``λ``. Needs at least 2 tasks.
+    is E-MAML's exploration term: its gradient at ``θ = θo`` is ``λ mean_T[mean_pre ∇log π_θ(a|s) · Â'_T]``,
+    the score function of the pre-update trajectories times the task's post-update return, so that the
+    sampling distribution of the pre-update episode gets credit for what the adaptation achieves.
+    ``Â'_T`` is the task's mean post-update reward standardised over the batch's tasks (a baseline and a
+    scale, which keep the term's expectation's direction); ``λ = exploration_coef``; the ``1/(M H)`` of the
+    mean over a task's samples is folded into ``λ``. Needs at least 2 tasks. The term is written as a
+    clipped likelihood ratio (as the outer objective) rather than ``log π · Â'``: over several outer steps
+    on one batch the plain score-function term has no trust region, and pushing down the likelihood of the
+    unrewarded tasks' actions without bound drove the policy off the goals in our point-robot runs.
 
     Output: ``loss_objective``, ``loss_exploration``; ``ratio``, ``clip_fraction`` (not trained on).
 
@@ -544,9 +548,12 @@ class EMAMLLoss(_GradientMetaLoss):
         objective, info = self._outer(params, pre, post)
         out = {"loss_objective": -objective}
         if self.exploration_coef > 0:
-            weights = self.exploration_weights(post)
+            weights = self.exploration_weights(post).unsqueeze(-1)
             lp = self._log_prob(params, pre.reshape(-1), batched=False).reshape(pre.batch_size)
-            out["loss_exploration"] = -self.exploration_coef * (lp.mean(-1) * weights).mean()
+            rho = torch.exp(lp - pre.get(k.sample_log_prob).reshape(lp.shape))
+            eps = self.clip_epsilon
+            term = torch.min(rho * weights, rho.clamp(1.0 - eps, 1.0 + eps) * weights)
+            out["loss_exploration"] = -self.exploration_coef * term.mean()
         else:
             out["loss_exploration"] = torch.zeros((), device=objective.device)
         return TensorDict({**out, **info}, batch_size=[])

@@ -81,7 +81,9 @@ def explicit_objective(theta, data, estimator, kl_coef=0.0, exploration_coef=0.0
         r = data["post", "next", "reward"].reshape(T, -1).mean(-1)
         w = (r - r.mean()) / (r.std() + 1e-8)
         lp = gaussian_log_prob(p, data["pre", "observation"], data["pre", "action"])
-        total = total - exploration_coef * (lp.mean(-1) * w).mean()
+        rho = torch.exp(lp - data["pre", "action_log_prob"])
+        w = w.unsqueeze(-1)
+        total = total - exploration_coef * torch.min(rho * w, rho.clamp(1 - EPS, 1 + EPS) * w).mean()
     return total
 
 
