@@ -44,7 +44,8 @@ algo:
   lr: 3.0e-4              # actor and critics
   context_lr: 3.0e-4
   reward_scale: 5.0
-  alpha: 1.0              # SAC's fixed entropy weight
+  alpha: 1.0              # SAC's entropy weight (fixed, or its initial value with target_entropy)
+  target_entropy: null    # null: alpha fixed (the reference: reward_scale sets the entropy's weight); a number: alpha learnt
   kl_weight: 0.1
   critic_reward: reward   # reward | dense_reward (the point robot's dense reward, as the reference's sparse task)
 eval:

@@ -104,7 +104,8 @@ class AlgoConfig:
     lr: float = setting(3e-4, gt=0.0, le=1.0)
     context_lr: float = setting(3e-4, gt=0.0, le=1.0)
     reward_scale: float = setting(5.0, gt=0.0)
-    alpha: float = setting(1.0, gt=0.0)  # SAC's entropy weight (fixed; reward_scale sets its relative weight)
+    alpha: float = setting(1.0, gt=0.0)  # SAC's entropy weight (its initial value when learnt)
+    target_entropy: float | None = setting(None)  # null: alpha fixed (the reference); a number: alpha learnt
     kl_weight: float = setting(0.1, ge=0.0)
     critic_reward: str = setting("reward", choices=CRITIC_REWARDS)
 
@@ -191,6 +192,8 @@ def make_agent(cfg, info: EnvInfo, device) -> Agent:
     if not info.discrete and not isinstance(info.action_spec, Bounded):
         raise ConfigError(f"env.name={cfg.env.name!r}: PEARL's tanh-Gaussian actor needs a bounded action space")
     layers = list(n.layers)
+    fixed = cfg.algo.target_entropy is None
+    target_entropy = 0.0 if fixed else float(cfg.algo.target_entropy)
     encoder = ContextEncoder(S, A, D, list(n.encoder_layers), discrete_actions=info.discrete,
                              next_observation=n.next_observation, prior=n.prior_in_posterior)
     if info.discrete:
@@ -198,8 +201,8 @@ def make_agent(cfg, info: EnvInfo, device) -> Agent:
             TensorDictModule(_Cat(mlp(S + D, layers, A)), ["observation", "latent"], ["logits"]),
             in_keys=["logits"], out_keys=["action"], distribution_class=torch.distributions.Categorical)
         q = TensorDictModule(_Cat(mlp(S + D, layers, A)), ["observation", "latent"], ["action_value"])
-        sac = DiscreteSACLoss(actor, q, num_actions=A, action_space="categorical", fixed_alpha=True,
-                              alpha_init=cfg.algo.alpha, loss_function="l2", target_entropy=0.0)
+        sac = DiscreteSACLoss(actor, q, num_actions=A, action_space="categorical", fixed_alpha=fixed,
+                              alpha_init=cfg.algo.alpha, loss_function="l2", target_entropy=target_entropy)
     else:
         space = info.action_spec.space
         actor = ProbabilisticActor(
@@ -208,8 +211,8 @@ def make_agent(cfg, info: EnvInfo, device) -> Agent:
             in_keys=["loc", "scale"], out_keys=["action"], spec=info.action_spec, distribution_class=TanhNormal,
             distribution_kwargs={"low": space.low, "high": space.high})
         q = ValueOperator(_Cat(mlp(S + A + D, layers, 1)), in_keys=["observation", "action", "latent"])
-        sac = SACLoss(actor, q, fixed_alpha=True, alpha_init=cfg.algo.alpha, loss_function="l2",
-                      target_entropy=0.0)
+        sac = SACLoss(actor, q, fixed_alpha=fixed, alpha_init=cfg.algo.alpha, loss_function="l2",
+                      target_entropy=target_entropy)
     sac.make_value_estimator(gamma=cfg.algo.gamma)
     loss = PEARLLoss(encoder, sac, kl_weight=cfg.algo.kl_weight, reward_scale=cfg.algo.reward_scale,
                      rl_reward_key=cfg.algo.critic_reward, context_reward_key="reward").to(device)

@@ -95,3 +95,13 @@ def test_an_unbounded_continuous_action_space_is_refused():
     info = EnvInfo(2, 2, False, 2, None, Unbounded(shape=(2,)))
     with pytest.raises(ValueError, match="bounded action space"):
         pearl.make_agent(cfg, info, "cpu")
+
+
+def test_the_guide_example_runs(capsys):
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "pearl.md").read_text(encoding="utf-8")
+    (block,) = [b for b in re.findall(r"```python\n(.*?)```", text, re.S) if "PEARLLoss(" in b]
+    exec(compile(block, "docs/pearl.md", "exec"), {"__name__": "docs_example"})
+    assert "tensor([" in capsys.readouterr().out
