@@ -20,19 +20,19 @@ class PEARLPosterior(EnvCheckedTransform):
     the trial's transitions so far (each transition's factor comes from the
     :class:`~brl_torchrl.modules.ContextEncoder`, so ``q(z | c)`` is their product with the prior, see
     :func:`~brl_torchrl.modules.product_of_gaussians`), updated at every step, and the sample ``z`` the
-    policy reads. ``z`` is drawn from the prior when a trial starts and is held fixed during an inner
-    episode; once ``prior_episodes`` inner episodes have ended, each new inner episode starts with a fresh
-    ``z ~ q(z | c)`` of the context gathered so far. ``prior_episodes=1`` is posterior sampling per
-    episode (the per-episode protocol of variBAD's comparisons); PEARL's own evaluation keeps the prior
-    sample for its first two trajectories (``prior_episodes=2``). With ``sample=False`` the posterior mean
-    is used instead of a sample. The statistics restart only at a trial's start (a sub-env reset), never
+    policy reads. ``z`` is held fixed during an inner episode and drawn anew when one starts: from the prior
+    ``N(0, I)`` for the first ``prior_episodes`` inner episodes of a trial, then ``z ~ q(z | c)`` of the
+    context gathered so far in the trial (prior episodes included). ``prior_episodes=1`` is posterior
+    sampling per episode (the per-episode protocol of variBAD's comparisons); PEARL's own evaluation plays
+    its first two (MuJoCo) or five (sparse point robot) trajectories with prior samples. With
+    ``sample=False`` the means are used instead of samples (``z = 0`` in the prior episodes). The statistics restart only at a trial's start (a sub-env reset), never
     at an inner episode end. The encoder module is the one the :class:`~brl_torchrl.losses.PEARLLoss`
     trains (its outputs here carry no gradient); keep the transform on the outer env in the main process.
 
     Args:
         encoder: the :class:`~brl_torchrl.modules.ContextEncoder` (its sizes are checked against the env).
-        prior_episodes: inner episodes played with the trial's prior sample before posterior sampling
-            starts (``≥ 1``).
+        prior_episodes: inner episodes played with samples of the prior before posterior sampling starts
+            (``≥ 1``).
         sample: draw ``z`` (PEARL) or take the posterior mean.
         observation_key, action_key: env keys; ``reward_key`` is the reward the context holds (e.g.
             the sparse one when the critic learns from a dense one); ``next_observation_key`` (used by an
@@ -150,8 +150,11 @@ class PEARLPosterior(EnvCheckedTransform):
         if self.inner_done_key is not None:
             ended = next_tensordict.get(self.inner_done_key).reshape(episodes.shape)
             episodes = episodes + ended.long()
-            redraw = (ended & (episodes >= self.prior_episodes)).unsqueeze(-1)
-            z = torch.where(redraw, self._draw(*enc.posterior(precision, weighted)), z)
+            mean, var = enc.posterior(precision, weighted)
+            posterior = (episodes >= self.prior_episodes).unsqueeze(-1)
+            mean = torch.where(posterior, mean, torch.zeros_like(mean))
+            var = torch.where(posterior, var, torch.ones_like(var))
+            z = torch.where(ended.unsqueeze(-1), self._draw(mean, var), z)
         next_tensordict.set(self.precision_key, precision)
         next_tensordict.set(self.weighted_mean_key, weighted)
         next_tensordict.set(self.episodes_key, episodes)

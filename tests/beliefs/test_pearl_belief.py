@@ -39,9 +39,16 @@ def test_z_is_redrawn_only_after_the_prior_episodes():
     env, _ = _point_env(episodes=3, prior_episodes=2)
     td = env.rollout(15)
     z = td["latent"]
-    assert bool((z[:, 0] == z[:, 9]).all())      # episodes 1 and 2: the trial's prior sample
+    assert bool((z[:, 0] == z[:, 4]).all()) and bool((z[:, 5] == z[:, 9]).all())  # fixed within an episode
+    assert bool((z[:, 4] != z[:, 5]).all())      # episodes 1 and 2: two prior samples
     assert bool((z[:, 9] != z[:, 10]).all())     # episode 3: a posterior sample
     assert bool((z[:, 10] == z[:, 14]).all())
+    torch.manual_seed(0)
+    env, enc = _point_env(episodes=3, prior_episodes=2, sample=False)
+    td = env.rollout(15)
+    assert bool((td["latent"][:, :10] == 0).all())  # the prior's mean in episodes 1 and 2
+    x = enc.features(td["observation"], td["action"], td["next", "reward"])
+    torch.testing.assert_close(td["latent"][:, 10], enc(x[:, :10])[0])  # episode 3: the posterior of both
     torch.manual_seed(0)
     env, _ = _point_env(episodes=3, prior_episodes=1)
     z = env.rollout(15)["latent"]
