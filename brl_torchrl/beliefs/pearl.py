@@ -8,12 +8,12 @@ from torchrl.envs.transforms.utils import _get_reset
 
 from brl_torchrl.encoding import action_size, observation_size
 from brl_torchrl.modules.pearl import ContextEncoder
-from brl_torchrl.transforms.utils import EnvCheckedTransform, add_state_specs, reset_where
+from brl_torchrl.transforms.utils import CarriedStateTransform, reset_where
 
 __all__ = ["PEARLPosterior"]
 
 
-class PEARLPosterior(EnvCheckedTransform):
+class PEARLPosterior(CarriedStateTransform):
     """Posterior sampling of PEARL's task latent ``z`` along a trial, for the policy ``π(a | s, z)``.
 
     The transform carries the posterior's sufficient statistics ``Σ_n 1/σ²_n`` and ``Σ_n μ_n/σ²_n`` of
@@ -25,9 +25,10 @@ class PEARLPosterior(EnvCheckedTransform):
     context gathered so far in the trial (prior episodes included). ``prior_episodes=1`` is posterior
     sampling per episode (the per-episode protocol of variBAD's comparisons); PEARL's own evaluation plays
     its first two (MuJoCo) or five (sparse point robot) trajectories with prior samples. With
-    ``sample=False`` the means are used instead of samples (``z = 0`` in the prior episodes). The statistics restart only at a trial's start (a sub-env reset), never
-    at an inner episode end. The encoder module is the one the :class:`~brl_torchrl.losses.PEARLLoss`
-    trains (its outputs here carry no gradient); keep the transform on the outer env in the main process.
+    ``sample=False`` the means are used instead of samples (``z = 0`` in the prior episodes). The
+    statistics restart only at a trial's start (a sub-env reset), never at an inner episode end. The
+    encoder module is the one the :class:`~brl_torchrl.losses.PEARLLoss` trains (its outputs here carry
+    no gradient); keep the transform on the outer env in the main process.
 
     Args:
         encoder: the :class:`~brl_torchrl.modules.ContextEncoder` (its sizes are checked against the env).
@@ -106,15 +107,6 @@ class PEARLPosterior(EnvCheckedTransform):
                           self.weighted_mean_key: Unbounded((*batch, D), device=device),
                           self.episodes_key: Unbounded((*batch,), dtype=torch.long, device=device)},
                          shape=batch, device=device)
-
-    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        if self.parent is not None and not self._checked:
-            self._check_env(self.parent)
-        observation_spec.update(self._new_specs(observation_spec.shape, observation_spec.device))
-        return observation_spec
-
-    def transform_input_spec(self, input_spec: Composite) -> Composite:
-        return add_state_specs(input_spec, self._new_specs(input_spec.shape, input_spec.device))
 
     # ------------------------------------------------------------------ hooks
     def _draw(self, mean: torch.Tensor, var: torch.Tensor) -> torch.Tensor:

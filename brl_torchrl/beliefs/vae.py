@@ -10,8 +10,7 @@ from torchrl.envs.transforms.utils import _get_reset
 
 from brl_torchrl.encoding import action_size, observation_size
 from brl_torchrl.modules.varibad import TrajectoryEncoder
-from brl_torchrl.transforms.utils import (EnvCheckedTransform, add_state_specs, next_key, reset_where,
-                                          stack_time, trial_starts)
+from brl_torchrl.transforms.utils import CarriedStateTransform, next_key, reset_where, stack_time, trial_starts
 
 __all__ = ["VAEBelief", "in_torchrl_worker"]
 
@@ -45,7 +44,7 @@ def _refuse_worker(where: str) -> None:
     )
 
 
-class VAEBelief(EnvCheckedTransform):
+class VAEBelief(CarriedStateTransform):
     """Appends variBAD's posterior ``q(m | τ:t) = N(μ_t, diag(exp(logvar_t)))`` to the observation.
 
     At each step the encoder reads ``(a_t, r_{t+1}, s_{t+1})`` (``s_{t+1}`` is ``final_observation``,
@@ -171,15 +170,6 @@ class VAEBelief(EnvCheckedTransform):
             shape=batch,
             device=device,
         )
-
-    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        if self.parent is not None and not self._checked:
-            self._check_env(self.parent)
-        observation_spec.update(self._new_specs(observation_spec.shape, observation_spec.device))
-        return observation_spec
-
-    def transform_input_spec(self, input_spec: Composite) -> Composite:
-        return add_state_specs(input_spec, self._new_specs(input_spec.shape, input_spec.device))
 
     # ------------------------------------------------------------------ hooks
     def _write(self, td: TensorDictBase, hidden: torch.Tensor) -> None:

@@ -35,6 +35,27 @@ class EnvCheckedTransform(Transform):
         pass
 
 
+class CarriedStateTransform(EnvCheckedTransform):
+    """A transform that carries its statistics in the tensordict: ``_new_specs(batch, device)`` (a
+    ``Composite``) is declared both as observations (written under ``"next"``, copied to the root by
+    ``step_mdp``) and as state (read back at the next step); the env check runs before the first spec
+    transform if the transform was not attached through ``set_container``."""
+
+    _checked = False
+
+    def _new_specs(self, batch, device) -> Composite:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        if self.parent is not None and not self._checked:
+            self._check_env(self.parent)
+        observation_spec.update(self._new_specs(observation_spec.shape, observation_spec.device))
+        return observation_spec
+
+    def transform_input_spec(self, input_spec: Composite) -> Composite:
+        return add_state_specs(input_spec, self._new_specs(input_spec.shape, input_spec.device))
+
+
 def reset_where(reset: torch.Tensor, old: torch.Tensor, fresh: torch.Tensor) -> torch.Tensor:
     """``fresh`` for the sub-envs flagged in ``reset`` (the ``[*B]`` mask of ``_get_reset``), ``old``
     for the others: a per-sub-env reset of a carried statistic (TorchRL keeps the values of sub-envs
