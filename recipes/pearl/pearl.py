@@ -411,6 +411,7 @@ def run(cfg, overrides=None) -> dict:
                 history.append(_evaluate(evaluator, iteration, collector.frames, time.monotonic() - started))
                 log_metrics(logger, {**{f"train/{k}": v for k, v in losses.items()}, **_flat(history[-1])},
                             collector.frames)
+                write_eval_csv(cfg, run_dir, history)
         bar.close()
         if not history or history[-1]["frames"] != collector.frames:
             history.append(_evaluate(evaluator, iteration, collector.frames, time.monotonic() - started))
@@ -444,12 +445,19 @@ def _flat(row: dict) -> dict:
     return out
 
 
-def _write_results(cfg, run_dir: Path, history: list, refs: dict, agent: Agent, logger) -> None:
+def write_eval_csv(cfg, run_dir: Path, history: list) -> None:
+    """``eval.csv``: both protocols' per-episode returns at every evaluation so far (rewritten atomically
+    after each, so a stopped run keeps its curve)."""
     k, kp = cfg.env.episodes, cfg.eval.pearl_episodes
     header = ["iteration", "frames", "seconds"] + [f"episode_{e + 1}" for e in range(k)] \
         + [f"pearl_episode_{e + 1}" for e in range(kp)]
     rows = [[h["iteration"], h["frames"], round(h["seconds"], 1), *h["per_episode"], *h["pearl"]] for h in history]
     write_csv_atomic(run_dir / "eval.csv", header, rows)
+
+
+def _write_results(cfg, run_dir: Path, history: list, refs: dict, agent: Agent, logger) -> None:
+    k = cfg.env.episodes
+    write_eval_csv(cfg, run_dir, history)
     save_checkpoint(run_dir / "weights.pt", {"encoder": agent.encoder.state_dict(),
                                              "loss": agent.loss.state_dict(),
                                              "config": OmegaConf.to_container(cfg, resolve=True)})
