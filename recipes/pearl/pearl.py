@@ -49,8 +49,8 @@ from brl_torchrl.results import make_run_dir, register_resolvers, save_figure_at
 from brl_recipes.schema import ConfigError, RunConfig, check_output_dir, config_dict, recipe_main, setting, \
     validate
 from brl_recipes.varibad.references import reference_values
-from brl_recipes.varibad.tasks import ENVS, EnvInfo, check_env_config, env_info, make_base_env, make_prior, \
-    set_env_tasks
+from brl_recipes.varibad.tasks import ENVS, TERMINATING, EnvInfo, check_env_config, env_info, make_base_env, \
+    make_prior, set_env_tasks
 from brl_recipes.varibad.utils import Concat, per_episode_returns, rollout_trial, save_checkpoint
 from brl_recipes.varibad.visualise import curves_figure
 
@@ -139,6 +139,10 @@ def check_config(cfg) -> dict:
     out = validate(config_dict(cfg), PearlConfig)
     e, a, ev = out["env"], out["algo"], out["eval"]
     check_env_config(e, "pearl", {})
+    if e["name"] in TERMINATING:
+        raise ConfigError(f"env.name={e['name']!r}: its episodes end early when the robot falls, and PEARL's "
+                          f"collection plays fixed-length trajectories of env.horizon steps; use one of "
+                          f"{', '.join(n for n in ENVS if n not in TERMINATING)}")
     if e["name"] in ("gridworld",) or (e["name"] == "point_robot" and e["variant"] == "pearl"):
         pass  # the env's own task list (every goal cell; PEARL's 80 / 20 goals)
     elif e["train_tasks"] is None or e["test_tasks"] is None:

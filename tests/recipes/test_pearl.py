@@ -77,6 +77,7 @@ def test_collection_keeps_z_fixed_and_stores_the_critic_reward():
     (["eval.prior_episodes=7"], "eval.prior_episodes=7 must be <= eval.pearl_episodes=6"),
     (["algo.prior_steps=0", "algo.posterior_steps=0"], "the context buffers would stay empty"),
     (["env.name=chain"], "env.name='chain': must be one of"),
+    (["env=cheetah_vel", "env.name=ant_dir"], "env.name='ant_dir': its episodes end early"),
 ])
 def test_bad_pearl_config_is_refused_before_anything_is_written(tmp_path, capsys, overrides, message):
     out = tmp_path / "out"
