@@ -26,7 +26,8 @@ outer:                    # the meta-update, on one meta-batch
   steps: 5                # optimisation steps per meta-batch (ProMP: num_promp_steps 5)
   clip_epsilon: 0.3       # ProMP: clip_eps 0.3
   kl_coef: 5.0e-4         # promp: KL penalty on the pre-update policy (ProMP: init_inner_kl_penalty, fixed)
-  exploration_coef: 1.0   # emaml: weight of the exploration term
+  exploration_coef: 0.1   # emaml: weight of the exploration term (1.0 collapsed on the sparse point robot: zero
+                          #   return from 8e4 frames on, docs/gradient_meta.md; 0.1 and 0 learn)
   max_grad_norm: null     # clip the meta-gradient's norm (null: no clipping, as the reference)
 advantage:                # discounted return minus a linear feature baseline fitted per task, GAE lambda 1
   gamma: 0.99             # ProMP: discount 0.99

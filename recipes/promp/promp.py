@@ -406,7 +406,9 @@ def write_outputs(setup: Setup, history: list, logger, frames: int) -> None:
     save_checkpoint(out_dir / "policy.pt", {"config": OmegaConf.to_container(cfg, resolve=True),
                                             "actor": setup.actor.state_dict(), "frames": frames})
     if cfg.plot:
-        fig = curves_figure(history, {}, cfg.env.episodes, title=f"{setup.name} (episode 1: before adaptation)")
+        periodic = history[:-1] or history  # the final row is on other tasks (eval.final_tasks): not a curve point
+        fig = curves_figure(periodic, {}, cfg.env.episodes,
+                            title=f"{setup.name}: {cfg.eval.tasks} fixed tasks (episode 1: before adaptation)")
         save_figure_atomic(fig, out_dir / "curves.png", dpi=110, bbox_inches="tight")
         log_image(logger, "eval/curves", out_dir / "curves.png", max(frames, 1))
 
