@@ -292,7 +292,8 @@ class TaskAdaptedPolicy(nn.Module):
 def linear_feature_baseline(observation: torch.Tensor, returns: torch.Tensor, reg: float = 1e-5) -> torch.Tensor:
     """A per-task value baseline fitted by ridge regression of the returns ``[T, M, H]`` on the features
     ``(s, s², t, t², t³, 1)`` (``s`` clipped to ±10, ``t`` = step / 100) of that task's ``M`` trajectories,
-    as the linear feature baseline of rllab / ProMP. Returns the fitted values ``[T, M, H]``.
+    as the linear feature baseline of rllab / ProMP (solved in float64). Returns the fitted values
+    ``[T, M, H]`` in the returns' dtype.
 
     Examples:
         >>> obs = torch.zeros(1, 2, 5, 1)
@@ -301,11 +302,12 @@ def linear_feature_baseline(observation: torch.Tensor, returns: torch.Tensor, re
         True
     """
     T, M, H = returns.shape
-    o = observation.reshape(T, M, H, -1).clamp(-10.0, 10.0).to(torch.float64)
-    t = (torch.arange(H, device=returns.device, dtype=torch.float64) / 100.0).expand(T, M, H).unsqueeze(-1)
+    dtype = torch.float32 if returns.device.type == "mps" else torch.float64  # (MPS has no float64)
+    o = observation.reshape(T, M, H, -1).clamp(-10.0, 10.0).to(dtype)
+    t = (torch.arange(H, device=returns.device, dtype=dtype) / 100.0).expand(T, M, H).unsqueeze(-1)
     feats = torch.cat([o, o.square(), t, t.square(), t.pow(3), torch.ones_like(t)], -1).reshape(T, M * H, -1)
-    y = returns.reshape(T, M * H, 1).to(torch.float64)
-    eye = torch.eye(feats.shape[-1], dtype=torch.float64, device=feats.device)
+    y = returns.reshape(T, M * H, 1).to(dtype)
+    eye = torch.eye(feats.shape[-1], dtype=dtype, device=feats.device)
     gram = feats.transpose(1, 2) @ feats
     rhs = feats.transpose(1, 2) @ y
     coef = None
