@@ -506,9 +506,10 @@ class EMAMLLoss(_GradientMetaLoss):
     ``Â'_T`` is the task's mean post-update reward standardised over the batch's tasks (a baseline and a
     scale, which keep the term's expectation's direction); ``λ = exploration_coef``; the ``1/(M H)`` of the
     mean over a task's samples is folded into ``λ``. Needs at least 2 tasks. The term is written as a
-    clipped likelihood ratio (as the outer objective) rather than ``log π · Â'``: over several outer steps
-    on one batch the plain score-function term has no trust region, and pushing down the likelihood of the
-    unrewarded tasks' actions without bound drove the policy off the goals in our point-robot runs.
+    clipped likelihood ratio, like the outer objective, rather than ``log π · Â'``: the same gradient at
+    the sampling policy, and the same trust region over several outer steps on one batch. On a sparse
+    reward keep ``λ`` small: with ``λ = 1`` (either form) our point-robot runs lost every reward within
+    10 meta-iterations and never recovered; ``λ = 0.1`` learns (docs/gradient_meta.md).
 
     Output: ``loss_objective``, ``loss_exploration``; ``ratio``, ``clip_fraction`` (not trained on).
 
