@@ -14,6 +14,8 @@ nav:
       - variBAD and RL²: varibad.md
       - Continuous control: continuous.md
       - BOReL (offline meta-RL): borel.md
+      - PEARL: pearl.md
+      - ProMP and E-MAML: gradient_meta.md
       - Scaling out: scaling.md
       - Benchmarks: benchmarks.md
       - Reliability: reliability.md

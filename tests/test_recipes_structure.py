@@ -5,7 +5,7 @@ import pytest
 
 from brl_recipes.cli import list_recipes
 
-RECIPES = ("borel", "classical", "pearl", "planning", "rl2", "varibad")
+RECIPES = ("borel", "classical", "pearl", "planning", "promp", "rl2", "varibad")
 
 
 @pytest.mark.parametrize("name", RECIPES)
