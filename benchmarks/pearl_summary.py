@@ -34,7 +34,7 @@ def agent_of(run: Path) -> str:
     text = (run / ".hydra" / "config.yaml").read_text() if (run / ".hydra" / "config.yaml").exists() else ""
     m = re.search(r"^agent: (\S+)", text, re.M)
     if m:
-        return {"rl2": "RL²"}.get(m.group(1), m.group(1))
+        return {"rl2": "RL²", "varibad": "variBAD"}.get(m.group(1), m.group(1))
     return "RL²" if "rl2" in run.name else "PEARL" if "pearl" in run.name else run.name
 
 

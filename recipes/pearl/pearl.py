@@ -218,6 +218,9 @@ def make_agent(cfg, info: EnvInfo, device) -> Agent:
         sac = SACLoss(actor, q, fixed_alpha=fixed, alpha_init=cfg.algo.alpha, loss_function="l2",
                       target_entropy=target_entropy)
     sac.make_value_estimator(gamma=cfg.algo.gamma)
+    # TorchRL registers the target-entropy buffer on first access; touch it so that a fresh agent's state
+    # dict has the keys of a trained one's (weights.pt loads with strict=True)
+    _ = sac.target_entropy
     loss = PEARLLoss(encoder, sac, kl_weight=cfg.algo.kl_weight, reward_scale=cfg.algo.reward_scale,
                      rl_reward_key=cfg.algo.critic_reward, context_reward_key="reward").to(device)
     others = [p for name, p in loss.named_parameters() if not name.startswith("encoder.")]

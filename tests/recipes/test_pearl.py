@@ -8,6 +8,7 @@ import torch
 
 from brl_recipes.cli import load_config, main
 from brl_recipes.pearl import pearl
+from brl_recipes.varibad.utils import load_checkpoint
 from brl_torchrl.data import MultiTaskReplayBuffer
 
 TINY = ["network.layers=[16,16]", "network.encoder_layers=[16]", "algo.updates_per_iteration=3",
@@ -40,6 +41,10 @@ def test_tiny_runs_write_both_protocols(tmp_path, env, extra, episodes, pearl_ep
         values = [float(v) for k, v in row.items() if "episode_" in k]
         assert all(low - 1e-4 <= v <= high + 1e-4 for v in values), row
     assert (out["out_dir"] / "curves.png").stat().st_size > 0 and (out["out_dir"] / "weights.pt").exists()
+    saved = load_checkpoint(out["out_dir"] / "weights.pt")
+    fresh = pearl.make_agent(cfg, pearl.env_info(cfg), "cpu")
+    fresh.loss.load_state_dict(saved["loss"])  # strict: a fresh agent has every key of a trained one
+    torch.testing.assert_close(fresh.encoder.state_dict(), saved["encoder"])
     if env == "gridworld":  # exact references beside the curves
         assert out["references"]["bayes_optimal"][0] == pytest.approx(4.0, abs=1e-6)
 
