@@ -7,7 +7,7 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms.utils import _get_reset
 
 from brl_torchrl.encoding import action_size, observation_size
-from brl_torchrl.modules.pearl import ContextEncoder
+from brl_torchrl.modules.pearl import ContextEncoder, sample_latent
 from brl_torchrl.transforms.utils import CarriedStateTransform, reset_where
 
 __all__ = ["PEARLPosterior"]
@@ -110,7 +110,7 @@ class PEARLPosterior(CarriedStateTransform):
 
     # ------------------------------------------------------------------ hooks
     def _draw(self, mean: torch.Tensor, var: torch.Tensor) -> torch.Tensor:
-        return mean + var.sqrt() * torch.randn_like(mean) if self.sample else mean
+        return sample_latent(mean, var) if self.sample else mean
 
     @torch.no_grad()
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:

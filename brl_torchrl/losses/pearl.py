@@ -9,7 +9,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.objectives import DiscreteSACLoss, LossModule, SACLoss
 
-from brl_torchrl.modules.pearl import ContextEncoder, prior_kl
+from brl_torchrl.modules.pearl import ContextEncoder, prior_kl, sample_latent
 
 __all__ = ["PEARLLoss"]
 
@@ -125,7 +125,7 @@ class PEARLLoss(LossModule):
         mean, var = self.posterior(tensordict.get(keys.context))
         if mean.shape[:-1] != (T,):
             raise ValueError(f"PEARLLoss: the context gives {tuple(mean.shape[:-1])} posteriors for {T} tasks")
-        z = mean + var.sqrt() * torch.randn_like(mean)
+        z = sample_latent(mean, var)
         kl = prior_kl(mean, var).sum()
         z_rl = z.unsqueeze(1).expand(T, B, z.shape[-1])
         td = batch.clone(False)

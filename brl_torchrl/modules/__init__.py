@@ -10,7 +10,7 @@ from .varibad import (
     grid_cell_index,
     mlp,
 )
-from .pearl import ContextEncoder, posterior_from_statistics, prior_kl, product_of_gaussians
+from .pearl import ContextEncoder, posterior_from_statistics, prior_kl, product_of_gaussians, sample_latent
 from .vae_belief import VAEBeliefModule
 
 __all__ = [
@@ -18,5 +18,5 @@ __all__ = [
     "TabularQFunction", "TabularValueFunction", "BoltzmannActionSelector",
     "TrajectoryEncoder", "MultiHeadBernoulliRewardDecoder", "RewardRegressionDecoder",
     "StateTransitionDecoder", "TaskDecoder", "grid_cell_index", "mlp", "VAEBeliefModule",
-    "ContextEncoder", "product_of_gaussians", "posterior_from_statistics", "prior_kl",
+    "ContextEncoder", "product_of_gaussians", "posterior_from_statistics", "prior_kl", "sample_latent",
 ]

@@ -18,7 +18,7 @@ from torch import nn
 
 from brl_torchrl.modules.varibad import _check_size, mlp
 
-__all__ = ["ContextEncoder", "product_of_gaussians", "posterior_from_statistics", "prior_kl"]
+__all__ = ["ContextEncoder", "product_of_gaussians", "posterior_from_statistics", "prior_kl", "sample_latent"]
 
 
 def posterior_from_statistics(precision: torch.Tensor, weighted_mean: torch.Tensor, *, prior: bool = True
@@ -70,6 +70,17 @@ def prior_kl(mean: torch.Tensor, var: torch.Tensor) -> torch.Tensor:
         0.5
     """
     return 0.5 * (var + mean.pow(2) - 1.0 - var.log()).sum(-1)
+
+
+def sample_latent(mean: torch.Tensor, var: torch.Tensor) -> torch.Tensor:
+    """``z = mean + sqrt(var) · ε``, ``ε ~ N(0, I)``: a reparameterised sample (gradients reach ``mean`` and
+    ``var``).
+
+    Examples:
+        >>> sample_latent(torch.zeros(3, 5), torch.ones(3, 5)).shape
+        torch.Size([3, 5])
+    """
+    return mean + var.sqrt() * torch.randn_like(mean)
 
 
 class ContextEncoder(nn.Module):

@@ -43,7 +43,7 @@ from brl_torchrl.beliefs import PEARLPosterior
 from brl_torchrl.data import MultiTaskReplayBuffer
 from brl_torchrl.losses import PEARLLoss
 from brl_torchrl.loggers import check_logger_config, finish_logger, log_image, log_metrics, make_logger
-from brl_torchrl.modules import ContextEncoder, mlp
+from brl_torchrl.modules import ContextEncoder, mlp, sample_latent
 from brl_torchrl.results import make_run_dir, register_resolvers, save_figure_atomic, write_csv_atomic
 
 from brl_recipes.schema import ConfigError, RunConfig, check_output_dir, config_dict, recipe_main, setting, \
@@ -266,6 +266,11 @@ def _stored(rollout: TensorDict, critic_reward: str) -> TensorDict:
     return td
 
 
+def _on_device(tasks: torch.Tensor, device) -> torch.Tensor:
+    """Task vectors on the env's device; the gridworld's goal cells stay where they are (its env maps them)."""
+    return tasks.to(device) if tasks.is_floating_point() else tasks
+
+
 class Collector:
     """Trajectories of one episode each on given training tasks, with ``z`` given per sub-env: from the
     prior, or from the posterior of a context drawn from each task's context buffer."""
@@ -291,8 +296,7 @@ class Collector:
                 ids = task_ids
             with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
                 td = self.env.reset()
-                set_env_tasks(self.env, self.tasks[ids.cpu()].to(self.device) if self.tasks.is_floating_point()
-                              else self.tasks[ids.cpu()])
+                set_env_tasks(self.env, _on_device(self.tasks[ids.cpu()], self.device))
                 td.set("latent", z)  # not an env key: rollout carries it from step to step unchanged
                 roll = self.env.rollout(self.H, self.agent.actor, auto_reset=False, tensordict=td,
                                         break_when_any_done=False)
@@ -315,8 +319,7 @@ def posterior_z(agent: Agent, context: MultiTaskReplayBuffer, batch: int):
     """``z ~ q(z | c)`` with ``c`` drawn from each task's context buffer (PEARL's collection)."""
     def draw(ids):
         with torch.no_grad():
-            mean, var = agent.loss.posterior(context.sample(ids, batch))
-        return mean + var.sqrt() * torch.randn_like(mean)
+            return sample_latent(*agent.loss.posterior(context.sample(ids, batch)))
     return draw
 
 
@@ -334,15 +337,13 @@ class Evaluator:
 
     def __init__(self, cfg, agent: Agent, tasks: torch.Tensor, device):
         self.cfg, self.agent, self.device = cfg, agent, device
-        reps = cfg.eval.trials
-        self.tasks = tasks.repeat_interleave(reps, 0) if tasks.ndim > 1 else tasks.repeat_interleave(reps)
+        self.tasks = _on_device(tasks.repeat_interleave(cfg.eval.trials, 0), device)
         n = len(self.tasks)
-        split = "test"
         self.protocols = {
             "per_episode": (cfg.env.episodes, 1),
             "pearl": (cfg.eval.pearl_episodes, cfg.eval.prior_episodes),
         }
-        self.envs = {name: TransformedEnv(make_base_env(cfg, n, k, cfg.seed + 1000 + i, device, split=split),
+        self.envs = {name: TransformedEnv(make_base_env(cfg, n, k, cfg.seed + 1000 + i, device, split="test"),
                                           PEARLPosterior(agent.encoder, prior_episodes=prior))
                      for i, (name, (k, prior)) in enumerate(self.protocols.items())}
 
@@ -350,9 +351,8 @@ class Evaluator:
         out = {}
         for name, env in self.envs.items():
             k = self.protocols[name][0]
-            tasks = self.tasks.to(self.device) if self.tasks.is_floating_point() else self.tasks
             td = rollout_trial(env, self.agent.actor, k * self.cfg.env.horizon, ExplorationType.DETERMINISTIC,
-                               goals=tasks)
+                               goals=self.tasks)
             out[name] = per_episode_returns(td, k).mean(0).tolist()
         return out
 
