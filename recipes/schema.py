@@ -235,6 +235,11 @@ def check_device(value: str) -> str | None:
     return None
 
 
+def check_nonempty(value: str) -> str | None:
+    """A ``setting(check=...)`` for a string that must not be blank."""
+    return None if value.strip() else "must not be empty"
+
+
 def check_output_dir(value: str) -> str | None:
     """A folder that exists and is writable, or that can be made under its nearest existing folder (which
     is tried with a temporary folder, removed at once: nothing is left behind)."""

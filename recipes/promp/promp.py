@@ -42,8 +42,8 @@ from brl_torchrl.losses.gradient_meta import (EMAMLLoss, ProMPLoss, TaskAdaptedP
                                               make_gaussian_actor, task_advantages)
 from brl_torchrl.results import make_run_dir, register_resolvers, save_figure_atomic, write_csv_atomic
 
-from brl_recipes.schema import (ConfigError, RunConfig, check_output_dir, config_dict, recipe_main, setting,
-                                validate)
+from brl_recipes.schema import (ConfigError, RunConfig, check_nonempty, check_output_dir, config_dict, recipe_main,
+                                setting, validate)
 from brl_recipes.varibad.tasks import (ENVS, TERMINATING, check_env_config, env_info, make_base_env,
                                        sample_env_tasks, set_env_tasks)
 from brl_recipes.varibad.utils import save_checkpoint
@@ -59,14 +59,10 @@ DATA_KEYS = ["observation", "action", "action_log_prob", ("next", "reward")]
 
 
 # ---------------------------------------------------------------------------------------------- config
-def _nonempty(value: str) -> str | None:
-    return None if value.strip() else "must not be empty"
-
-
 @dataclass
 class EnvConfig:
     name: str = setting("point_robot", choices=ENVS)
-    label: str = setting("point_robot_sparse", check=_nonempty)
+    label: str = setting("point_robot_sparse", check=check_nonempty)
     variant: str | None = setting("varibad", choices=("varibad", "borel", "pearl"))  # point robot only
     reward: str = setting("sparse", choices=("sparse", "dense"))  # point robot only
     task: dict = setting({})  # task-distribution parameters (cheetah_vel: low, high; ...)

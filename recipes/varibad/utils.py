@@ -23,7 +23,8 @@ from brl_torchrl.beliefs import GoalPosterior, VAEBelief
 from brl_torchrl.results import write_bytes_atomic
 from brl_torchrl.scaling import BACKENDS, LAUNCHERS, policy_side_belief
 
-from brl_recipes.schema import ConfigError, RunConfig, check_output_dir, config_dict, setting, validate
+from brl_recipes.schema import ConfigError, RunConfig, check_nonempty, check_output_dir, config_dict, setting, \
+    validate
 from brl_recipes.varibad.tasks import (ENVS, EnvInfo, check_env_config, env_info, make_env, make_prior,  # noqa: F401
                                        sample_env_tasks, set_env_tasks)
 from brl_torchrl.transforms import RL2Inputs
@@ -46,14 +47,10 @@ EXPLORATION = ("deterministic", "random")
 
 
 # ---------------------------------------------------------------------------------------------- config
-def _nonempty(value: str) -> str | None:
-    return None if value.strip() else "must not be empty"
-
-
 @dataclass
 class EnvConfig:
     name: str = setting("gridworld", choices=ENVS)
-    label: str = setting("gridworld5", check=_nonempty)  # the env's part of run names
+    label: str = setting("gridworld5", check=check_nonempty)  # the env's part of run names
     size: int | None = setting(5, ge=2, le=64)  # grid side (gridworld only)
     variant: str | None = setting(None, choices=("varibad", "borel", "pearl"))  # point robot only
     reward: str = setting("sparse", choices=("sparse", "dense"))  # point robot only
