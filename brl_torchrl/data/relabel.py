@@ -280,12 +280,15 @@ class StateRelabel(Transform):
     Args:
         encoder: the trained :class:`~brl_torchrl.modules.TrajectoryEncoder`.
         hyperstate_key: also write ``cat(observation, μ, logvar)`` under this key (root and ``"next"``).
+        next_hyperstate_observation_key: the ``"next"`` entry whose state goes into the next hyper-state
+            (default ``observation_key``; ``"final_observation"``: the state reached, not the next inner
+            episode's start, for targets that bootstrap through an inner episode's end).
         hidden_key: also write the GRU state under this key (large: ``hidden_size`` floats a step).
     """
 
     def __init__(self, encoder: TrajectoryEncoder, *, observation_key="observation", next_observation_key=None,
                  action_key="action", reward_key="reward", mean_key="belief_mean", logvar_key="belief_logvar",
-                 hyperstate_key=None, hidden_key=None):
+                 hyperstate_key=None, next_hyperstate_observation_key=None, hidden_key=None):
         super().__init__(in_keys=[], out_keys=[k for k in (mean_key, logvar_key, hyperstate_key, hidden_key) if k])
         if not isinstance(encoder, TrajectoryEncoder):
             raise TypeError(f"StateRelabel: encoder must be a TrajectoryEncoder, got {type(encoder).__name__}")
@@ -294,6 +297,7 @@ class StateRelabel(Transform):
         self.action_key, self.reward_key = action_key, reward_key
         self.mean_key, self.logvar_key = mean_key, logvar_key
         self.hyperstate_key, self.hidden_key = hyperstate_key, hidden_key
+        self._next_hyper_obs_key = next_hyperstate_observation_key or observation_key
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -309,14 +313,15 @@ class StateRelabel(Transform):
         hidden = self.encoder(flat.get(self.action_key).to(dev), nxt.get(self.reward_key).to(dev),
                               nxt.get(nk).to(dev))
         mean, logvar = self.encoder.posterior(hidden)
-        for out, sl in ((flat, slice(0, -1)), (nxt, slice(1, None))):
+        parts = ((flat, slice(0, -1), self.observation_key), (nxt, slice(1, None), self._next_hyper_obs_key))
+        for out, sl, ok in parts:
             m, lv = mean[:, sl].to(td.device), logvar[:, sl].to(td.device)
             out.set(self.mean_key, m)
             out.set(self.logvar_key, lv)
             if self.hidden_key is not None:
                 out.set(self.hidden_key, hidden[:, sl].to(td.device))
             if self.hyperstate_key is not None:
-                obs = out.get(self.observation_key).to(m.dtype)
+                obs = out.get(ok).to(m.dtype)
                 out.set(self.hyperstate_key, torch.cat([obs, m, lv], -1))
         if td.batch_dims != 2:
             td.update(flat.reshape(batch))
@@ -359,6 +364,9 @@ def relabel_states(dataset: TrialDataset, encoder: TrajectoryEncoder, out_path, 
         "hyperstate_key": hyperstate_key if hyperstate_key is None or isinstance(hyperstate_key, str)
         else list(hyperstate_key),
     }
+    if kwargs.get("next_hyperstate_observation_key") is not None:
+        key = kwargs["next_hyperstate_observation_key"]
+        agent["state_relabelling"]["next_hyperstate_observation_key"] = key if isinstance(key, str) else list(key)
     agent = _jsonable(agent, "agent")
     if resume and Path(out_path).is_dir():  # a resumed pass that had already finished
         return load_dataset(out_path, expect_env={k: v for k, v in dataset.env.items()},

@@ -47,13 +47,15 @@ class TaskEnsembleMLP(nn.Module):
         self.num_members = num_members
 
     def forward(self, x: torch.Tensor, slot: torch.Tensor) -> torch.Tensor:
-        slot = slot.reshape(x.shape[:-1]).long()
+        lead = x.shape[:-1]
+        slot = slot.reshape(lead).long()
         last = len(self.weights) - 1
-        K = self.num_members
-        # a batch stratified by member ([K, B, in], row k all of member k): one batched matmul per layer
-        stratified = x.ndim == 3 and x.shape[0] == K and bool(
-            (slot == torch.arange(K, device=slot.device).unsqueeze(-1)).all())
-        h = x
+        K, rows = self.num_members, slot.numel()
+        # a batch stratified by member (rows in K equal blocks, block k all of member k, e.g. [K, B, in] or
+        # the task-major sub-envs of a collection): one batched matmul per layer
+        stratified = rows > 0 and rows % K == 0 and bool(
+            (slot.reshape(K, -1) == torch.arange(K, device=slot.device).unsqueeze(-1)).all())
+        h = x.reshape(K, rows // K, x.shape[-1]) if stratified else x
         for n, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             if stratified:
                 h = torch.baddbmm(b.unsqueeze(1), h, w)
@@ -61,7 +63,7 @@ class TaskEnsembleMLP(nn.Module):
                 h = torch.einsum("...i,...io->...o", h, w[slot]) + b[slot]
             if n < last:
                 h = self.activation(h)
-        return h
+        return h.reshape(*lead, h.shape[-1])
 
 
 class _GoalSlotQ(nn.Module):

@@ -44,7 +44,7 @@ from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import ExplorationType
 from tqdm import tqdm
 
-from brl_envs import TabularBAMDPEnv
+from brl_envs import PointRobotEnv, TabularBAMDPEnv
 from brl_envs.domains import varibad_gridworld
 from brl_torchrl.beliefs import VAEBelief
 from brl_torchrl.data import DatasetWriter, RewardRelabel, env_metadata, goal_reward_function, load_dataset
@@ -55,12 +55,14 @@ from brl_torchrl.results import make_run_dir, register_resolvers, save_figure_at
 
 from brl_recipes.borel.agents import (HYPER_STATE, TERMINALS, TaskBatchSampler, hyper_state_policy,
                                       make_collection_agent, make_offline_agent, make_vae)
+from brl_recipes.borel.continuous import (make_offline_sac, make_regression_vae, make_sac_collection_agent,
+                                          semicircle_task_goals)
 from brl_recipes.borel.online import online
 from brl_recipes.schema import (ConfigError, RunConfig, check_output_dir, config_dict, recipe_main, setting,
                                 validate)
 from brl_recipes.varibad.references import reference_values
 from brl_recipes.varibad.utils import load_checkpoint, per_episode_returns, rollout_trial, save_checkpoint
-from brl_recipes.varibad.visualise import belief_figure, curves_figure
+from brl_recipes.varibad.visualise import belief_figure, curves_figure, task_figure
 
 register_resolvers()
 
@@ -71,15 +73,21 @@ DATASET_KEYS = ["observation", "action", "episode", ("next", "observation"), ("n
                 ("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated"),
                 ("next", "inner_done"), ("next", "episode"), ("next", "task")]
 EVAL_SEED_OFFSET = 15485863
+TASK_SEED_OFFSET = 32452843  # the point robot's training goals: a generator of seed + this
+ENVS = ("gridworld", "point_robot")
+#: the offline losses each env family takes (discrete actions: DQN / CQL; continuous: SAC)
+LOSSES = {"gridworld": ("dqn", "cql"), "point_robot": ("sac",)}
 
 
 # ---------------------------------------------------------------------------------------------- config
 @dataclass
 class EnvConfig:
-    name: str = setting("gridworld", choices=("gridworld",))
-    size: int = setting(5, ge=3, le=64)
+    name: str = setting("gridworld", choices=ENVS)
+    size: int = setting(5, ge=3, le=64)  # gridworld side
     horizon: int = setting(15, ge=1)
     episodes: int = setting(4, ge=2)
+    train_tasks: int = setting(80, ge=2)  # point robot: goals collected (the gridworld collects all 21)
+    eval_tasks: int = setting(20, ge=1)  # point robot: evaluation goals, evenly spaced on the semicircle
 
 
 def _existing_dir(value: str | None) -> str | None:
@@ -111,6 +119,7 @@ class CollectConfig:
     eps_trials: int = setting(250, ge=1)
     start: str = setting("uniform", choices=("uniform", "prior"))
     write_every: int = setting(10, ge=1)
+    alpha: float = setting(0.01, gt=0.0)  # SAC's entropy coefficient (continuous actions)
 
 
 @dataclass
@@ -136,7 +145,7 @@ class RelabelConfig:
 
 @dataclass
 class TrainConfig:
-    loss: str = setting("dqn", choices=("dqn", "cql"))
+    loss: str = setting("dqn", choices=("dqn", "cql", "sac"))
     terminal: str = setting("goal", choices=TERMINALS)
     cql_weight: float = setting(1.0, ge=0.0)
     layers: list[int] = setting([64, 64], ge=1)
@@ -147,6 +156,7 @@ class TrainConfig:
     transitions_per_task: int = setting(256, ge=1)
     updates: int = setting(30000, ge=1)
     eval_interval: int = setting(2500, ge=1)
+    alpha: float = setting(0.01, gt=0.0)  # SAC's entropy coefficient (continuous actions)
 
 
 @dataclass
@@ -203,6 +213,13 @@ def check_config(cfg) -> dict:
     if c["initial_trials"] > c["trials_per_task"]:
         raise ConfigError(f"collect.initial_trials={c['initial_trials']}: it must not exceed "
                           f"collect.trials_per_task={c['trials_per_task']}")
+    name = e["name"]
+    if out["train"]["loss"] not in LOSSES[name]:
+        raise ConfigError(f"train.loss={out['train']['loss']!r}: env.name={name} takes "
+                          f"{' or '.join(LOSSES[name])} ({'discrete' if name == 'gridworld' else 'continuous'} "
+                          f"actions)")
+    if out["stage"] == "online" and name != "gridworld":
+        raise ConfigError(f"stage=online: online BOReL is built for env.name=gridworld only, not {name}")
     need = NEEDS.get(out["stage"])
     if need is not None and out["inputs"][need] is None:
         raise ConfigError(f"stage={out['stage']} reads the previous stage's output: set inputs.{need}=PATH "
@@ -265,15 +282,64 @@ def read_stage(folder, stage: str) -> tuple[dict, dict]:
 
 
 # ---------------------------------------------------------------------------------------------- envs
+def is_grid(cfg) -> bool:
+    return cfg.env.name == "gridworld"
+
+
 def make_prior(cfg):
-    return varibad_gridworld(size=cfg.env.size)
+    """The gridworld's goal prior (``None`` for the point robot)."""
+    return varibad_gridworld(size=cfg.env.size) if is_grid(cfg) else None
 
 
-def make_base_env(cfg, num_envs: int, episodes: int, seed: int, start: str = "prior") -> TabularBAMDPEnv:
-    e = cfg.env
-    return TabularBAMDPEnv(make_prior(cfg), num_envs=num_envs, episodes_per_trial=episodes, horizon=e.horizon,
-                           tasks="prior", observation_mode="coords", expose_task=True, start=start,
-                           device=torch.device(cfg.device), seed=seed)
+def make_base_env(cfg, num_envs: int, episodes: int, seed: int, start: str = "prior"
+                  ) -> TabularBAMDPEnv | PointRobotEnv:
+    """The env of ``cfg.env``, the task exposed under ``"task"``; ``start="uniform"``: the collection's
+    random starts (gridworld: any cell; point robot: ``[−1.5, 1.5] × [−0.5, 1.5]``), else the prior's."""
+    e, dev = cfg.env, torch.device(cfg.device)
+    if is_grid(cfg):
+        return TabularBAMDPEnv(make_prior(cfg), num_envs=num_envs, episodes_per_trial=episodes, horizon=e.horizon,
+                               tasks="prior", observation_mode="coords", expose_task=True, start=start,
+                               device=dev, seed=seed)
+    return PointRobotEnv(num_envs, variant="borel", reward="sparse", horizon=e.horizon,
+                         episodes_per_trial=episodes, start="uniform" if start == "uniform" else "origin",
+                         expose_task=True, device=dev, seed=seed)
+
+
+def train_goals(cfg) -> torch.Tensor:
+    """The tasks collected: the gridworld's goal cells ``[21]``, or ``env.train_tasks`` point robot goals
+    ``[K, 2]`` (angles ``U[0, π]``, a generator of ``seed + TASK_SEED_OFFSET``)."""
+    if is_grid(cfg):
+        return make_prior(cfg).goal_cells
+    return semicircle_task_goals(cfg.env.train_tasks, cfg.seed + TASK_SEED_OFFSET)
+
+
+def eval_goals(cfg) -> torch.Tensor:
+    """The evaluation tasks: every goal cell, or ``env.eval_tasks`` goals evenly spaced on the semicircle
+    (angles ``(i + ½)·π / n``)."""
+    if is_grid(cfg):
+        return make_prior(cfg).goal_cells
+    angle = (torch.arange(cfg.env.eval_tasks, dtype=torch.float64) + 0.5) * math.pi / cfg.env.eval_tasks
+    return torch.stack([angle.cos(), angle.sin()], -1).float()
+
+
+def goal_reward(cfg) -> float:
+    """The reward of reaching the goal (where ``train.terminal=goal`` ends the Q-target)."""
+    return float(make_prior(cfg).goal_reward) if is_grid(cfg) else 1.0
+
+
+def build_vae(cfg, v):
+    """The VAE of config ``v``: multi-head Bernoulli reward decoder (gridworld) or reward regression."""
+    dev = torch.device(cfg.device)
+    if is_grid(cfg):
+        prior = make_prior(cfg)
+        return make_vae(v, prior, 2, prior.num_actions, cfg.env.size, dev)
+    return make_regression_vae(v, 2, 2, dev)
+
+
+def build_offline_agent(cfg, t, in_dim: int):
+    env = make_base_env(cfg, 1, cfg.env.episodes, 0)
+    make = make_offline_agent if is_grid(cfg) else make_offline_sac
+    return make(t, in_dim, env.action_spec, torch.device(cfg.device))
 
 
 # ---------------------------------------------------------------------------------------------- 1. collect
@@ -285,19 +351,22 @@ def collect(cfg, run_dir: Path, logger) -> Path:
     """Stage 1: the per-task DQNs' whole replay buffers as a dataset; returns its path."""
     c, dev = cfg.collect, torch.device(cfg.device)
     path = Path(c.path) if c.path is not None else run_dir / "dataset"
-    prior = make_prior(cfg)
-    goals = prior.goal_cells.to(dev)
+    goals = train_goals(cfg).to(dev)
     K, m, T = len(goals), c.trials_per_iteration, cfg.env.horizon * cfg.env.episodes
     env = TransformedEnv(make_base_env(cfg, K * m, cfg.env.episodes, cfg.seed, start=c.start))
-    tasks = goals.repeat_interleave(m)  # sub-env j runs task j // m
+    tasks = goals.repeat_interleave(m, 0)  # sub-env j runs task j // m
     iterations = math.ceil(c.trials_per_task / m)
     capacity = iterations * m * T  # per task: every transition is kept
-    agent = make_collection_agent(c, goals.cpu(), prior.num_states, 2, env.action_spec, capacity, dev)
+    if is_grid(cfg):
+        agent = make_collection_agent(c, goals.cpu(), make_prior(cfg).num_states, 2, env.action_spec, capacity,
+                                      dev)
+    else:
+        agent = make_sac_collection_agent(c, goals, 2, env.action_spec, capacity, goal_reward(cfg), dev)
     meta = env_metadata(env)
-    settings = {k: v for k, v in OmegaConf.to_container(c, resolve=True).items()
-                if k not in ("path", "write_every")}
-    writer = DatasetWriter(path, env=meta, agent={"name": "DQN", "per_task": True, "seed": cfg.seed, **settings},
-                           resume=True)
+    skip = ("path", "write_every") + (("alpha",) if is_grid(cfg) else ())
+    settings = {k: v for k, v in OmegaConf.to_container(c, resolve=True).items() if k not in skip}
+    writer = DatasetWriter(path, env=meta, agent={"name": "DQN" if is_grid(cfg) else "SAC", "per_task": True,
+                                                  "seed": cfg.seed, **settings}, resume=True)
     state_path = _collection_state_path(path)
     start_it = 0
     if not writer.complete and writer.progress() and state_path.is_file():
@@ -336,7 +405,8 @@ def collect(cfg, run_dir: Path, logger) -> Path:
             block = torch.stack(pending, 0)  # [iterations, K*m, T]
             for k in range(K):
                 trials = block[:, k * m:(k + 1) * m].reshape(-1, T)
-                writer.add_trials(k, [float(goals[k])], trials, first_trial=(it + 1 - len(pending)) * m)
+                writer.add_trials(k, goals[k].reshape(-1).tolist(), trials,
+                                  first_trial=(it + 1 - len(pending)) * m)
             pending.clear()
             save_checkpoint(state_path, {"iteration": it + 1, "agent": agent.state_dict(),
                                          "torch_rng": torch.get_rng_state(), "env_rng": env.base_env.rng_state()})
@@ -354,12 +424,13 @@ def collect(cfg, run_dir: Path, logger) -> Path:
 def train_vae(cfg, run_dir: Path, dataset_path, logger) -> Path:
     """Stage 2: the VAE trained offline on whole trials (reward relabelling with ``relabel.enabled``)."""
     v, dev = cfg.vae, torch.device(cfg.device)
-    prior = make_prior(cfg)
-    ds = load_dataset(dataset_path, expect_env=make_base_env(cfg, 1, cfg.env.episodes, 0))
-    vae = make_vae(v, prior, 2, prior.num_actions, cfg.env.size, dev)
+    env = make_base_env(cfg, 1, cfg.env.episodes, 0)
+    ds = load_dataset(dataset_path, expect_env=env)
+    vae = build_vae(cfg, v)
     check_encoder(vae.encoder, ds)
     optim = torch.optim.Adam(vae.parameters(), lr=v.lr)
-    relabel = RewardRelabel(ds, goal_reward_function(prior, "coords"), episodes=cfg.relabel.episodes,
+    reward_fn = goal_reward_function(make_prior(cfg), "coords") if is_grid(cfg) else env.reward_function
+    relabel = RewardRelabel(ds, reward_fn, episodes=cfg.relabel.episodes,
                             enabled=cfg.relabel.enabled, seed=cfg.seed)
     rb = ds.replay_buffer(v.batch_trials, transform=relabel)
     history = []
@@ -386,9 +457,7 @@ def train_vae(cfg, run_dir: Path, dataset_path, logger) -> Path:
 
 def load_vae(cfg, folder) -> tuple[dict, object]:
     manifest, weights = read_stage(folder, "vae")
-    v = OmegaConf.create(manifest["config"])
-    prior = make_prior(cfg)
-    vae = make_vae(v, prior, 2, prior.num_actions, cfg.env.size, torch.device(cfg.device))
+    vae = build_vae(cfg, OmegaConf.create(manifest["config"]))
     vae.load_state_dict(weights["vae"])
     return manifest, vae
 
@@ -399,7 +468,10 @@ def relabel(cfg, run_dir: Path, vae_dir) -> Path:
     manifest, vae = load_vae(cfg, vae_dir)
     ds = load_dataset(manifest["sources"]["dataset"]["path"])
     out = run_dir / "hyper_dataset"
-    relabel_states(ds, vae.encoder.eval(), out, hyperstate_key=HYPER_STATE)
+    # the next hyper-state holds the state reached (the point robot's continuous states: at an inner
+    # episode's end, not the next episode's start; the gridworld keeps the start cell, as it was trained)
+    relabel_states(ds, vae.encoder.eval(), out, hyperstate_key=HYPER_STATE,
+                   next_hyperstate_observation_key=None if is_grid(cfg) else "final_observation")
     return out
 
 
@@ -422,8 +494,7 @@ def _vae_of_hyper_dataset(cfg, hyper) -> tuple[Path, object]:
 def evaluate(cfg, actor, encoder, episodes: int, seed: int) -> torch.Tensor:
     """Per-episode returns ``[goals, episodes]`` of the greedy policy online, one trial per goal (the
     env and the policy are deterministic: one trial per goal is exact), the belief updated every step."""
-    prior = make_prior(cfg)
-    goals = prior.goal_cells
+    goals = eval_goals(cfg)
     env = TransformedEnv(make_base_env(cfg, len(goals), episodes, seed), VAEBelief(encoder))
     policy = hyper_state_policy(actor)
     td = rollout_trial(env, policy, episodes * cfg.env.horizon, ExplorationType.DETERMINISTIC,
@@ -448,9 +519,8 @@ def train(cfg, run_dir: Path, hyper_path, logger) -> tuple[Path, list]:
     sampler = TaskBatchSampler(data, torch.tensor([e["offset"] for e in entries]),
                                torch.tensor([e["trials"] for e in entries]), t.tasks_per_batch,
                                t.transitions_per_task, gen, terminal=t.terminal,
-                               goal_reward=float(make_prior(cfg).goal_reward))
-    env = make_base_env(cfg, 1, cfg.env.episodes, 0)
-    agent = make_offline_agent(t, data[HYPER_STATE].shape[-1], env.action_spec, dev)
+                               goal_reward=goal_reward(cfg))
+    agent = build_offline_agent(cfg, t, data[HYPER_STATE].shape[-1])
     episodes = cfg.env.episodes + cfg.eval.extra_episodes
     history, losses = [], []
     start = time.perf_counter()
@@ -480,14 +550,13 @@ def final_evaluation(cfg, run_dir: Path, policy_dir, logger, history=None) -> di
     hyper = load_dataset(manifest["sources"]["hyper_dataset"]["path"])
     cfg_vae = OmegaConf.merge(cfg, {"inputs": {"vae": manifest["vae"]}})
     _, vae = _vae_of_hyper_dataset(cfg_vae, hyper)
-    env = make_base_env(cfg, 1, cfg.env.episodes, 0)
-    agent = make_offline_agent(OmegaConf.create(manifest["config"]), hyper.data[HYPER_STATE].shape[-1],
-                               env.action_spec, torch.device(cfg.device))
+    agent = build_offline_agent(cfg, OmegaConf.create(manifest["config"]), hyper.data[HYPER_STATE].shape[-1])
     agent.actor.load_state_dict(weights["actor"])
     episodes = cfg.env.episodes + cfg.eval.extra_episodes
     returns = evaluate(cfg, agent.actor, vae.encoder, episodes, cfg.seed + EVAL_SEED_OFFSET).mean(0)
     prior = make_prior(cfg)
-    refs = reference_values(prior, cfg.env.horizon, cfg.env.episodes, episodes)
+    # the gridworld's exact references (the point robot has none: its Bayes-optimal values are not known)
+    refs = reference_values(prior, cfg.env.horizon, cfg.env.episodes, episodes) if is_grid(cfg) else {}
     label = "borel" + ("" if cfg.relabel.enabled else " (no relabelling)")
     rows = [[label, *[round(float(r), 4) for r in returns]]]
     rows += [[name, *[round(v, 4) for v in vals]] for name, vals in refs.items()]
@@ -496,15 +565,23 @@ def final_evaluation(cfg, run_dir: Path, policy_dir, logger, history=None) -> di
     if cfg.plot:
         hist = history if history is not None else manifest.get("history", [])
         if hist:
-            title = f"BOReL offline DQN ({'with' if cfg.relabel.enabled else 'no'} reward relabelling)"
+            algo = "DQN" if is_grid(cfg) else "SAC"
+            title = f"BOReL offline {algo} ({'with' if cfg.relabel.enabled else 'no'} reward relabelling)"
             rows_x = [{**r, "frames": r["updates"]} for r in hist]
             curves = curves_figure(rows_x, refs, cfg.env.episodes, title=title)
-            curves.axes[0].set_xlabel("offline DQN updates")
+            curves.axes[0].set_xlabel(f"offline {algo} updates")
             save_figure_atomic(curves, run_dir / "curves.png", dpi=110, bbox_inches="tight")
             log_image(logger, "eval/curves", run_dir / "curves.png", 0)
-        fig = belief_figure(_PictureAgent(prior, vae, agent.actor), _picture_cfg(cfg), seed=cfg.seed)
-        save_figure_atomic(fig, run_dir / "belief.png", dpi=110)
-        log_image(logger, "eval/belief", run_dir / "belief.png", 0)
+        picture = _PictureAgent(prior, vae, agent.actor)
+        if is_grid(cfg):
+            fig, name = belief_figure(picture, _picture_cfg(cfg), seed=cfg.seed), "belief"
+        else:  # the xy paths of episodes 1 and 2 over the goal semicircle, four goals
+            fig = task_figure(picture, _picture_cfg(cfg), seed=cfg.seed,
+                              title=f"BOReL offline SAC ({'with' if cfg.relabel.enabled else 'no'} reward "
+                                    f"relabelling): one trial per goal")
+            name = "behaviour"
+        save_figure_atomic(fig, run_dir / f"{name}.png", dpi=110)
+        log_image(logger, f"eval/{name}", run_dir / f"{name}.png", 0)
     return {"returns": [float(r) for r in returns], "references": refs}
 
 
@@ -520,9 +597,10 @@ class _PictureAgent(SimpleNamespace):
 
 
 def _picture_cfg(cfg):
-    return OmegaConf.create({"env": {"name": "gridworld", "size": cfg.env.size, "horizon": cfg.env.horizon,
-                                     "episodes": cfg.env.episodes, "task": {}},
-                             "device": cfg.device, "eval": {"exploration": "deterministic"}})
+    """The meta-RL recipes' env config of the same env (what their picture functions read)."""
+    env = {"name": cfg.env.name, "size": cfg.env.size, "horizon": cfg.env.horizon, "episodes": cfg.env.episodes,
+           "task": {}, "variant": "borel", "reward": "sparse"}
+    return OmegaConf.create({"env": env, "device": cfg.device, "eval": {"exploration": "deterministic"}})
 
 
 # ---------------------------------------------------------------------------------------------- the recipe
@@ -562,9 +640,10 @@ def run(cfg, overrides=None):
         if stage in ("eval", "all"):
             out["final"] = final_evaluation(cfg, run_dir, policy, logger, history)
             final = out["final"]
+            refs = final["references"].get("bayes_optimal")
             print("BOReL per-episode returns: " + " / ".join(f"{r:.3f}" for r in final["returns"])
-                  + "   (Bayes-optimal " + " / ".join(f"{r:.3f}" for r in final["references"]["bayes_optimal"])
-                  + ")", flush=True)
+                  + ("   (Bayes-optimal " + " / ".join(f"{r:.3f}" for r in refs) + ")" if refs else ""),
+                  flush=True)
     finally:
         finish_logger(logger)
     return out

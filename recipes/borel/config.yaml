@@ -1,6 +1,10 @@
 # brl run borel [stage=collect|vae|relabel|train|eval|all] [relabel.enabled=true|false] [inputs.X=PATH] ...
 #   or: python recipes/borel/borel.py [-m] [key=value ...]   (Hydra: --help, --cfg job, multirun)
-# Defaults follow the BOReL reference's gridworld configuration (collection, VAE and offline stages).
+# Defaults follow the BOReL reference's gridworld configuration (collection, VAE and offline stages);
+# env=point_robot (env/point_robot.yaml) sets the reference's sparse point robot configuration.
+defaults:
+  - _self_                # these values first: an env option (env/*.yaml) changes them for its family
+  - env: gridworld
 stage: all                # collect | vae | relabel | train | eval | all (the stages in order) | online
 seed: 0
 device: cpu
@@ -10,6 +14,8 @@ env:
   size: 5
   horizon: 15
   episodes: 4
+  train_tasks: 80         # point robot: goals collected (the gridworld collects all 21 goal cells)
+  eval_tasks: 20          # point robot: evaluation goals, evenly spaced on the semicircle
 inputs:                   # a stage run alone reads its predecessor's output by path (its manifest names the rest)
   dataset: null           #   vae, relabel: the collected dataset
   vae: null               #   relabel, eval: the VAE stage's folder
@@ -31,6 +37,7 @@ collect:                  # one DQN per task, trained on that task's trial env a
   eps_trials: 250         # trials per task over which epsilon anneals (50 iterations x 5)
   start: uniform          # uniform (random start cell, as the reference) | prior (the start cell)
   write_every: 10         # iterations between durable commits of the dataset (and of the collector's state)
+  alpha: 0.01             # SAC's entropy coefficient (point robot)
 vae:
   lr: 3.0e-4
   latent_dim: 5
@@ -47,7 +54,7 @@ relabel:
   enabled: true           # reward relabelling while training the VAE (false: the "no relabelling" ablation)
   episodes: 2             # leading episodes of a trial replaced by another task's (2 of the gridworld's 4)
 train:                    # DQN on hyper-states (s, mean, logvar)
-  loss: dqn               # dqn (double DQN) | cql (discrete CQL: TD loss + conservative term)
+  loss: dqn               # dqn (double DQN) | cql (discrete CQL: TD loss + conservative term) | sac (point robot)
   cql_weight: 1.0         # cql: weight of the conservative term
   terminal: goal          # where Q-targets stop bootstrapping: goal (a transition reaching the goal, as the
                           #   reference) | trial_end (the trial's last step)
@@ -59,6 +66,7 @@ train:                    # DQN on hyper-states (s, mean, logvar)
   transitions_per_task: 256
   updates: 30000
   eval_interval: 2500     # updates between online evaluations
+  alpha: 0.01             # SAC's entropy coefficient (point robot)
 eval:
   extra_episodes: 2       # episodes beyond the trained k
 online:                   # stage=online: off-policy variBAD (the vae and train groups' networks), trained online

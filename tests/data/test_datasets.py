@@ -474,3 +474,24 @@ def test_state_relabelling_pass_equals_online_vae_belief(tmp_path):
     ref = VAEBelief(enc)(batch.exclude("belief_mean", "belief_logvar", ("next", "belief_mean"),
                                        ("next", "belief_logvar")).clone())
     assert torch.allclose(batch["next", "belief_mean"], ref["next", "belief_mean"], atol=1e-5)
+
+
+def test_the_next_hyper_state_can_hold_the_state_reached_at_an_inner_episodes_end(tmp_path):
+    torch.manual_seed(0)
+    enc = TrajectoryEncoder(obs_dim=2, action_dim=2, latent_dim=3, hidden_size=8, discrete_actions=False)
+    env = _point_env(2, 0, start="uniform")
+    w = DatasetWriter(tmp_path / "ds", env_metadata(env), {"name": "random"})
+    td = env.rollout(H * K, auto_reset=True, break_when_any_done=False)
+    w.add_trials(0, GOALS[0], td)
+    w.add_trials(1, GOALS[1], td)
+    ds = w.finalize()
+    out = relabel_states(ds, enc, tmp_path / "reached", hyperstate_key="h",
+                         next_hyperstate_observation_key="final_observation")
+    got = out.trials(0)
+    assert out.manifest["agent"]["state_relabelling"]["next_hyperstate_observation_key"] == "final_observation"
+    # at episode 1's last step the next observation is episode 2's (uniform) start; the state reached differs
+    assert not torch.allclose(got["next", "observation"][:, H - 1], got["next", "final_observation"][:, H - 1])
+    torch.testing.assert_close(got["next", "h"][..., :2], got["next", "final_observation"])
+    torch.testing.assert_close(got["next", "h"][..., 2:5], got["next", "belief_mean"])
+    torch.testing.assert_close(got["h"][..., :2], got["observation"])
+

@@ -44,8 +44,10 @@ def test_the_ensemble_is_independent_mlps_and_both_paths_agree():
     x = torch.randn(3, 7, 2)
     slot = torch.arange(3).unsqueeze(-1).expand(3, 7)
     stratified = net(x, slot)  # the batched-matmul path
-    mixed = net(x.reshape(21, 2), slot.reshape(21)).reshape(3, 7, 4)  # the gathered path
-    torch.testing.assert_close(stratified, mixed)
+    assert torch.equal(net(x.reshape(21, 2), slot.reshape(21)).reshape(3, 7, 4), stratified)  # flat, task-major
+    perm = torch.randperm(21)
+    mixed = net(x.reshape(21, 2)[perm], slot.reshape(21)[perm])  # the gathered path (rows in any order)
+    torch.testing.assert_close(stratified.reshape(21, 4)[perm], mixed)
     for k in range(3):  # member k is the MLP with its own weights
         ref = nn.Sequential(nn.Linear(2, 5), nn.ReLU(), nn.Linear(5, 4))
         ref[0].weight.data, ref[0].bias.data = net.weights[0][k].T, net.biases[0][k]
@@ -167,7 +169,10 @@ def test_a_dataset_of_another_env_is_refused_before_training(tmp_path):
     (["relabel.episodes=4"], "relabel.episodes=4: it must be below env.episodes=4"),
     (["collect.initial_trials=600"], "collect.initial_trials=600: it must not exceed collect.trials_per_task=510"),
     (["stage=fit"], "stage='fit': must be one of collect, vae, relabel, train, eval, all"),
-    (["env.name=point_robot"], "env.name='point_robot': must be one of gridworld"),
+    (["env.name=mars"], "env.name='mars': must be one of gridworld, point_robot"),
+    (["train.loss=sac"], "train.loss='sac': env.name=gridworld takes dqn or cql (discrete actions)"),
+    (["env=point_robot", "train.loss=dqn"], "train.loss='dqn': env.name=point_robot takes sac (continuous actions)"),
+    (["env=point_robot", "stage=online"], "stage=online: online BOReL is built for env.name=gridworld only"),
     (["+train.lr_=1"], "unknown key 'train.lr_' (did you mean 'train.lr'?)"),
     (["train.terminal=never"], "train.terminal='never': must be one of goal, trial_end"),
 ])
@@ -198,3 +203,78 @@ def test_online_borel_trains_from_its_buffer_and_writes_its_curves(tmp_path, vae
     manifest, weights = borel.read_stage(out["out_dir"] / "online", "online")
     assert set(weights) == {"vae", "actor"} and manifest["history"] == history
     assert (out["out_dir"] / "online_eval.csv").read_text().startswith("iteration,frames,wall_s,episode_1")
+
+
+# ---------------------------------------------------------------------------------------------- point robot
+POINT = ["env=point_robot", "env.train_tasks=3", "env.eval_tasks=4", "collect.trials_per_task=4",
+         "collect.initial_trials=2", "collect.trials_per_iteration=1", "collect.updates_per_iteration=3",
+         "collect.batch_size=16", "collect.write_every=1", "vae.updates=3", "vae.batch_trials=8",
+         "train.updates=4", "train.eval_interval=2", "train.transitions_per_task=8", "train.tasks_per_batch=2",
+         "logger.backend=none", "progress=false", "plot=false"]
+
+
+def test_the_collection_sacs_route_each_task_to_its_own_member_and_explore_uniformly_first():
+    from tensordict import TensorDict
+
+    from brl_recipes.borel.continuous import GoalSlot, UniformRandomActions, sac_batch
+
+    goals = torch.tensor([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0]])
+    slot = GoalSlot(goals)
+    assert slot(goals[[2, 0, 1, 2]]).tolist() == [2, 0, 1, 2]
+    with pytest.raises(ValueError, match="not one of the collected goals"):
+        slot(torch.tensor([[0.5, 0.5]]))
+    explore = UniformRandomActions(-torch.ones(2), torch.ones(2))
+    td = TensorDict({"action": torch.full((4000, 2), 0.25)}, [4000])
+    a = explore(td.clone())["action"]  # eps 1 (the initial trials): uniform in the bounds
+    assert a.abs().max() <= 1 and a.mean().abs() < 0.05 and (a.std(0) - 1 / 3 ** 0.5).abs().max() < 0.03
+    explore.eps.fill_(0.0)
+    assert torch.equal(explore(td.clone())["action"], td["action"])  # eps 0: the SAC policy's own sample
+    # the training batch: the state reached at an inner episode's end, the Q-target ends at the goal
+    steps = TensorDict({"observation": torch.zeros(3, 2), "action": torch.zeros(3, 2), "task_id": torch.zeros(3),
+                        "next": {"observation": torch.full((3, 2), 9.0), "final_observation": torch.ones(3, 2),
+                                 "reward": torch.tensor([[0.0], [1.0], [0.0]])}}, [3])
+    b = sac_batch(steps)
+    assert torch.equal(b["next", "observation"], torch.ones(3, 2))
+    assert b["next", "terminated"].squeeze(-1).tolist() == [False, True, False]
+
+
+def test_point_robot_borel_runs_every_stage_with_sac(tmp_path):
+    out = borel.run(load_config("borel", [*POINT, "plot=true", f"output_dir={tmp_path}"]))
+    run_dir = out["out_dir"]
+    ds = load_dataset(out["dataset"])
+    assert ds.agent["name"] == "SAC" and ds.env["id"] == "PointRobotEnv" and ds.env["variant"] == "borel"
+    assert ds.num_trials == 3 * 4 and ds.trial_length == 120
+    data = ds.data.to_tensordict()
+    assert (data["next", "task"] == data["task"]).all() and data["task"].shape[-1] == 2
+    assert torch.allclose(data["task"][:, 0].norm(dim=-1), torch.ones(12))  # goals on the unit semicircle
+    hyper = load_dataset(run_dir / "hyper_dataset")
+    h = hyper.data.to_tensordict()
+    torch.testing.assert_close(h["next", "hyper_state"][..., :2], h["next", "final_observation"])
+    assert len(out["final"]["returns"]) == 2 and out["final"]["references"] == {}
+    assert (run_dir / "behaviour.png").is_file() and (run_dir / "curves.png").is_file()
+    assert (run_dir / "eval.csv").read_text().splitlines()[1].startswith("borel,")
+    again = borel.run(load_config("borel", [*POINT, "stage=eval", f"inputs.policy={run_dir / 'policy'}",
+                                            f"output_dir={tmp_path / 'eval'}"]))
+    assert again["final"]["returns"] == out["final"]["returns"]
+
+
+def test_a_killed_point_robot_collection_resumes_to_exactly_the_uninterrupted_dataset(tmp_path, monkeypatch):
+    whole, cut = tmp_path / "whole", tmp_path / "cut"
+    base = ["stage=collect", *POINT]
+    borel.run(load_config("borel", [*base, f"collect.path={whole}", f"output_dir={tmp_path / 'r1'}"]))
+    real = borel.save_checkpoint
+    calls = {"n": 0}
+
+    def dies_after_three_commits(path, state):
+        real(path, state)
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt("killed")
+
+    monkeypatch.setattr(borel, "save_checkpoint", dies_after_three_commits)
+    with pytest.raises(KeyboardInterrupt):
+        borel.run(load_config("borel", [*base, f"collect.path={cut}", f"output_dir={tmp_path / 'r2'}"]))
+    monkeypatch.setattr(borel, "save_checkpoint", real)
+    borel.run(load_config("borel", [*base, f"collect.path={cut}", f"output_dir={tmp_path / 'r3'}"]))
+    (a, ta), (b, tb) = _data(whole), _data(cut)
+    assert a.manifest["tasks"] == b.manifest["tasks"] and (ta == tb).all()
