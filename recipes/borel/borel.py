@@ -44,24 +44,23 @@ from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import ExplorationType
 from tqdm import tqdm
 
-from brl_envs import PointRobotEnv, TabularBAMDPEnv
-from brl_envs.domains import varibad_gridworld
 from brl_torchrl.beliefs import VAEBelief
-from brl_torchrl.data import DatasetWriter, RewardRelabel, env_metadata, goal_reward_function, load_dataset
+from brl_torchrl.data import DatasetWriter, RewardRelabel, env_metadata, load_dataset
 from brl_torchrl.data.relabel import check_encoder, relabel_states, state_dict_sha256
 from brl_torchrl.loggers import check_logger_config, finish_logger, log_image, log_metrics, make_logger
 from brl_torchrl.results import make_run_dir, register_resolvers, save_figure_atomic, write_bytes_atomic, \
     write_csv_atomic
 
 from brl_recipes.borel.agents import (HYPER_STATE, TERMINALS, TaskBatchSampler, hyper_state_policy,
-                                      make_collection_agent, make_offline_agent, make_vae)
-from brl_recipes.borel.continuous import (make_offline_sac, make_regression_vae, make_sac_collection_agent,
-                                          semicircle_task_goals)
+                                      make_collection_agent)
+from brl_recipes.borel.continuous import make_sac_collection_agent
+from brl_recipes.borel.tasks import (ENVS, LOSSES, build_offline_agent, build_vae, evaluate, goal_reward,
+                                     is_grid, make_base_env, make_prior, reward_function, train_goals)
 from brl_recipes.borel.online import online
 from brl_recipes.schema import (ConfigError, RunConfig, check_output_dir, config_dict, recipe_main, setting,
                                 validate)
 from brl_recipes.varibad.references import reference_values
-from brl_recipes.varibad.utils import load_checkpoint, per_episode_returns, rollout_trial, save_checkpoint
+from brl_recipes.varibad.utils import load_checkpoint, rollout_trial, save_checkpoint
 from brl_recipes.varibad.visualise import belief_figure, curves_figure, task_figure
 
 register_resolvers()
@@ -73,10 +72,6 @@ DATASET_KEYS = ["observation", "action", "episode", ("next", "observation"), ("n
                 ("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated"),
                 ("next", "inner_done"), ("next", "episode"), ("next", "task")]
 EVAL_SEED_OFFSET = 15485863
-TASK_SEED_OFFSET = 32452843  # the point robot's training goals: a generator of seed + this
-ENVS = ("gridworld", "point_robot")
-#: the offline losses each env family takes (discrete actions: DQN / CQL; continuous: SAC)
-LOSSES = {"gridworld": ("dqn", "cql"), "point_robot": ("sac",)}
 
 
 # ---------------------------------------------------------------------------------------------- config
@@ -218,8 +213,6 @@ def check_config(cfg) -> dict:
         raise ConfigError(f"train.loss={out['train']['loss']!r}: env.name={name} takes "
                           f"{' or '.join(LOSSES[name])} ({'discrete' if name == 'gridworld' else 'continuous'} "
                           f"actions)")
-    if out["stage"] == "online" and name != "gridworld":
-        raise ConfigError(f"stage=online: online BOReL is built for env.name=gridworld only, not {name}")
     need = NEEDS.get(out["stage"])
     if need is not None and out["inputs"][need] is None:
         raise ConfigError(f"stage={out['stage']} reads the previous stage's output: set inputs.{need}=PATH "
@@ -279,67 +272,6 @@ def read_stage(folder, stage: str) -> tuple[dict, dict]:
             raise ValueError(f"manifest {str(mpath)!r}: field sources.{name} names {src['path']!r}, which is "
                              f"missing or has changed since this stage was made")
     return manifest, load_checkpoint(weights)
-
-
-# ---------------------------------------------------------------------------------------------- envs
-def is_grid(cfg) -> bool:
-    return cfg.env.name == "gridworld"
-
-
-def make_prior(cfg):
-    """The gridworld's goal prior (``None`` for the point robot)."""
-    return varibad_gridworld(size=cfg.env.size) if is_grid(cfg) else None
-
-
-def make_base_env(cfg, num_envs: int, episodes: int, seed: int, start: str = "prior"
-                  ) -> TabularBAMDPEnv | PointRobotEnv:
-    """The env of ``cfg.env``, the task exposed under ``"task"``; ``start="uniform"``: the collection's
-    random starts (gridworld: any cell; point robot: ``[−1.5, 1.5] × [−0.5, 1.5]``), else the prior's."""
-    e, dev = cfg.env, torch.device(cfg.device)
-    if is_grid(cfg):
-        return TabularBAMDPEnv(make_prior(cfg), num_envs=num_envs, episodes_per_trial=episodes, horizon=e.horizon,
-                               tasks="prior", observation_mode="coords", expose_task=True, start=start,
-                               device=dev, seed=seed)
-    return PointRobotEnv(num_envs, variant="borel", reward="sparse", horizon=e.horizon,
-                         episodes_per_trial=episodes, start="uniform" if start == "uniform" else "origin",
-                         expose_task=True, device=dev, seed=seed)
-
-
-def train_goals(cfg) -> torch.Tensor:
-    """The tasks collected: the gridworld's goal cells ``[21]``, or ``env.train_tasks`` point robot goals
-    ``[K, 2]`` (angles ``U[0, π]``, a generator of ``seed + TASK_SEED_OFFSET``)."""
-    if is_grid(cfg):
-        return make_prior(cfg).goal_cells
-    return semicircle_task_goals(cfg.env.train_tasks, cfg.seed + TASK_SEED_OFFSET)
-
-
-def eval_goals(cfg) -> torch.Tensor:
-    """The evaluation tasks: every goal cell, or ``env.eval_tasks`` goals evenly spaced on the semicircle
-    (angles ``(i + ½)·π / n``)."""
-    if is_grid(cfg):
-        return make_prior(cfg).goal_cells
-    angle = (torch.arange(cfg.env.eval_tasks, dtype=torch.float64) + 0.5) * math.pi / cfg.env.eval_tasks
-    return torch.stack([angle.cos(), angle.sin()], -1).float()
-
-
-def goal_reward(cfg) -> float:
-    """The reward of reaching the goal (where ``train.terminal=goal`` ends the Q-target)."""
-    return float(make_prior(cfg).goal_reward) if is_grid(cfg) else 1.0
-
-
-def build_vae(cfg, v):
-    """The VAE of config ``v``: multi-head Bernoulli reward decoder (gridworld) or reward regression."""
-    dev = torch.device(cfg.device)
-    if is_grid(cfg):
-        prior = make_prior(cfg)
-        return make_vae(v, prior, 2, prior.num_actions, cfg.env.size, dev)
-    return make_regression_vae(v, 2, 2, dev)
-
-
-def build_offline_agent(cfg, t, in_dim: int):
-    env = make_base_env(cfg, 1, cfg.env.episodes, 0)
-    make = make_offline_agent if is_grid(cfg) else make_offline_sac
-    return make(t, in_dim, env.action_spec, torch.device(cfg.device))
 
 
 # ---------------------------------------------------------------------------------------------- 1. collect
@@ -429,8 +361,7 @@ def train_vae(cfg, run_dir: Path, dataset_path, logger) -> Path:
     vae = build_vae(cfg, v)
     check_encoder(vae.encoder, ds)
     optim = torch.optim.Adam(vae.parameters(), lr=v.lr)
-    reward_fn = goal_reward_function(make_prior(cfg), "coords") if is_grid(cfg) else env.reward_function
-    relabel = RewardRelabel(ds, reward_fn, episodes=cfg.relabel.episodes,
+    relabel = RewardRelabel(ds, reward_function(cfg, env), episodes=cfg.relabel.episodes,
                             enabled=cfg.relabel.enabled, seed=cfg.seed)
     rb = ds.replay_buffer(v.batch_trials, transform=relabel)
     history = []
@@ -489,17 +420,6 @@ def _vae_of_hyper_dataset(cfg, hyper) -> tuple[Path, object]:
     raise ValueError(f"dataset {str(hyper.path)!r}: no VAE folder whose encoder matches field "
                      f"agent.state_relabelling.encoder.state_dict_sha256 of its manifest (looked in "
                      f"{[str(p) for p in candidates]}; pass inputs.vae=PATH)")
-
-
-def evaluate(cfg, actor, encoder, episodes: int, seed: int) -> torch.Tensor:
-    """Per-episode returns ``[goals, episodes]`` of the greedy policy online, one trial per goal (the
-    env and the policy are deterministic: one trial per goal is exact), the belief updated every step."""
-    goals = eval_goals(cfg)
-    env = TransformedEnv(make_base_env(cfg, len(goals), episodes, seed), VAEBelief(encoder))
-    policy = hyper_state_policy(actor)
-    td = rollout_trial(env, policy, episodes * cfg.env.horizon, ExplorationType.DETERMINISTIC,
-                       goals.to(env.device))
-    return per_episode_returns(td, episodes)
 
 
 def train(cfg, run_dir: Path, hyper_path, logger) -> tuple[Path, list]:
@@ -633,7 +553,7 @@ def run(cfg, overrides=None):
             policy, history = train(cfg, run_dir, hyper, logger)
             out["policy"], out["history"] = policy, history
         if stage == "online":
-            out["online"] = online(cfg, run_dir, logger, make_base_env, evaluate, write_stage)
+            out["online"] = online(cfg, run_dir, logger, write_stage)
             h = out["online"]["history"][-1]
             shown = [f"{h[f'episode_{e + 1}']:.3f}" for e in range(cfg.env.episodes + cfg.eval.extra_episodes)]
             print(f"online BOReL after {h['frames']} frames: " + " / ".join(shown), flush=True)

@@ -1,12 +1,13 @@
-"""Online off-policy variBAD ("online BOReL"): the variBAD VAE and a DQN on hyper-states, both trained
-online from a replay buffer of whole trials.
+"""Online off-policy variBAD ("online BOReL"): the variBAD VAE and a DQN (gridworld) or SAC (point robot)
+on hyper-states, both trained online from a replay buffer of whole trials.
 
-Each iteration collects one trial in each of ``online.num_envs`` sub-envs with the ε-greedy DQN acting
-on ``(s, μ, logvar)`` (the belief updated online by ``VAEBelief``), stores the trials, then takes
+Each iteration collects one trial in each of ``online.num_envs`` sub-envs with the agent acting on
+``(s, μ, logvar)`` (the belief updated online by ``VAEBelief``; the DQN ε-greedy, SAC sampling from its
+policy, both uniformly random over the first ``online.initial_trials``), stores the trials, then takes
 ``online.vae_updates`` ELBO steps on sampled trials and ``online.rl_updates`` DQN steps, each on the
 transitions of ``online.rl_batch_trials`` sampled trials whose hyper-states are recomputed with the
 current encoder (``StateRelabel``: old trials see the belief the encoder gives now, not the one they
-were collected with). The DQN's settings are the ``train`` group's, the VAE's the ``vae`` group's.
+were collected with). The agent's settings are the ``train`` group's, the VAE's the ``vae`` group's.
 """
 from __future__ import annotations
 
@@ -28,7 +29,9 @@ from brl_torchrl.data import StateRelabel
 from brl_torchrl.loggers import log_image, log_metrics
 from brl_torchrl.results import save_figure_atomic, write_csv_atomic
 
-from brl_recipes.borel.agents import HYPER_STATE, hyper_state_policy, make_offline_agent, make_vae, mark_terminal
+from brl_recipes.borel.agents import HYPER_STATE, hyper_state_policy, mark_terminal
+from brl_recipes.borel.continuous import UniformRandomActions
+from brl_recipes.borel.tasks import build_offline_agent, build_vae, evaluate, goal_reward, is_grid, make_base_env
 from brl_recipes.varibad.references import reference_values
 from brl_recipes.varibad.utils import rollout_trial
 from brl_recipes.varibad.visualise import curves_figure
@@ -39,25 +42,30 @@ TRIAL_KEYS = ["observation", "action", "task", ("next", "observation"), ("next",
               ("next", "reward"), ("next", "done")]
 
 
-def online(cfg, run_dir: Path, logger, make_base_env, evaluate, write_stage) -> dict:
+def online(cfg, run_dir: Path, logger, write_stage) -> dict:
     """Train online; evaluate on every goal every ``online.eval_interval`` iterations. Writes
     ``online/`` (weights and manifest), ``online_eval.csv`` and ``online_curves.png``; returns the
     history (frames and per-episode returns)."""
     o, v, dev = cfg.online, cfg.vae, torch.device(cfg.device)
     T = cfg.env.horizon * cfg.env.episodes
+    grid = is_grid(cfg)
     env = TransformedEnv(make_base_env(cfg, o.num_envs, cfg.env.episodes, cfg.seed))
-    prior = env.base_env.prior
-    vae = make_vae(v, prior, 2, prior.num_actions, cfg.env.size, dev)
+    vae = build_vae(cfg, v)
     vae_optim = torch.optim.Adam(vae.parameters(), lr=v.lr)
     env.append_transform(VAEBelief(vae.encoder))
-    agent = make_offline_agent(cfg.train, 2 + 2 * v.latent_dim, env.action_spec, dev)
-    explore = EGreedyModule(Categorical(prior.num_actions, device=dev), eps_init=o.eps_init, eps_end=o.eps_end,
-                            annealing_num_steps=1).to(dev)
+    agent = build_offline_agent(cfg, cfg.train, 2 + 2 * v.latent_dim)
+    if grid:
+        explore = EGreedyModule(Categorical(env.base_env.prior.num_actions, device=dev), eps_init=o.eps_init,
+                                eps_end=o.eps_end, annealing_num_steps=1).to(dev)
+    else:  # SAC explores by sampling its policy; eps: the probability of a uniform action instead
+        space = env.action_spec.space
+        explore = UniformRandomActions(space.low[0], space.high[0]).to(dev)
     policy = TensorDictSequential(hyper_state_policy(agent.actor), explore)
     buffer = ReplayBuffer(storage=LazyTensorStorage(o.buffer_trials, device=dev), sampler=RandomSampler())
-    relabel = StateRelabel(vae.encoder, hyperstate_key=HYPER_STATE)
+    relabel = StateRelabel(vae.encoder, hyperstate_key=HYPER_STATE,
+                           next_hyperstate_observation_key=None if grid else "final_observation")
     episodes = cfg.env.episodes + cfg.eval.extra_episodes
-    refs = reference_values(prior, cfg.env.horizon, cfg.env.episodes, episodes)
+    refs = reference_values(env.base_env.prior, cfg.env.horizon, cfg.env.episodes, episodes) if grid else {}
     iterations = max(1, int(float(o.frames)) // (o.num_envs * T))
     initial = -(-o.initial_trials // o.num_envs)  # iterations of uniformly random actions, no updates
     history, frames, start = [], 0, time.perf_counter()
@@ -81,8 +89,8 @@ def online(cfg, run_dir: Path, logger, make_base_env, evaluate, write_stage) -> 
                 logs["online/vae_loss"] = float(loss.detach())
             for _ in range(o.rl_updates):
                 batch = relabel(buffer.sample(o.rl_batch_trials)).reshape(-1)
-                mark_terminal(batch, cfg.train.terminal, float(prior.goal_reward))
-                logs["online/dqn_loss"] = agent.update(batch)
+                mark_terminal(batch, cfg.train.terminal, goal_reward(cfg))
+                logs["online/rl_loss"] = agent.update(batch)
         log_metrics(logger, logs, frames)
         if it % o.eval_interval == 0 or it == iterations:
             returns = evaluate(cfg, agent.actor, vae.encoder, episodes, cfg.seed + 7919).mean(0)
@@ -94,7 +102,8 @@ def online(cfg, run_dir: Path, logger, make_base_env, evaluate, write_stage) -> 
     header = list(history[0])
     write_csv_atomic(run_dir / "online_eval.csv", header, [[r[h] for h in header] for r in history])
     if cfg.plot:
-        fig = curves_figure(history, refs, cfg.env.episodes, title="online off-policy variBAD (DQN)")
+        algo = "DQN" if grid else "SAC"
+        fig = curves_figure(history, refs, cfg.env.episodes, title=f"online off-policy variBAD ({algo})")
         save_figure_atomic(fig, run_dir / "online_curves.png", dpi=110, bbox_inches="tight")
         log_image(logger, "online/curves", run_dir / "online_curves.png", frames)
     info = {"config": OmegaConf.to_container(cfg.online, resolve=True), "history": history,

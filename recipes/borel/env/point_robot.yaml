@@ -54,3 +54,14 @@ train:
   eval_interval: 5000
 eval:
   extra_episodes: 0
+online:                   # stage=online: SAC on hyper-states and the VAE trained online (reference: 5 tasks x 5
+  frames: 1.0e6           #   trials, 1000 SAC and 25 VAE updates per iteration, 4000 iterations)
+  num_envs: 16
+  initial_trials: 80
+  buffer_trials: 10000
+  vae_updates: 25
+  rl_updates: 250
+  rl_batch_trials: 16
+  eps_init: 0.0           # after the initial trials: SAC's own samples
+  eps_end: 0.0
+  eval_interval: 20

@@ -1,0 +1,102 @@
+"""The BOReL recipe's env families: the variBAD gridworld (DQN) and BOReL's sparse point robot (SAC) -- the
+envs, the tasks collected and evaluated, the VAE and offline agent each takes, and the online evaluation."""
+from __future__ import annotations
+
+import math
+
+import torch
+from torchrl.envs import TransformedEnv
+from torchrl.envs.utils import ExplorationType
+
+from brl_envs import PointRobotEnv, TabularBAMDPEnv
+from brl_envs.domains import varibad_gridworld
+from brl_torchrl.beliefs import VAEBelief
+from brl_torchrl.data import goal_reward_function
+
+from brl_recipes.borel.agents import hyper_state_policy, make_offline_agent, make_vae
+from brl_recipes.borel.continuous import make_offline_sac, make_regression_vae, semicircle_task_goals
+from brl_recipes.varibad.utils import per_episode_returns, rollout_trial
+
+__all__ = ["ENVS", "LOSSES", "is_grid", "make_prior", "make_base_env", "train_goals", "eval_goals", "goal_reward",
+           "reward_function", "build_vae", "build_offline_agent", "evaluate"]
+
+TASK_SEED_OFFSET = 32452843  # the point robot's training goals: a generator of seed + this
+ENVS = ("gridworld", "point_robot")
+#: the offline losses each env family takes (discrete actions: DQN / CQL; continuous: SAC)
+LOSSES = {"gridworld": ("dqn", "cql"), "point_robot": ("sac",)}
+
+
+def is_grid(cfg) -> bool:
+    return cfg.env.name == "gridworld"
+
+
+def make_prior(cfg):
+    """The gridworld's goal prior (``None`` for the point robot)."""
+    return varibad_gridworld(size=cfg.env.size) if is_grid(cfg) else None
+
+
+def make_base_env(cfg, num_envs: int, episodes: int, seed: int, start: str = "prior"
+                  ) -> TabularBAMDPEnv | PointRobotEnv:
+    """The env of ``cfg.env``, the task exposed under ``"task"``; ``start="uniform"``: the collection's
+    random starts (gridworld: any cell; point robot: ``[−1.5, 1.5] × [−0.5, 1.5]``), else the prior's."""
+    e, dev = cfg.env, torch.device(cfg.device)
+    if is_grid(cfg):
+        return TabularBAMDPEnv(make_prior(cfg), num_envs=num_envs, episodes_per_trial=episodes, horizon=e.horizon,
+                               tasks="prior", observation_mode="coords", expose_task=True, start=start,
+                               device=dev, seed=seed)
+    return PointRobotEnv(num_envs, variant="borel", reward="sparse", horizon=e.horizon,
+                         episodes_per_trial=episodes, start="uniform" if start == "uniform" else "origin",
+                         expose_task=True, device=dev, seed=seed)
+
+
+def train_goals(cfg) -> torch.Tensor:
+    """The tasks collected: the gridworld's goal cells ``[21]``, or ``env.train_tasks`` point robot goals
+    ``[K, 2]`` (angles ``U[0, π]``, a generator of ``seed + TASK_SEED_OFFSET``)."""
+    if is_grid(cfg):
+        return make_prior(cfg).goal_cells
+    return semicircle_task_goals(cfg.env.train_tasks, cfg.seed + TASK_SEED_OFFSET)
+
+
+def eval_goals(cfg) -> torch.Tensor:
+    """The evaluation tasks: every goal cell, or ``env.eval_tasks`` goals evenly spaced on the semicircle
+    (angles ``(i + ½)·π / n``)."""
+    if is_grid(cfg):
+        return make_prior(cfg).goal_cells
+    angle = (torch.arange(cfg.env.eval_tasks, dtype=torch.float64) + 0.5) * math.pi / cfg.env.eval_tasks
+    return torch.stack([angle.cos(), angle.sin()], -1).float()
+
+
+def goal_reward(cfg) -> float:
+    """The reward of reaching the goal (where ``train.terminal=goal`` ends the Q-target)."""
+    return float(make_prior(cfg).goal_reward) if is_grid(cfg) else 1.0
+
+
+def build_vae(cfg, v):
+    """The VAE of config ``v``: multi-head Bernoulli reward decoder (gridworld) or reward regression."""
+    dev = torch.device(cfg.device)
+    if is_grid(cfg):
+        prior = make_prior(cfg)
+        return make_vae(v, prior, 2, prior.num_actions, cfg.env.size, dev)
+    return make_regression_vae(v, 2, 2, dev)
+
+
+def build_offline_agent(cfg, t, in_dim: int):
+    env = make_base_env(cfg, 1, cfg.env.episodes, 0)
+    make = make_offline_agent if is_grid(cfg) else make_offline_sac
+    return make(t, in_dim, env.action_spec, torch.device(cfg.device))
+
+
+def reward_function(cfg, env):
+    """The batched ``r(task, s, a, s′)`` that equals ``env.step()``'s reward (reward relabelling)."""
+    return goal_reward_function(make_prior(cfg), "coords") if is_grid(cfg) else env.reward_function
+
+
+def evaluate(cfg, actor, encoder, episodes: int, seed: int) -> torch.Tensor:
+    """Per-episode returns ``[goals, episodes]`` of the greedy policy online, one trial per goal (the
+    env and the policy are deterministic: one trial per goal is exact), the belief updated every step."""
+    goals = eval_goals(cfg)
+    env = TransformedEnv(make_base_env(cfg, len(goals), episodes, seed), VAEBelief(encoder))
+    policy = hyper_state_policy(actor)
+    td = rollout_trial(env, policy, episodes * cfg.env.horizon, ExplorationType.DETERMINISTIC,
+                       goals.to(env.device))
+    return per_episode_returns(td, episodes)
