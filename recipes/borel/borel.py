@@ -130,6 +130,8 @@ class VAEConfig:
     kl_to: str = setting("previous", choices=("previous", "prior"))
     batch_trials: int = setting(64, ge=1)
     updates: int = setting(3000, ge=1)
+    elbo_subsample: int | None = setting(None, ge=1)  # ELBO terms (posteriors) drawn per trial; null: all
+    decode_subsample: int | None = setting(None, ge=1)  # decoded steps drawn per posterior; null: all
 
 
 @dataclass

@@ -50,6 +50,8 @@ vae:
   kl_to: previous
   batch_trials: 64        # 8 tasks x 8 trials in the reference
   updates: 3000
+  elbo_subsample: null    # posteriors drawn per trial for the ELBO (null: every one, as the reference)
+  decode_subsample: null  # steps decoded per posterior (null: every one)
 relabel:
   enabled: true           # reward relabelling while training the VAE (false: the "no relabelling" ablation)
   episodes: 2             # leading episodes of a trial replaced by another task's (2 of the gridworld's 4)

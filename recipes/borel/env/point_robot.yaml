@@ -3,8 +3,9 @@
 # semicircle (angle U[0, pi]); reward exactly 1 within 0.2 of the goal, else 0; 2 episodes of 60 steps per
 # trial; the data are collected from random starts in [-1.5, 1.5] x [-0.5, 1.5], evaluation starts at (0, 0).
 # The settings follow the BOReL reference's point-robot configurations (data collection, VAE, offline RL).
-# Differences: the VAE takes vae.updates steps (the reference's 100 epochs are about 82 000), and the
-# offline SAC train.updates (the reference's 5000 x 1000 = 5e6 would take days on a CPU).
+# Differences: the VAE takes vae.updates steps (the reference's 100 epochs are about 82 000) on a
+# subsampled ELBO (50 posteriors x 60 decoded steps per trial instead of all 121 x 120: 5x cheaper per
+# update on a CPU), and the offline SAC train.updates (the reference's 5000 x 1000 = 5e6 would take days).
 env:
   name: point_robot
   horizon: 60
@@ -37,7 +38,9 @@ vae:
   kl_weight: 0.05
   kl_to: previous
   batch_trials: 64        # 8 tasks x 8 trials in the reference
-  updates: 10000
+  updates: 5000
+  elbo_subsample: 50
+  decode_subsample: 60
 relabel:
   episodes: 1             # episode 1 of 2 from another task's trial, its rewards recomputed for this goal
 train:
@@ -50,7 +53,7 @@ train:
   alpha: 0.01
   tasks_per_batch: 16
   transitions_per_task: 256
-  updates: 50000
+  updates: 30000          # reference: 5000 iterations x 1000 updates
   eval_interval: 5000
 eval:
   extra_episodes: 0
