@@ -38,7 +38,7 @@ vae:
   kl_weight: 0.05
   kl_to: previous
   batch_trials: 64        # 8 tasks x 8 trials in the reference
-  updates: 5000
+  updates: 10000
   elbo_subsample: 50
   decode_subsample: 60
 relabel:
