@@ -31,7 +31,8 @@ def main():
     parser.add_argument("--runs", type=int, default=4)
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--max-depth", type=int, default=None, help="simulation depth (default: log 0.01 / log γ)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the env's tasks and transitions and the policy")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the env's tasks and transitions and the policy")
     args = parser.parse_args()
     print("command: python benchmarks/bamcp_quality.py " + " ".join(sys.argv[1:]))
     prior = double_loop()

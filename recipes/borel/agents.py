@@ -184,7 +184,8 @@ def make_vae(v, prior, obs_dim: int, num_actions: int, size: int, device) -> Var
     decoder = MultiHeadBernoulliRewardDecoder(v.latent_dim, prior.num_states, list(v.decoder_layers),
                                               cell_index=grid_cell_index(size), positive_reward=prior.goal_reward)
     return VariBADLoss(encoder, reward_decoder=decoder, kl_weight=v.kl_weight, kl_to=v.kl_to,
-                       elbo_subsample=v.get("elbo_subsample"), decode_subsample=v.get("decode_subsample")).to(device)
+                       elbo_subsample=v.get("elbo_subsample"),
+                       decode_subsample=v.get("decode_subsample")).to(device)
 
 
 # ---------------------------------------------------------------------------------------------- offline RL

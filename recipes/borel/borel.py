@@ -1,6 +1,7 @@
-"""BOReL (Dorfman, Shenfeld & Tamar 2021): offline meta-RL from per-task logged data, on the gridworld.
+"""BOReL (Dorfman, Shenfeld & Tamar 2021): offline meta-RL from per-task logged data (gridworld, point robot).
 
-    brl run borel [stage=collect|vae|relabel|train|eval|all] [relabel.enabled=true|false] [seed=S]
+    brl run borel [env=gridworld|point_robot] [stage=collect|vae|relabel|train|eval|all|online]
+                  [relabel.enabled=true|false] [seed=S]
                   [inputs.dataset=PATH] [inputs.vae=PATH] [inputs.hyper_dataset=PATH] [inputs.policy=PATH]
     python recipes/borel/borel.py [-m] [key=value ...]
 
@@ -11,20 +12,23 @@ trains on an existing dataset):
 1. ``collect``: one DQN per task (TorchRL's ``DQNLoss``; the 21 goals' networks evaluated as one
    batched ensemble), each trained on its own task's trial env with random start cells; every trial it
    collects is kept, so the dataset is its whole replay buffer (``dataset/``: memory-mapped, manifest,
-   atomic, resumable -- ``collect.path=`` an unfinished dataset continues it).
-2. ``vae``: variBAD's encoder and multi-head reward decoder trained offline on whole trials of the
+   atomic, resumable -- ``collect.path=`` an unfinished dataset continues it). ``env=point_robot``:
+   one SAC per task (TorchRL's ``SACLoss``, the networks again one ensemble each), random starts.
+2. ``vae``: variBAD's encoder and reward decoder (gridworld: multi-head Bernoulli; point robot:
+   regression on ``(m, s′)``) trained offline on whole trials of the
    dataset, with reward relabelling (``relabel.enabled``): a trial's first ``relabel.episodes`` episodes
    replaced by other tasks' and their rewards recomputed for this trial's goal (``vae/``).
 3. ``relabel``: every transition's state augmented with the trained encoder's posterior
    (``hyper_dataset/``, a new dataset whose manifest names the source and the encoder's weights).
-4. ``train``: DQN on the hyper-states, meta-batches of ``train.tasks_per_batch`` tasks
+4. ``train``: DQN (point robot: SAC) on the hyper-states, meta-batches of ``train.tasks_per_batch`` tasks
    (``policy/``), evaluated online along the way.
-5. ``eval``: the policy online and greedy, the encoder updating the belief at every step, on every goal;
-   the undiscounted return of each episode next to the exact Bayes-optimal values (``eval.csv``,
-   ``curves.png``, ``belief.png``).
+5. ``eval``: the policy online and greedy, the encoder updating the belief at every step, on every goal
+   (point robot: ``env.eval_tasks`` goals evenly spaced on the semicircle); the undiscounted return of
+   each episode, next to the exact Bayes-optimal values on the gridworld (``eval.csv``, ``curves.png``,
+   ``belief.png``; point robot: ``behaviour.png``, the paths of episodes 1 and 2).
 
 ``stage=online`` is online off-policy variBAD instead ("online BOReL", ``recipes/borel/online.py``): the
-same VAE and DQN trained online from a replay buffer of trials, evaluated against environment frames.
+same VAE and DQN / SAC trained online from a replay buffer of trials, evaluated against environment frames.
 """
 from __future__ import annotations
 
@@ -282,7 +286,7 @@ def _collection_state_path(path: Path) -> Path:
 
 
 def collect(cfg, run_dir: Path, logger) -> Path:
-    """Stage 1: the per-task DQNs' whole replay buffers as a dataset; returns its path."""
+    """Stage 1: the per-task agents' (DQN / SAC) whole replay buffers as a dataset; returns its path."""
     c, dev = cfg.collect, torch.device(cfg.device)
     path = Path(c.path) if c.path is not None else run_dir / "dataset"
     goals = train_goals(cfg).to(dev)
@@ -425,7 +429,7 @@ def _vae_of_hyper_dataset(cfg, hyper) -> tuple[Path, object]:
 
 
 def train(cfg, run_dir: Path, hyper_path, logger) -> tuple[Path, list]:
-    """Stage 4: DQN on hyper-state transitions in meta-batches of tasks; evaluated online every
+    """Stage 4: DQN / SAC on hyper-state transitions in meta-batches of tasks; evaluated online every
     ``train.eval_interval`` updates."""
     t, dev = cfg.train, torch.device(cfg.device)
     hyper = load_dataset(hyper_path, expect_env=make_base_env(cfg, 1, cfg.env.episodes, 0))

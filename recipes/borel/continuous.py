@@ -194,7 +194,8 @@ def make_regression_vae(v, obs_dim: int, action_dim: int, device) -> VariBADLoss
     decoder = RewardRegressionDecoder(v.latent_dim, obs_dim, action_dim, list(v.decoder_layers),
                                       input_next_state=True, discrete_actions=False)
     return VariBADLoss(encoder, reward_decoder=decoder, kl_weight=v.kl_weight, kl_to=v.kl_to,
-                       elbo_subsample=v.get("elbo_subsample"), decode_subsample=v.get("decode_subsample")).to(device)
+                       elbo_subsample=v.get("elbo_subsample"),
+                       decode_subsample=v.get("decode_subsample")).to(device)
 
 
 def make_offline_sac(t, in_dim: int, action_spec, device) -> OfflineAgent:

@@ -171,7 +171,8 @@ def test_a_dataset_of_another_env_is_refused_before_training(tmp_path):
     (["stage=fit"], "stage='fit': must be one of collect, vae, relabel, train, eval, all"),
     (["env.name=mars"], "env.name='mars': must be one of gridworld, point_robot"),
     (["train.loss=sac"], "train.loss='sac': env.name=gridworld takes dqn or cql (discrete actions)"),
-    (["env=point_robot", "train.loss=dqn"], "train.loss='dqn': env.name=point_robot takes sac (continuous actions)"),
+    (["env=point_robot", "train.loss=dqn"],
+     "train.loss='dqn': env.name=point_robot takes sac (continuous actions)"),
     (["+train.lr_=1"], "unknown key 'train.lr_' (did you mean 'train.lr'?)"),
     (["train.terminal=never"], "train.terminal='never': must be one of goal, trial_end"),
 ])
@@ -281,9 +282,9 @@ def test_a_killed_point_robot_collection_resumes_to_exactly_the_uninterrupted_da
 
 def test_online_borel_on_the_point_robot_trains_sac_from_its_buffer(tmp_path):
     overrides = ["env=point_robot", "stage=online", "online.frames=3840", "online.num_envs=16",
-                 "online.initial_trials=16", "online.vae_updates=2", "online.rl_updates=2", "online.rl_batch_trials=4",
-                 "online.eval_interval=1", "env.eval_tasks=3", "vae.batch_trials=8", "logger.backend=none",
-                 "progress=false", "plot=false", f"output_dir={tmp_path}"]
+                 "online.initial_trials=16", "online.vae_updates=2", "online.rl_updates=2",
+                 "online.rl_batch_trials=4", "online.eval_interval=1", "env.eval_tasks=3", "vae.batch_trials=8",
+                 "logger.backend=none", "progress=false", "plot=false", f"output_dir={tmp_path}"]
     out = borel.run(load_config("borel", overrides))
     history = out["online"]["history"]
     assert [h["frames"] for h in history] == [1920, 3840]  # 16 trials of 2 x 60 steps per iteration
