@@ -22,7 +22,8 @@ from torchrl.objectives import SACLoss, SoftUpdate
 from brl_torchrl.losses import VariBADLoss
 from brl_torchrl.modules import RewardRegressionDecoder, TrajectoryEncoder
 
-from brl_recipes.borel.agents import HYPER_STATE, OfflineAgent, PerTaskBuffer, TaskEnsembleMLP, q_learning_step
+from brl_recipes.borel.agents import (HYPER_STATE, CollectionAgent, OfflineAgent, PerTaskBuffer, TaskEnsembleMLP,
+                                      q_learning_step)
 from brl_recipes.varibad.utils import Concat
 
 __all__ = ["GoalSlot", "UniformRandomActions", "SACCollectionAgent", "make_sac_collection_agent",
@@ -117,18 +118,12 @@ def sac_batch(transitions: TensorDict, obs_key: str = "observation", goal_reward
 
 
 @dataclass
-class SACCollectionAgent:
+class SACCollectionAgent(CollectionAgent):
     """One SAC per task (actor and twin critics as task-routed ensembles), its initial uniform
-    exploration, loss, optimiser, target-network updater and replay buffer (the whole dataset)."""
+    exploration (``explore``), loss, optimiser, target-network updater and replay buffer (the whole
+    dataset); ``slot`` writes each sub-env's ``task_id`` from its task before the actor."""
 
-    actor: ProbabilisticActor
-    explore: UniformRandomActions
-    loss: SACLoss
-    optim: torch.optim.Optimizer
-    target: SoftUpdate
-    buffer: PerTaskBuffer
     goal_reward: float
-
     slot: TensorDictModule
 
     @property
@@ -138,15 +133,6 @@ class SACCollectionAgent:
     def update(self, batch_size: int) -> float:
         return q_learning_step(self.loss, self.optim, self.target,
                                sac_batch(self.buffer.sample(batch_size), goal_reward=self.goal_reward))
-
-    def state_dict(self) -> dict:
-        return {"loss": self.loss.state_dict(), "optim": self.optim.state_dict(),
-                "explore": self.explore.state_dict()}
-
-    def load_state_dict(self, state: dict) -> None:
-        self.loss.load_state_dict(state["loss"])
-        self.optim.load_state_dict(state["optim"])
-        self.explore.load_state_dict(state["explore"])
 
 
 def _tanh_actor(module: nn.Module, in_keys, action_spec) -> ProbabilisticActor:

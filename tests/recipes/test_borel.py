@@ -88,31 +88,35 @@ def _data(path):
     return ds, ds.data.to_tensordict()
 
 
-def test_a_killed_collection_resumes_to_exactly_the_uninterrupted_dataset(tmp_path, monkeypatch):
-    whole = tmp_path / "whole"
-    cut = tmp_path / "cut"
-    base = ["stage=collect", *TINY]
+def _killed_and_resumed(tmp_path, monkeypatch, base, kill_at):
+    """Collect ``whole`` uninterrupted; collect ``cut``, killed after ``kill_at`` commits, then resumed.
+    Returns both datasets and their trials."""
+    whole, cut = tmp_path / "whole", tmp_path / "cut"
     borel.run(load_config("borel", [*base, f"collect.path={whole}", f"output_dir={tmp_path / 'r1'}"]))
     calls = {"n": 0}
     real = borel.save_checkpoint
 
-    def dies_after_two_commits(path, state):
+    def dies(path, state):
         real(path, state)
         calls["n"] += 1
-        if calls["n"] == 2:
+        if calls["n"] == kill_at:
             raise KeyboardInterrupt("killed")
 
-    monkeypatch.setattr(borel, "save_checkpoint", dies_after_two_commits)
+    monkeypatch.setattr(borel, "save_checkpoint", dies)
     with pytest.raises(KeyboardInterrupt):
         borel.run(load_config("borel", [*base, f"collect.path={cut}", f"output_dir={tmp_path / 'r2'}"]))
     assert not cut.exists() and (tmp_path / "cut.partial").is_dir()
     monkeypatch.setattr(borel, "save_checkpoint", real)
     borel.run(load_config("borel", [*base, f"collect.path={cut}", f"output_dir={tmp_path / 'r3'}"]))
-    (a, ta), (b, tb) = _data(whole), _data(cut)
+    assert not (tmp_path / "cut.collect-state.pt").exists()
+    return (*_data(whole), *_data(cut))
+
+
+def test_a_killed_collection_resumes_to_exactly_the_uninterrupted_dataset(tmp_path, monkeypatch):
+    a, ta, b, tb = _killed_and_resumed(tmp_path, monkeypatch, ["stage=collect", *TINY], kill_at=2)
     assert a.num_trials == b.num_trials == 21 * 4
     assert a.manifest["tasks"] == b.manifest["tasks"]
     assert (ta == tb).all()
-    assert not (tmp_path / "cut.collect-state.pt").exists()
     # each task's trials are that task's: the goal recorded is the env's
     assert (ta["next", "task"] == ta["task"]).all()
     # the random starts: episode starts are spread over the grid
@@ -259,24 +263,8 @@ def test_point_robot_borel_runs_every_stage_with_sac(tmp_path):
 
 
 def test_a_killed_point_robot_collection_resumes_to_exactly_the_uninterrupted_dataset(tmp_path, monkeypatch):
-    whole, cut = tmp_path / "whole", tmp_path / "cut"
-    base = ["stage=collect", *POINT]
-    borel.run(load_config("borel", [*base, f"collect.path={whole}", f"output_dir={tmp_path / 'r1'}"]))
-    real = borel.save_checkpoint
-    calls = {"n": 0}
-
-    def dies_after_three_commits(path, state):
-        real(path, state)
-        calls["n"] += 1
-        if calls["n"] == 3:
-            raise KeyboardInterrupt("killed")
-
-    monkeypatch.setattr(borel, "save_checkpoint", dies_after_three_commits)
-    with pytest.raises(KeyboardInterrupt):
-        borel.run(load_config("borel", [*base, f"collect.path={cut}", f"output_dir={tmp_path / 'r2'}"]))
-    monkeypatch.setattr(borel, "save_checkpoint", real)
-    borel.run(load_config("borel", [*base, f"collect.path={cut}", f"output_dir={tmp_path / 'r3'}"]))
-    (a, ta), (b, tb) = _data(whole), _data(cut)
+    a, ta, b, tb = _killed_and_resumed(tmp_path, monkeypatch, ["stage=collect", *POINT], kill_at=3)
+    assert a.num_trials == b.num_trials == 3 * 4
     assert a.manifest["tasks"] == b.manifest["tasks"] and (ta == tb).all()
 
 
