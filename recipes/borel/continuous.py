@@ -27,7 +27,7 @@ from brl_recipes.borel.agents import (HYPER_STATE, CollectionAgent, OfflineAgent
 from brl_recipes.varibad.utils import Concat
 
 __all__ = ["GoalSlot", "UniformRandomActions", "SACCollectionAgent", "make_sac_collection_agent",
-           "make_regression_vae", "make_offline_sac", "semicircle_task_goals", "sac_batch"]
+           "make_regression_vae", "make_offline_sac", "semicircle_task_goals", "sac_batch", "per_sample_spec"]
 
 
 def semicircle_task_goals(n: int, seed: int) -> torch.Tensor:
@@ -102,17 +102,18 @@ class UniformRandomActions(TensorDictModuleBase):
         return tensordict
 
 
-def sac_batch(transitions: TensorDict, obs_key: str = "observation", goal_reward: float = 1.0) -> TensorDict:
+def sac_batch(transitions: TensorDict, goal_reward: float = 1.0) -> TensorDict:
     """The SAC training batch of logged trial steps: the next observation is the state reached
     (``("next", "final_observation")``: at an inner episode's end ``("next", "observation")`` is already
     the next episode's start), and a step that pays ``goal_reward`` ends the Q-target (BOReL's terminal
     for the sparse point robot: "the goal is reached"); the inner episode's time limit does not."""
     nxt = transitions.get("next")
     term = nxt.get("reward") >= goal_reward
-    next_obs = nxt.get("final_observation") if obs_key == "observation" else nxt.get(obs_key)
     task_id = transitions.get("task_id")
-    return TensorDict({obs_key: transitions.get(obs_key), "action": transitions.get("action"), "task_id": task_id,
-                       "next": {obs_key: next_obs, "task_id": task_id, "reward": nxt.get("reward"),
+    return TensorDict({"observation": transitions.get("observation"), "action": transitions.get("action"),
+                       "task_id": task_id,
+                       "next": {"observation": nxt.get("final_observation"), "task_id": task_id,
+                                "reward": nxt.get("reward"),
                                 "done": term, "terminated": term}},
                       batch_size=transitions.batch_size, device=transitions.device)
 
@@ -133,6 +134,11 @@ class SACCollectionAgent(CollectionAgent):
     def update(self, batch_size: int) -> float:
         return q_learning_step(self.loss, self.optim, self.target,
                                sac_batch(self.buffer.sample(batch_size), goal_reward=self.goal_reward))
+
+
+def per_sample_spec(action_spec):
+    """One sub-env's action spec (``[A]``) of a batched env's ``[N, A]`` spec."""
+    return action_spec[0] if len(action_spec.shape) > 1 else action_spec
 
 
 def _tanh_actor(module: nn.Module, in_keys, action_spec) -> ProbabilisticActor:
@@ -157,7 +163,7 @@ def make_sac_collection_agent(c, goals: torch.Tensor, obs_dim: int, action_spec,
                               device) -> SACCollectionAgent:
     """The per-task SACs of ``collect`` (config ``c``: layers, lr, gamma, alpha, target_tau), ``goals``
     ``[K, d]`` the tasks; ``capacity``: transitions the replay buffer keeps (all of them)."""
-    spec = action_spec[0] if action_spec.shape and len(action_spec.shape) > 1 else action_spec
+    spec = per_sample_spec(action_spec)
     A, K = int(spec.shape[-1]), len(goals)
     slot = TensorDictModule(GoalSlot(goals), in_keys=["task"], out_keys=["task_id"]).to(device)
     actor_net = _RoutedNet(TaskEnsembleMLP(K, obs_dim, 2 * A, list(c.layers)), NormalParamExtractor())
@@ -187,7 +193,7 @@ def make_regression_vae(v, obs_dim: int, action_dim: int, device) -> VariBADLoss
 def make_offline_sac(t, in_dim: int, action_spec, device) -> OfflineAgent:
     """SAC on ``hyper_state`` (config ``t``: layers, lr, gamma, alpha, target_tau): a tanh-Gaussian actor
     and twin critics, TorchRL's ``SACLoss`` with a fixed entropy coefficient."""
-    spec = action_spec[0] if action_spec.shape and len(action_spec.shape) > 1 else action_spec
+    spec = per_sample_spec(action_spec)
     A = int(spec.shape[-1])
     actor = _tanh_actor(nn.Sequential(MLP(in_features=in_dim, out_features=2 * A, num_cells=list(t.layers),
                                           activation_class=nn.ReLU), NormalParamExtractor()), [HYPER_STATE], spec)

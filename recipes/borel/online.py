@@ -30,7 +30,7 @@ from brl_torchrl.loggers import log_image, log_metrics
 from brl_torchrl.results import save_figure_atomic, write_csv_atomic
 
 from brl_recipes.borel.agents import HYPER_STATE, hyper_state_policy, mark_terminal
-from brl_recipes.borel.continuous import UniformRandomActions
+from brl_recipes.borel.continuous import UniformRandomActions, per_sample_spec
 from brl_recipes.borel.tasks import build_offline_agent, build_vae, evaluate, goal_reward, is_grid, make_base_env
 from brl_recipes.varibad.references import reference_values
 from brl_recipes.varibad.utils import rollout_trial
@@ -58,8 +58,8 @@ def online(cfg, run_dir: Path, logger, write_stage) -> dict:
         explore = EGreedyModule(Categorical(env.base_env.prior.num_actions, device=dev), eps_init=o.eps_init,
                                 eps_end=o.eps_end, annealing_num_steps=1).to(dev)
     else:  # SAC explores by sampling its policy; eps: the probability of a uniform action instead
-        space = env.action_spec.space
-        explore = UniformRandomActions(space.low[0], space.high[0]).to(dev)
+        space = per_sample_spec(env.action_spec).space
+        explore = UniformRandomActions(space.low, space.high).to(dev)
     policy = TensorDictSequential(hyper_state_policy(agent.actor), explore)
     buffer = ReplayBuffer(storage=LazyTensorStorage(o.buffer_trials, device=dev), sampler=RandomSampler())
     relabel = StateRelabel(vae.encoder, hyperstate_key=HYPER_STATE,
