@@ -126,17 +126,22 @@ def test_the_sparse_belief_reaches_the_planners_and_refuses_the_others():
            "sparse_beta": 1.5, "steps": 4}
     exp = utils.check_experiment(exp)
     env, belief, rewards, _ = utils.make_env(exp, 2, 0)
-    for name in ("exploit", "psrl", "bamcp"):
-        agent = utils.make_agent({"name": name, **({"num_simulations": 20} if name == "bamcp" else {})},
-                                 env, belief, rewards, exp, 0)
+    extra = {"bamcp": {"num_simulations": 20}, "beb": {"beta": 1.0}, "mbie_eb": {"beta": 1.0}}
+    for name in ("exploit", "psrl", "bamcp", "beb", "mbie_eb"):
+        agent = utils.make_agent({"name": name, **extra.get(name, {})}, env, belief, rewards, exp, 0)
         prior = agent.policy.support_prior
         assert (prior.alpha, prior.beta) == (0.3, 1.5), name
     assert (belief.posterior.prior_alpha > 0).all()  # every next state possible
     label, score, _, _, _ = run_agent(exp, {"name": "bamcp", "num_simulations": 20}, 2, 0, "cpu")
     assert score.shape == (2,)
-    refused = r"experiment.agents.1: agent 'beb' cannot plan with belief: sparse"
+    refused = r"experiment.agents.1: agent 'ucrl2' cannot plan with belief: sparse"
     with pytest.raises(utils.ConfigError, match=refused):
-        utils.check_experiment({**exp, "agents": ["exploit", {"name": "beb", "beta": 1.0}]})
+        utils.check_experiment({**exp, "agents": ["exploit", "ucrl2"]})
+    refused = r"experiment.agents.1.count_prior=True: not with belief: sparse"
+    with pytest.raises(utils.ConfigError, match=refused):
+        utils.check_experiment({**exp, "agents": ["exploit", {"name": "beb", "beta": 1.0, "count_prior": True}]})
+    with pytest.raises(utils.ConfigError, match=r"experiment.agents.0.count_prior='yes'"):
+        utils.check_experiment({**exp, "agents": [{"name": "beb", "beta": 1.0, "count_prior": "yes"}]})
     with pytest.raises(utils.ConfigError, match=r"experiment.sparse_beta=1.5: only for belief: sparse"):
         utils.check_experiment({**exp, "belief": "full"})
     with pytest.raises(utils.ConfigError, match=r"experiment.sparse_beta=-1.0: must be"):

@@ -93,7 +93,8 @@ class BeliefPlanningPolicy(StatefulPolicy):
         backend: ``"auto"`` (numba kernels on the CPU, one compiled solve per sub-env, sub-envs in
             parallel over cores; torch elsewhere), ``"numba"`` or ``"torch"`` (batched tensor
             sweeps, any device). Both give the same values up to rounding.
-        support_prior: (:class:`ExploitPolicy` and :class:`PSRLPolicy`) a
+        support_prior: (:class:`ExploitPolicy`, :class:`PSRLPolicy`, :class:`BEBPolicy` and
+            :class:`MBIEEBPolicy`) a
             :class:`~brl_torchrl.posteriors.SparseDirichletPrior` to plan with instead of the
             belief's Dirichlet (its posterior mean, or its draws, from the belief's counts; the
             outcomes the belief allows are the possible ones).
@@ -130,7 +131,7 @@ class BeliefPlanningPolicy(StatefulPolicy):
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         if support_prior is not None and not self.takes_support_prior:
             raise ValueError(f"{type(self).__name__} plans on the belief's Dirichlet posterior: support_prior is "
-                             "taken by ExploitPolicy, PSRLPolicy and BAMCPPolicy")
+                             "taken by ExploitPolicy, PSRLPolicy, BEBPolicy, MBIEEBPolicy and BAMCPPolicy")
         self.support_prior = check_support_prior(support_prior)
         self.discount, self.epsilon, self.max_iterations = discount, epsilon, max_iterations
         self.solver, self.backend = solver, backend
@@ -169,11 +170,13 @@ class BeliefPlanningPolicy(StatefulPolicy):
         return res.q_values, res.values
 
     def solve_dirichlet(self, theta: torch.Tensor, stats: torch.Tensor | None, values: torch.Tensor, *,
-                        add_prior: bool, bonus: str | None = None, beta: float = 0.0):
+                        add_prior: bool, bonus: str | None = None, beta: float = 0.0,
+                        visits: torch.Tensor | None = None):
         """The compiled path of :meth:`solve` (numba, CPU): build each sub-env's model from its
         Dirichlet statistics ``theta [m, G, K]`` (the counts with ``add_prior``, else sampled
-        parameters) and solve it in one kernel call. Returns ``(Q, V)``, or ``None`` where the
-        backend is torch (or the data is not on the CPU): the caller then takes the tensor path."""
+        parameters or model rows), add the ``bonus`` on the counts ``visits [m, S, A]``, and solve
+        it in one kernel call. Returns ``(Q, V)``, or ``None`` where the backend is torch (or the
+        data is not on the CPU): the caller then takes the tensor path."""
         if not _numba_wanted(type(self).__name__, self.backend, theta.device):
             return None
         from brl_torchrl.planning._sparse_numba import dirichlet_plan
@@ -199,10 +202,11 @@ class BeliefPlanningPolicy(StatefulPolicy):
         method = 1 if self.solver == "policy_iteration" else 0
         threshold = self.epsilon * (1 - self.discount) / self.discount
         kind = {None: 0, "beb": 1, "mbie_eb": 2}[bonus]
+        visits = np.zeros((1, *mask.shape[:2])) if visits is None else visits.to(F64).contiguous().numpy()
         q, its, err = _keep_torch_threads(
             dirichlet_plan, theta.to(F64).contiguous().numpy(), offsets[add_prior], mask, group, succ, rewards,
-            kind, float(beta), float(self.discount), terminal, v.numpy(), method, threshold, self.max_iterations,
-            1e-12)
+            kind, float(beta), visits, float(self.discount), terminal, v.numpy(), method, threshold,
+            self.max_iterations, 1e-12)
         if method == 1:
             _pi_status(its, "warn", self.max_iterations)
         else:
@@ -262,20 +266,42 @@ class ExploitPolicy(BeliefPlanningPolicy):
 
 
 class _BonusPolicy(BeliefPlanningPolicy):
-    kind = "beb"
+    """Plan on the posterior-mean model (the belief's Dirichlet, or a ``support_prior``'s) with the
+    reward plus a count bonus. ``count_prior``: ``n(s, a)`` also counts the Dirichlet prior's
+    pseudo-counts ``α₀(s, a) = Σ_s' α(s, a, s')``, as Kolter & Ng's BEB (and Guez et al.'s code)
+    define it; by default it is the observed transitions of ``(s, a)``'s group."""
 
-    def __init__(self, belief, beta: float, **kwargs):
+    kind = "beb"
+    takes_support_prior = True
+
+    def __init__(self, belief, beta: float, *, count_prior: bool = False, **kwargs):
         super().__init__(belief, **kwargs)
         self.beta = check_beta(beta)
+        if not isinstance(count_prior, bool):
+            raise ValueError(f"count_prior must be True or False, got {count_prior!r}")
+        if count_prior and self.support_prior is not None:
+            raise ValueError("count_prior=True needs the belief's Dirichlet prior (its pseudo-counts α₀); the "
+                             "sparse support_prior is a mixture over supports with no single prior total")
+        self.count_prior = count_prior
+        post = self.posterior
+        self.register_buffer("_alpha0", (post.prior_alpha * post.possible).sum(-1)[post.group].to(F64))
+
+    def visits(self, counts: torch.Tensor) -> torch.Tensor:
+        """The bonus's ``n(s, a)``, ``[m, S, A]``."""
+        n = self.posterior.group_totals(counts)
+        return n + self._alpha0.to(n) if self.count_prior else n
 
     def plan(self, counts, stats, td, state, init):
-        fused = self.solve_dirichlet(counts, stats, state[self.values_key], add_prior=True, bonus=self.kind,
-                                     beta=self.beta)
+        sparse = self.support_prior is not None
+        theta = self.support_prior.mean_probs(counts, self.posterior.possible) if sparse else counts
+        visits = self.visits(counts)
+        fused = self.solve_dirichlet(theta, stats, state[self.values_key], add_prior=not sparse, bonus=self.kind,
+                                     beta=self.beta, visits=visits)
         if fused is not None:
             return fused[0], {self.values_key: fused[1]}
-        probs = self.posterior.mean_probs(counts)
+        probs = self.posterior.model_probs(theta) if sparse else self.posterior.mean_probs(counts)
         r = self.mean_rewards(stats, counts.shape[0])
-        bonus = exploration_bonus(self.posterior.group_totals(counts), self.beta, self.kind)
+        bonus = exploration_bonus(visits, self.beta, self.kind)
         r = r + (bonus.unsqueeze(-1) if r.ndim == 4 else bonus)
         q, v = self.solve(probs, r, state[self.values_key])
         return q, {self.values_key: v}
@@ -283,14 +309,16 @@ class _BonusPolicy(BeliefPlanningPolicy):
 
 class BEBPolicy(_BonusPolicy):
     """Bayesian Exploration Bonus (Kolter & Ng 2009): plan on the posterior mean with reward
-    ``r̄(s,a) + β/(1+n(s,a))``; near-Bayes-optimal with ``β = 2H²``-scale bonuses."""
+    ``r̄(s,a) + β/(1+n(s,a))``; near-Bayes-optimal with ``β = 2H²``-scale bonuses. ``n(s, a)``: the
+    observed transitions of ``(s, a)``, or with ``count_prior=True`` the Dirichlet posterior's total
+    ``α₀(s, a) + n(s, a)`` of the paper."""
 
     kind = "beb"
 
 
 class MBIEEBPolicy(_BonusPolicy):
     """MBIE-EB (Strehl & Littman 2008): plan on the empirical/posterior-mean model with reward
-    ``r̄(s,a) + β/√n(s,a)`` (``n`` clamped at 1); PAC-MDP."""
+    ``r̄(s,a) + β/√n(s,a)`` (``n`` clamped at 1; ``count_prior`` as for :class:`BEBPolicy`); PAC-MDP."""
 
     kind = "mbie_eb"
 

@@ -130,14 +130,19 @@ def _exploit(s, **kw):
     return ExploitPolicy(s.belief, **kw, **s.common, support_prior=s.support_prior), None
 
 
-@agent("beb", params={"beta": P(float, ge=0.0, required=True), **SOLVER})
+#: the count bonuses' parameters; ``count_prior``: n(s, a) includes the prior's pseudo-counts (Kolter & Ng's
+#: α₀), not for ``belief: sparse``
+BONUS = {"beta": P(float, ge=0.0, required=True), "count_prior": P(bool), **SOLVER}
+
+
+@agent("beb", params=BONUS, sparse=True)
 def _beb(s, **kw):
-    return BEBPolicy(s.belief, **kw, **s.common), None
+    return BEBPolicy(s.belief, **kw, **s.common, support_prior=s.support_prior), None
 
 
-@agent("mbie_eb", params={"beta": P(float, ge=0.0, required=True), **SOLVER})
+@agent("mbie_eb", params=BONUS, sparse=True)
 def _mbie_eb(s, **kw):
-    return MBIEEBPolicy(s.belief, **kw, **s.common), None
+    return MBIEEBPolicy(s.belief, **kw, **s.common, support_prior=s.support_prior), None
 
 
 @agent("psrl", params={"schedule": P(str, choices=PSRL_SCHEDULES), "every": P(int, ge=1), **SOLVER}, sparse=True)
@@ -351,11 +356,14 @@ def check_experiment(exp: Mapping, where: str = "experiment") -> dict:
         raise ConfigError(f"{where}.sparse_beta={out['sparse_beta']!r}: only for belief: sparse "
                           f"(belief is {out.get('belief', 'prior')!r})")
     for i, spec in enumerate(out["agents"]):
-        name, builder, _, _ = parse_agent(spec, where=f"{where}.agents.{i}")
+        name, builder, _, params = parse_agent(spec, where=f"{where}.agents.{i}")
         if out.get("belief") == "sparse" and not builder.sparse:
             able = ", ".join(n for n, b in AGENTS.items() if b.sparse)
             raise ConfigError(f"{where}.agents.{i}: agent {name!r} cannot plan with belief: sparse (the sparse "
                               f"Dirichlet-multinomial); the agents that can: {able}")
+        if out.get("belief") == "sparse" and params.get("count_prior"):
+            raise ConfigError(f"{where}.agents.{i}.count_prior=True: not with belief: sparse (the sparse "
+                              "Dirichlet-multinomial has no single prior total α₀); use belief: full or prior")
     try:
         DOMAINS[out["domain"]](**dict(out.get("domain_kwargs") or {}))
     except (TypeError, ValueError) as err:

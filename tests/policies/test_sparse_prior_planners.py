@@ -8,7 +8,7 @@ from brl_envs import TabularBAMDPEnv
 from brl_envs.domains import chain
 from brl_torchrl.beliefs import DirichletBelief
 from brl_torchrl.planning import SparseTabularMDP, value_iteration
-from brl_torchrl.policies import BEBPolicy, ExploitPolicy, PSRLPolicy, known_rewards
+from brl_torchrl.policies import ExploitPolicy, PSRLPolicy, UCRL2Policy, known_rewards
 from brl_torchrl.posteriors import SparseDirichletPrior
 
 SPARSE = SparseDirichletPrior(alpha=0.2, beta=2.0)
@@ -50,7 +50,7 @@ def test_psrl_draws_from_the_sparse_posterior_on_both_backends_alike():
 
 
 def test_planners_without_a_sparse_plan_refuse_the_prior():
-    with pytest.raises(ValueError, match="BEBPolicy plans on the belief's Dirichlet posterior"):
-        rollout(lambda b, r, **kw: BEBPolicy(b, 1.0, rewards=r, **kw), steps=1, support_prior=SPARSE)
+    with pytest.raises(ValueError, match="UCRL2Policy plans on the belief's Dirichlet posterior"):
+        rollout(lambda b, r, **kw: UCRL2Policy(b, rewards=r, **kw), steps=1, support_prior=SPARSE)
     with pytest.raises(ValueError, match="support_prior must be a SparseDirichletPrior"):
         rollout(lambda b, r, **kw: ExploitPolicy(b, rewards=r, **kw), steps=1, support_prior=0.2)
