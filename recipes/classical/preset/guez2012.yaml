@@ -29,7 +29,8 @@ experiments:
     published:
       beb: {value: 67.5, source: "Guez et al. 2012 (approx.)"}
   # the paper's prior for the grids: the sparse Dirichlet-multinomial (alpha 0.2, support sizes k^-2); BAMCP
-  # reaches the paper's band at about 3000 simulations per step (docs/classical.md)
+  # reaches the paper's band at about 3000 simulations per step, BEB (beta 0.25, planning on this prior's
+  # posterior mean) at once: 74.8 / 9.5 on Grid5 / Grid10 (docs/classical.md)
   - name: grid5-sparse
     domain: grid5
     belief: sparse
@@ -38,9 +39,22 @@ experiments:
     steps: 1000
     runs: 20
     discount: 0.95
-    agents: [exploit, {name: psrl, schedule: steps, every: 10}, {name: bamcp, num_simulations: 1000, exploration: 3.0}]
+    agents: [exploit, {name: beb, beta: 0.25}, {name: psrl, schedule: steps, every: 10},
+             {name: bamcp, num_simulations: 1000, exploration: 3.0}]
     published:
+      beb: {value: 67.5, source: "Guez et al. 2012 (approx.)"}
       bamcp: {value: 72.9, source: "Guez et al. 2012 (approx.)"}
+  - name: grid10-sparse
+    domain: grid10
+    belief: sparse
+    belief_alpha: 0.2
+    sparse_beta: 2.0
+    steps: 1000
+    runs: 20
+    discount: 0.95
+    agents: [exploit, {name: beb, beta: 0.25}]
+    published:
+      beb: {value: 10, source: "Guez et al. 2012 (approx.)"}
   - name: grid10
     domain: grid10
     belief: full
