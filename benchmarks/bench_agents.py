@@ -32,6 +32,9 @@ from brl_torchrl.policies import BEBPolicy, ExploitPolicy, MBIEEBPolicy, PSRLPol
 AGENTS = {
     "psrl5": ("PSRL (resample every 5 steps)",
               lambda b, r, **kw: PSRLPolicy(b, schedule="steps", every=5, rewards=r, seed=0, **kw)),
+    "psrl5_numba": ("PSRL (every 5 steps, compiled sampler)",
+                    lambda b, r, **kw: PSRLPolicy(b, schedule="steps", every=5, rewards=r, seed=0, sampler="numba",
+                                                  **kw)),
     "psrl_doubling": ("PSRL (resample when a count doubles)",
                       lambda b, r, **kw: PSRLPolicy(b, schedule="doubling", rewards=r, seed=0, **kw)),
     "beb": ("BEB (beta 20)", lambda b, r, **kw: BEBPolicy(b, 20.0, rewards=r, seed=0, **kw)),

@@ -42,7 +42,7 @@ def test_agent_names_are_the_registry():
 
     assert agent_names() == tuple(AGENTS)
     assert {"exploit", "beb", "psrl", "ucrl2", "q_learning", "bql", "bamcp", "random", "ucb1"} <= set(AGENTS)
-    assert tuple(AGENTS["psrl"].params) == ("schedule", "every", "solver")
+    assert tuple(AGENTS["psrl"].params) == ("schedule", "every", "sampler", "solver")
     assert AGENTS["psrl"].params["every"].ge == 1
     assert AGENTS["exploit"].params["solver"].choices == ("value_iteration", "policy_iteration")
 
@@ -140,6 +140,8 @@ def test_the_sparse_belief_reaches_the_planners_and_refuses_the_others():
     refused = r"experiment.agents.1.count_prior=True: not with belief: sparse"
     with pytest.raises(utils.ConfigError, match=refused):
         utils.check_experiment({**exp, "agents": ["exploit", {"name": "beb", "beta": 1.0, "count_prior": True}]})
+    with pytest.raises(utils.ConfigError, match=r"experiment.agents.0.sampler='numba': not with belief: sparse"):
+        utils.check_experiment({**exp, "agents": [{"name": "psrl", "sampler": "numba"}]})
     with pytest.raises(utils.ConfigError, match=r"experiment.agents.0.count_prior='yes'"):
         utils.check_experiment({**exp, "agents": [{"name": "beb", "beta": 1.0, "count_prior": "yes"}]})
     with pytest.raises(utils.ConfigError, match=r"experiment.sparse_beta=1.5: only for belief: sparse"):

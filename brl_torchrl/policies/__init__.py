@@ -7,6 +7,7 @@ from .bfs3 import BFS3Policy
 from .goal_search import BayesOptimalGoalPolicy, GoalOraclePolicy, PosteriorSamplingGoalPolicy
 from .bandits import BayesOptimalBanditPolicy, GittinsPolicy, ThompsonSamplingPolicy, UCB1Policy
 from .model_based import (
+    PSRL_SAMPLERS,
     PSRL_SCHEDULES,
     SOLVERS,
     BEBPolicy,
@@ -30,6 +31,7 @@ __all__ = [
     "PSRLPolicy",
     "UCRL2Policy",
     "OptimisticADPPolicy",
+    "PSRL_SAMPLERS",
     "PSRL_SCHEDULES",
     "SOLVERS",
     "known_rewards",

@@ -37,6 +37,7 @@ from brl_torchrl.planning.solvers import (
     _numba_wanted,
     _pi_status,
     _vi_status,
+    numba_available,
 )
 from brl_torchrl.posteriors.sampling import sample_dirichlet
 from brl_torchrl.posteriors.sparse import SparseDirichletPrior, check_support_prior
@@ -51,12 +52,14 @@ __all__ = [
     "PSRLPolicy",
     "UCRL2Policy",
     "OptimisticADPPolicy",
+    "PSRL_SAMPLERS",
     "PSRL_SCHEDULES",
     "SOLVERS",
     "known_rewards",
 ]
 
 PSRL_SCHEDULES = ("episode", "steps", "doubling")
+PSRL_SAMPLERS = ("torch", "numba")
 SOLVERS = ("value_iteration", "policy_iteration")
 F64 = torch.float64
 
@@ -386,13 +389,27 @@ class PSRLPolicy(_EpisodicPolicy):
     Only the sub-envs due for a new sample are re-planned. The sample's ``Q`` and the counts at the
     sample are per-sub-env state in the tensordict (``psrl_q``, ``psrl_sa_at``, ``psrl_total_at``),
     drawn afresh where ``is_init`` marks a trial start.
+
+    ``sampler``: ``"torch"`` (torch's Gamma sampler on the policy's generator) or ``"numba"`` (the
+    compiled sampler of :mod:`brl_torchrl.posteriors._sampling_numba`, CPU: each sub-env's draw
+    from its own stream, seeded from the policy's generator, sub-envs in parallel over cores;
+    several times faster, the same posterior, other draws than ``"torch"`` for the same seed).
     """
 
     prefix = "psrl"
     takes_support_prior = True
 
-    def __init__(self, belief, *, schedule: str = "episode", every: int = 20, **kwargs):
+    def __init__(self, belief, *, schedule: str = "episode", every: int = 20, sampler: str = "torch", **kwargs):
         super().__init__(belief, **kwargs)
+        if sampler not in PSRL_SAMPLERS:
+            raise ValueError(f"sampler must be one of {PSRL_SAMPLERS}, got {sampler!r}")
+        if sampler == "numba":
+            if not numba_available():
+                raise ValueError("sampler='numba' needs numba (pip install numba), or take sampler='torch'")
+            if self.support_prior is not None:
+                raise ValueError("sampler='numba' draws from the belief's Dirichlet posterior; the sparse "
+                                 "support_prior is drawn by sampler='torch'")
+        self.sampler = sampler
         if schedule not in PSRL_SCHEDULES:
             raise ValueError(f"schedule must be one of {PSRL_SCHEDULES}, got {schedule!r}")
         if isinstance(every, bool) or not isinstance(every, int) or every <= 0:
@@ -416,6 +433,8 @@ class PSRLPolicy(_EpisodicPolicy):
         # the draws of sample_probs; the model is built in the compiled solve where it applies
         if self.support_prior is not None:
             theta = self.support_prior.sample(counts[rows], self.posterior.possible, self.generator)
+        elif self.sampler == "numba":
+            theta = self.compiled_draws(self.posterior.posterior_alpha(counts[rows]))
         else:
             theta = sample_dirichlet(self.posterior.posterior_alpha(counts[rows]), self.generator)
         if self._rewards.numel():
@@ -428,6 +447,18 @@ class PSRLPolicy(_EpisodicPolicy):
         else:
             r = self.posterior.sample_rewards(stats[rows], self.generator)
         return self.solve(probs, r, state[self.values_key][rows])
+
+
+    def compiled_draws(self, alpha: torch.Tensor) -> torch.Tensor:
+        """``Dirichlet(alpha [m, G, K])`` draws by the compiled sampler, one stream per sub-env."""
+        if alpha.device.type != "cpu":
+            raise ValueError(f"sampler='numba' draws on the CPU; the belief's counts are on {alpha.device}: "
+                             "take sampler='torch'")
+        from brl_torchrl.posteriors._sampling_numba import dirichlet_draws
+
+        seeds = torch.randint(-(2 ** 63), 2 ** 63 - 1, (alpha.shape[0],), generator=self.generator,
+                              dtype=torch.int64).numpy().view(np.uint64)
+        return torch.from_numpy(_keep_torch_threads(dirichlet_draws, alpha.to(F64).contiguous().numpy(), seeds))
 
 
 class UCRL2Policy(_EpisodicPolicy):

@@ -21,6 +21,7 @@ from brl_torchrl.planning import BeetleSolver
 
 from brl_recipes.schema import Allowed, ConfigError, check_value, setting
 from brl_torchrl.policies import (
+    PSRL_SAMPLERS,
     PSRL_SCHEDULES,
     SOLVERS,
     BAMCPPolicy,
@@ -145,7 +146,8 @@ def _mbie_eb(s, **kw):
     return MBIEEBPolicy(s.belief, **kw, **s.common, support_prior=s.support_prior), None
 
 
-@agent("psrl", params={"schedule": P(str, choices=PSRL_SCHEDULES), "every": P(int, ge=1), **SOLVER}, sparse=True)
+@agent("psrl", params={"schedule": P(str, choices=PSRL_SCHEDULES), "every": P(int, ge=1),
+                       "sampler": P(str, choices=PSRL_SAMPLERS), **SOLVER}, sparse=True)
 def _psrl(s, **kw):
     return PSRLPolicy(s.belief, **kw, **s.common, support_prior=s.support_prior), None
 
@@ -361,6 +363,9 @@ def check_experiment(exp: Mapping, where: str = "experiment") -> dict:
             able = ", ".join(n for n, b in AGENTS.items() if b.sparse)
             raise ConfigError(f"{where}.agents.{i}: agent {name!r} cannot plan with belief: sparse (the sparse "
                               f"Dirichlet-multinomial); the agents that can: {able}")
+        if out.get("belief") == "sparse" and params.get("sampler") == "numba":
+            raise ConfigError(f"{where}.agents.{i}.sampler='numba': not with belief: sparse (its draws come from "
+                              "the sparse prior's own sampler); use sampler: torch")
         if out.get("belief") == "sparse" and params.get("count_prior"):
             raise ConfigError(f"{where}.agents.{i}.count_prior=True: not with belief: sparse (the sparse "
                               "Dirichlet-multinomial has no single prior total α₀); use belief: full or prior")
