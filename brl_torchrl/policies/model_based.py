@@ -448,7 +448,6 @@ class PSRLPolicy(_EpisodicPolicy):
             r = self.posterior.sample_rewards(stats[rows], self.generator)
         return self.solve(probs, r, state[self.values_key][rows])
 
-
     def compiled_draws(self, alpha: torch.Tensor) -> torch.Tensor:
         """``Dirichlet(alpha [m, G, K])`` draws by the compiled sampler, one stream per sub-env."""
         if alpha.device.type != "cpu":
