@@ -40,11 +40,15 @@ def test_a_tiny_run_trains_evaluates_and_writes_its_outputs(tmp_path, agent):
 
 
 def test_the_meta_update_changes_the_policy_and_the_adaptation_changes_it_per_task(tmp_path):
-    cfg = load_config("promp", [*TINY, "logger.backend=none", "plot=false", f"output_dir={tmp_path}"])
+    # the dense reward: a gradient for sure (with the sparse one, 4 tasks x 20 random steps may find no goal,
+    # and zero advantages leave the policy as it was)
+    cfg = load_config("promp", [*TINY, "env.reward=dense", "logger.backend=none", "plot=false",
+                                f"output_dir={tmp_path}"])
     promp.check_config(cfg)
     setup = promp.build(cfg)
     before = {k: v.detach().clone() for k, v in setup.actor.named_parameters()}
     batch, returns = promp.meta_batch(setup)
+    assert batch["pre"]["next", "reward"].std() > 0
     assert batch.batch_size == (4,) and batch["pre"].batch_size == (4, 1, 20)
     assert batch["post"].batch_size == (4, 1, 20) and returns.shape == (2,)
     # the post-update data was sampled by per-task adapted policies: different from the meta-policy's
