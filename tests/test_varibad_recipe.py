@@ -71,6 +71,7 @@ def test_checkpoint_then_resume_gives_the_same_next_losses(tmp_path, agent, env)
     ("logger.backend=mlflow", "logger.backend='mlflow': must be one of"),
     ("agent=pearl", "agent='pearl': must be one of"),
     ("vae.kl_to=next", "vae.kl_to='next': must be one of"),
+    ("loss.clip_value=0", "loss.clip_value=0.0: must be a number > 0"),
     ("resume=/nonexistent/checkpoint.pt", "no such checkpoint file"),
 ])
 def test_bad_config_fails_at_start_up_and_writes_nothing(tmp_path, capsys, override, message):
@@ -124,3 +125,19 @@ def test_annealed_lr_falls_linearly_with_the_larger_of_frames_and_time_used(tmp_
     out = run(load_config("varibad", QUICK + ["optim.anneal_lr=true", "collector.total_frames=1536",
                                               "eval.interval=1000", f"output_dir={tmp_path}"]))
     assert out["losses"]["train/lr"] == pytest.approx(7e-4 / 3)
+
+
+def test_clip_value_reaches_torchrls_clipped_critic_loss(tmp_path):
+    """``loss.clip_value`` (the reference's clipped value loss) is ClipPPOLoss's ``clip_value``: the
+    critic's prediction may move at most that far from the collected one; off (None) by default."""
+    from brl_recipes.varibad.utils import make_agent, make_prior
+    from brl_recipes.varibad.tasks import env_info
+
+    for value, expected in (("null", None), ("0.05", 0.05)):
+        cfg = load_config("varibad", QUICK + [f"loss.clip_value={value}"])
+        agent = make_agent(cfg, make_prior(cfg), "cpu", env_info(cfg))
+        got = agent.ppo.clip_value
+        assert (got is None) if expected is None else float(got) == pytest.approx(expected)
+    out = run(load_config("varibad", QUICK + ["loss.clip_value=0.05", "collector.total_frames=1024",
+                                              "eval.interval=1000", f"output_dir={tmp_path}"]))
+    assert 0.0 <= out["losses"]["train/value_clip_fraction"] <= 1.0

@@ -44,6 +44,7 @@ loss:
   entropy_coef: 0.01
   critic_coef: 0.5
   loss_critic_type: smooth_l1
+  clip_value: null          # the critic's prediction moves at most this far from the collected one per update (reference: 0.05, off here)
   normalize_advantage: true
   gamma: 0.95
   gae_lambda: 0.95

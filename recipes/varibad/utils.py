@@ -97,6 +97,7 @@ class LossConfig:
     entropy_coef: float = setting(0.01, ge=0.0)
     critic_coef: float = setting(0.5, ge=0.0)
     loss_critic_type: str = setting("smooth_l1", choices=("l1", "l2", "smooth_l1"))
+    clip_value: float | None = setting(None, gt=0.0)  # critic change per update clipped (null: off)
     normalize_advantage: bool = setting(True)
     gamma: float = setting(0.95, ge=0.0, le=1.0)
     gae_lambda: float = setting(0.95, ge=0.0, le=1.0)
@@ -516,7 +517,7 @@ def make_agent(cfg, prior, device, info: EnvInfo | None = None) -> Agent:
         critic = TensorDictSequential(embed_in, gru, hyper, critic_head).to(device)
     p = cfg.loss
     ppo = ClipPPOLoss(actor, critic, clip_epsilon=p.clip_epsilon, entropy_coeff=p.entropy_coef,
-                      critic_coeff=p.critic_coef, loss_critic_type=p.loss_critic_type,
+                      critic_coeff=p.critic_coef, loss_critic_type=p.loss_critic_type, clip_value=p.clip_value,
                       normalize_advantage=p.normalize_advantage)
     advantage = GAE(gamma=p.gamma, lmbda=p.gae_lambda, value_network=critic, average_gae=False,
                     shifted=recurrent)
