@@ -321,8 +321,9 @@ def ppo_update(agent, batch, cfg, iteration: int, buffer: ReplayBuffer | None = 
             total.backward()
             torch.nn.utils.clip_grad_norm_(params, cfg.optim.max_grad_norm)
             agent.ppo_optim.step()
-            logged = {**terms, **({"value_clip_fraction": loss["value_clip_fraction"]}
-                                  if "value_clip_fraction" in loss.keys() else {})}  # with loss.clip_value
+            logged = dict(terms)
+            if "value_clip_fraction" in loss.keys():  # with loss.clip_value
+                logged["value_clip_fraction"] = loss["value_clip_fraction"]
             for k, v in logged.items():
                 sums[k] = sums.get(k, 0.0) + float(v.detach())
             n += 1
