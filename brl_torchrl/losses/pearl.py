@@ -38,7 +38,9 @@ class PEARLLoss(LossModule):
         reward_scale: PEARL: 5 (MuJoCo), 100 (the point robots).
         latent_key: where ``z`` is written for the networks.
         rl_reward_key: the reward the critic learns from (e.g. ``"dense_reward"``; PEARL's sparse point
-            robot trains its critic on the dense reward), ``context_reward_key``: the context's.
+            robot trains its critic on the dense reward), ``context_reward_key``: the context's. The
+            scaled ``rl_reward_key`` is written where ``sac_loss`` reads its reward (its
+            ``tensor_keys.reward``, so a SAC loss with changed keys learns from it too).
 
     Examples:
         >>> import torch
@@ -129,7 +131,8 @@ class PEARLLoss(LossModule):
         kl = prior_kl(mean, var).sum()
         z_rl = z.unsqueeze(1).expand(T, B, z.shape[-1])
         td = batch.clone(False)
-        td.set(("next", "reward"), self.reward_scale * batch.get(("next", keys.rl_reward)))
+        # the scaled reward goes to the key the SAC loss reads (its own set_keys), whatever the batch holds there
+        td.set(("next", self.sac.tensor_keys.reward), self.reward_scale * batch.get(("next", keys.rl_reward)))
         td.set(keys.latent, z_rl)
         td.set(("next", keys.latent), z_rl.detach())
         td = td.reshape(T * B)

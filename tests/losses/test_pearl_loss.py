@@ -92,6 +92,21 @@ def test_reward_scale_enters_the_bellman_target():
     assert out["loss_qvalue"].item() == pytest.approx(2 * (25 * r.pow(2)).mean().item(), rel=1e-5)
 
 
+def test_the_scaled_reward_goes_where_the_sac_loss_reads_it():
+    # a SACLoss whose reward key was changed with set_keys: the scaled reward must reach that key, not
+    # ("next", "reward") beside it (here the sparse reward, which the critic must not learn from)
+    loss, _ = _continuous(zero_q=True, reward_scale=5.0, rl_reward_key="dense_reward")
+    loss.sac.set_keys(reward="dense_reward")
+    loss.sac.make_value_estimator(gamma=0.0)
+    batch = _batch()
+    r = torch.randn(3, 8, 1, generator=torch.Generator().manual_seed(4))
+    batch["transitions", "next", "dense_reward"] = r
+    sparse = batch["transitions", "next", "reward"].clone()
+    out = loss(batch)
+    assert out["loss_qvalue"].item() == pytest.approx(2 * (25 * r.pow(2)).mean().item(), rel=1e-5)
+    torch.testing.assert_close(batch["transitions", "next", "reward"], sparse)  # the input is not written
+
+
 def test_rl_reward_key_and_context_tensordict():
     loss, enc = _continuous(rl_reward_key="dense_reward")
     batch = _batch()
