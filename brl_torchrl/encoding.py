@@ -7,7 +7,7 @@ import torch
 from torchrl.data import Bounded, Categorical, OneHot, Unbounded
 
 __all__ = ["discrete_size", "to_index", "index_in_batch", "decode_observation", "from_index", "is_one_hot",
-           "observation_size", "action_size"]
+           "observation_size", "action_size", "check_encoder_specs", "default_next_observation_key"]
 
 
 def discrete_size(spec, what: str, key) -> int:
@@ -108,3 +108,38 @@ def action_size(spec) -> tuple[int, bool]:
     if isinstance(spec, (Bounded, Unbounded)) and len(spec.shape):
         return int(spec.shape[-1]), False
     raise ValueError(f"unsupported action spec {type(spec).__name__} with shape {tuple(spec.shape)}")
+
+
+def check_encoder_specs(parent, encoder, *, what: str, size_key, action_key, reward_key,
+                        reward_from_observations: bool = False) -> None:
+    """Refuse an env whose specs do not match a transition encoder's sizes.
+
+    ``encoder`` has ``obs_dim``, ``action_dim`` and ``discrete_actions``; they must equal the size of
+    the env's ``size_key`` observation and of its ``action_key`` action. ``reward_key`` must be a reward
+    of the env (or one of its observations, with ``reward_from_observations``). ``what`` names the
+    caller in the messages.
+    """
+    obs_specs = parent.full_observation_spec
+    spec = obs_specs.get(size_key, None)
+    if spec is None:
+        raise ValueError(f"{what}: the env has no {size_key!r} observation")
+    d = observation_size(spec, what, size_key)
+    act_spec = parent.full_action_spec.get(action_key, None)
+    if act_spec is None:
+        raise ValueError(f"{what}: the env has no {action_key!r} action")
+    a, discrete = action_size(act_spec)
+    if reward_key not in parent.full_reward_spec.keys() and not (
+            reward_from_observations and reward_key in obs_specs.keys()):
+        raise ValueError(f"{what}: the env has no {reward_key!r} reward")
+    kind = {True: "discrete", False: "continuous"}
+    if (d, a, discrete) != (encoder.obs_dim, encoder.action_dim, encoder.discrete_actions):
+        raise ValueError(
+            f"{what}: the encoder was built for obs_dim={encoder.obs_dim}, action_dim={encoder.action_dim} "
+            f"({kind[encoder.discrete_actions]} actions) but the env's specs give obs_dim={d} ({size_key!r}), "
+            f"action_dim={a} ({kind[discrete]} {action_key!r}); build the encoder from the env's specs")
+
+
+def default_next_observation_key(parent, observation_key):
+    """The key of the state a transition reaches: ``final_observation`` where the env writes it (the state
+    reached at an inner episode's end, before the reset), else ``observation_key``."""
+    return "final_observation" if "final_observation" in parent.full_observation_spec.keys() else observation_key

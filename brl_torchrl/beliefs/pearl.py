@@ -6,7 +6,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms.utils import _get_reset
 
-from brl_torchrl.encoding import action_size, observation_size
+from brl_torchrl.encoding import check_encoder_specs, default_next_observation_key
 from brl_torchrl.modules.pearl import ContextEncoder, sample_latent
 from brl_torchrl.transforms.utils import CarriedStateTransform, reset_where
 
@@ -76,26 +76,10 @@ class PEARLPosterior(CarriedStateTransform):
     # ------------------------------------------------------------------ specs
     def _check_env(self, parent) -> None:
         obs_specs = parent.full_observation_spec
-        spec = obs_specs.get(self.observation_key, None)
-        if spec is None:
-            raise ValueError(f"PEARLPosterior: the env has no {self.observation_key!r} observation")
-        d = observation_size(spec, "PEARLPosterior", self.observation_key)
-        nk = self._next_obs_key_arg or ("final_observation" if "final_observation" in obs_specs.keys()
-                                        else self.observation_key)
-        self.next_observation_key = nk
-        act_spec = parent.full_action_spec.get(self.action_key, None)
-        if act_spec is None:
-            raise ValueError(f"PEARLPosterior: the env has no {self.action_key!r} action")
-        a, discrete = action_size(act_spec)
-        if self.reward_key not in parent.full_reward_spec.keys() and self.reward_key not in obs_specs.keys():
-            raise ValueError(f"PEARLPosterior: the env has no {self.reward_key!r} reward")
-        enc = self.encoder
-        if (d, a, discrete) != (enc.obs_dim, enc.action_dim, enc.discrete_actions):
-            raise ValueError(
-                f"PEARLPosterior: the encoder was built for obs_dim={enc.obs_dim}, action_dim={enc.action_dim} "
-                f"({'discrete' if enc.discrete_actions else 'continuous'} actions) but the env's specs give "
-                f"obs_dim={d}, action_dim={a} ({'discrete' if discrete else 'continuous'} {self.action_key!r}); "
-                f"build the encoder from the env's specs")
+        check_encoder_specs(parent, self.encoder, what="PEARLPosterior", size_key=self.observation_key,
+                            action_key=self.action_key, reward_key=self.reward_key, reward_from_observations=True)
+        self.next_observation_key = (self._next_obs_key_arg
+                                     or default_next_observation_key(parent, self.observation_key))
         if self.inner_done_key is not None and self.inner_done_key not in obs_specs.keys():
             self.inner_done_key = None  # a plain env: one episode per trial
         self._checked = True

@@ -8,7 +8,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms.utils import _get_reset
 
-from brl_torchrl.encoding import action_size, observation_size
+from brl_torchrl.encoding import check_encoder_specs, default_next_observation_key
 from brl_torchrl.modules.varibad import TrajectoryEncoder
 from brl_torchrl.transforms.utils import CarriedStateTransform, next_key, reset_where, stack_time, trial_starts
 
@@ -134,29 +134,10 @@ class VAEBelief(CarriedStateTransform):
 
     def _check_env(self, parent) -> None:
         self._check_process()
-        obs_specs = parent.full_observation_spec
-        nk = self._next_obs_key_arg
-        if nk is None:
-            nk = "final_observation" if "final_observation" in obs_specs.keys() else self.observation_key
+        nk = self._next_obs_key_arg or default_next_observation_key(parent, self.observation_key)
         self.next_observation_key = nk
-        spec = obs_specs.get(nk, None)
-        if spec is None:
-            raise ValueError(f"VAEBelief: the env has no {nk!r} observation")
-        d = observation_size(spec, "VAEBelief", nk)
-        act_spec = parent.full_action_spec.get(self.action_key, None)
-        if act_spec is None:
-            raise ValueError(f"VAEBelief: the env has no {self.action_key!r} action")
-        a, discrete = action_size(act_spec)
-        if self.reward_key not in parent.full_reward_spec.keys():
-            raise ValueError(f"VAEBelief: the env has no {self.reward_key!r} reward")
-        enc = self.encoder
-        if (d, a, discrete) != (enc.obs_dim, enc.action_dim, enc.discrete_actions):
-            raise ValueError(
-                f"VAEBelief: the encoder was built for obs_dim={enc.obs_dim}, action_dim={enc.action_dim} "
-                f"({'discrete' if enc.discrete_actions else 'continuous'} actions) but the env's specs give "
-                f"obs_dim={d} ({nk!r}), action_dim={a} ({'discrete' if discrete else 'continuous'} "
-                f"{self.action_key!r}); build the encoder from the env's specs"
-            )
+        check_encoder_specs(parent, self.encoder, what="VAEBelief", size_key=nk, action_key=self.action_key,
+                            reward_key=self.reward_key)
         self._checked = True
 
     def _new_specs(self, batch, device) -> Composite:

@@ -93,3 +93,8 @@ def test_bad_inputs():
     with pytest.raises(ValueError, match="discrete"):
         TransformedEnv(TabularBAMDPEnv(varibad_gridworld(), num_envs=2, observation_mode="coords"),
                        PEARLPosterior(ContextEncoder(obs_dim=2, action_dim=2, layers=[4])))
+    fits = ContextEncoder(obs_dim=2, action_dim=2, layers=[4])
+    for kwargs, field in (({"reward_key": "bonus"}, "'bonus' reward"), ({"action_key": "force"}, "'force' action"),
+                          ({"observation_key": "pixels"}, "'pixels' observation")):
+        with pytest.raises(ValueError, match=f"PEARLPosterior: the env has no {field}"):
+            TransformedEnv(PointRobotEnv(num_envs=2, variant="pearl"), PEARLPosterior(fits, **kwargs))
