@@ -122,7 +122,8 @@ class MetaTask:
             raise ValueError(f"{self.name}: tasks must be finite")
         return tasks
 
-    def observe(self, qpos: torch.Tensor, qvel: torch.Tensor, cfrc_ext: torch.Tensor | None = None) -> torch.Tensor:
+    def observe(self, qpos: torch.Tensor, qvel: torch.Tensor,
+                cfrc_ext: torch.Tensor | None = None) -> torch.Tensor:
         """The observation ``[..., obs_dim]`` of physics states ``qpos [..., nq]``, ``qvel [..., nv]`` (and,
         for the families that need them, the contact forces ``cfrc_ext [..., nbody, 6]``)."""
         raise NotImplementedError
@@ -176,7 +177,8 @@ class _HalfCheetah(MetaTask):
     def model(self):
         model = super().model()
         if not math.isclose(float(model.body("torso").pos[2]), self.torso_z) or model.nq != 9:
-            raise ValueError(f"{self.name}: {self.xml_file or self.xml} is not the HalfCheetah model this task expects")
+            raise ValueError(f"{self.name}: {self.xml_file or self.xml} is not the HalfCheetah model this task "
+                             "expects")
         return model
 
     def observe(self, qpos, qvel, cfrc_ext=None):
@@ -201,8 +203,8 @@ class HalfCheetahVel(_HalfCheetah):
 
     def check_parameters(self):
         if not 0.0 <= self.low < self.high:
-            raise ValueError(f"{self.name}: the target velocity range needs 0 <= low < high, got low={self.low:g}, "
-                             f"high={self.high:g}")
+            raise ValueError(f"{self.name}: the target velocity range needs 0 <= low < high, got "
+                             f"low={self.low:g}, high={self.high:g}")
 
     def sample_tasks(self, n, generator):
         return self.low + (self.high - self.low) * torch.rand(n, 1, generator=generator)
@@ -527,7 +529,8 @@ MUJOCO_GYM_IDS = {"brl/HalfCheetahVel-v0": "cheetah_vel", "brl/HalfCheetahDir-v0
                   "brl/AntDir-v0": "ant_dir", "brl/AntDirReference-v0": "ant_dir_reference",
                   "brl/AntGoal-v0": "ant_goal", "brl/AntSemicircle-v0": "ant_semicircle",
                   "brl/AntSemicircleSparse-v0": "ant_semicircle_sparse",
-                  "brl/Walker2DRandParams-v0": "walker_rand_params", "brl/HopperRandParams-v0": "hopper_rand_params"}
+                  "brl/Walker2DRandParams-v0": "walker_rand_params",
+                  "brl/HopperRandParams-v0": "hopper_rand_params"}
 
 
 def make_meta_task(name: str | MetaTask, **kwargs) -> MetaTask:
@@ -879,7 +882,8 @@ class MujocoMetaGymEnv(gym.Env):
         if unknown:
             raise ValueError(f"reset options: unknown {sorted(unknown)}; allowed: task, resample")
         if options.get("task") is not None:
-            self._task = self.task.check_tasks(torch.as_tensor(options["task"], dtype=torch.float32).reshape(1, -1))
+            task = torch.as_tensor(options["task"], dtype=torch.float32).reshape(1, -1)
+            self._task = self.task.check_tasks(task)
         elif self._task is None or options.get("resample"):
             gen = torch.Generator().manual_seed(int(self.np_random.integers(2**62)))
             if self.task_list is not None:

@@ -108,10 +108,11 @@ class PointRobotEnv(EnvBase):
         device, seed: where tensors live; the seed of the env's own generator.
 
     Each trial draws its goal when it starts; :meth:`set_tasks` (after a reset) puts sub-envs on given
-    goals instead, e.g. to evaluate every test goal once. Keys written at each step (under ``"next"``): ``observation`` (the
-    position), ``final_observation`` (the position reached, before an inner episode's in-step reset),
-    ``inner_done``, ``episode``, ``reward``, ``dense_reward`` (an observation entry; zero at reset), ``done`` / ``terminated`` / ``truncated``
-    (end of the trial), and ``task`` if exposed. :meth:`reward_function` recomputes ``reward`` from
+    goals instead, e.g. to evaluate every test goal once. Keys written at each step (under ``"next"``):
+    ``observation`` (the position), ``final_observation`` (the position reached, before an inner
+    episode's in-step reset), ``inner_done``, ``episode``, ``reward``, ``dense_reward`` (an observation
+    entry; zero at reset), ``done`` / ``terminated`` / ``truncated`` (end of the trial), and ``task`` if
+    exposed. :meth:`reward_function` recomputes ``reward`` from
     ``(task, s, a, s′)`` (e.g. to relabel logged data with another goal).
 
     Examples:
@@ -156,7 +157,8 @@ class PointRobotEnv(EnvBase):
         if goals is not None:
             goals = torch.as_tensor(goals, dtype=torch.float32)
             if goals.ndim != 2 or goals.shape[-1] != 2 or goals.shape[0] < 1:
-                raise ValueError(f"goals must be a [G, 2] tensor of goal positions, got shape {tuple(goals.shape)}")
+                raise ValueError(f"goals must be a [G, 2] tensor of goal positions, got shape "
+                                 f"{tuple(goals.shape)}")
             if not bool(torch.isfinite(goals).all()):
                 raise ValueError("goals must be finite")
             test = torch.arange(goals.shape[0]) % 5 == 4

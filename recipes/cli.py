@@ -78,7 +78,8 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.write(f"brl run {args.name}: error: {_one_paragraph(err)}\n")
         return 2
     if status:
-        sys.stderr.write(f"brl run {args.name}: a reproduced value mismatches its reference (exit status {status})\n")
+        sys.stderr.write(f"brl run {args.name}: a reproduced value mismatches its reference "
+                         f"(exit status {status})\n")
     return status
 
 

@@ -21,10 +21,10 @@ Examples:
     ...     seed: int = setting(0, ge=0)
     >>> validate({"epsilon": 1e-6, "seed": 3}, Toy)
     {'epsilon': 1e-06, 'seed': 3}
-    >>> validate({"epsilonn": 5}, Toy)
+    >>> validate({"epsilo": 5}, Toy)
     Traceback (most recent call last):
     ...
-    brl_recipes.schema.ConfigError: unknown key 'epsilonn' (did you mean 'epsilon'?); valid keys here: epsilon, seed
+    brl_recipes.schema.ConfigError: unknown key 'epsilo' (did you mean 'epsilon'?); valid keys here: epsilon, seed
 """
 from __future__ import annotations
 
@@ -68,8 +68,10 @@ class Allowed:
         parts = []
         if self.choices is not None:
             parts.append("one of " + ", ".join(map(str, self.choices)))
-        lo = f">= {_num(self.ge)}" if self.ge is not None else (f"> {_num(self.gt)}" if self.gt is not None else "")
-        hi = f"<= {_num(self.le)}" if self.le is not None else (f"< {_num(self.lt)}" if self.lt is not None else "")
+        lo = (f">= {_num(self.ge)}" if self.ge is not None
+              else f"> {_num(self.gt)}" if self.gt is not None else "")
+        hi = (f"<= {_num(self.le)}" if self.le is not None
+              else f"< {_num(self.lt)}" if self.lt is not None else "")
         if lo or hi:
             parts.append(" and ".join(p for p in (lo, hi) if p))
         return ", ".join(parts)
@@ -132,7 +134,8 @@ def check_value(where: str, value, tp, allowed: Allowed = Allowed()):
             hint = f" (for one item write {where}=[{value}])" if isinstance(value, str) else ""
             _fail(where, value, _type_name(tp) + hint)
         if allowed.nonempty and not value:
-            _fail(where, list(value), "a non-empty list" + (f", each {allowed.describe()}" if allowed.describe() else ""))
+            each = f", each {allowed.describe()}" if allowed.describe() else ""
+            _fail(where, list(value), "a non-empty list" + each)
         (item,) = typing.get_args(tp) or (Any,)
         item_allowed = dataclasses.replace(allowed, nonempty=False, check=None)
         out = [check_value(f"{where}.{i}", v, item, item_allowed) for i, v in enumerate(value)]
@@ -165,7 +168,8 @@ def check_value(where: str, value, tp, allowed: Allowed = Allowed()):
               + (f" (did you mean {near[0]!r}?)" if near else ""))
     if _is_number(value):
         bad = ((allowed.ge is not None and value < allowed.ge) or (allowed.gt is not None and value <= allowed.gt)
-               or (allowed.le is not None and value > allowed.le) or (allowed.lt is not None and value >= allowed.lt))
+               or (allowed.le is not None and value > allowed.le)
+               or (allowed.lt is not None and value >= allowed.lt))
         if bad:
             _fail(where, value, ("an integer " if tp is int else "a number ") + allowed.describe())
     return _own_check(where, value, allowed)

@@ -43,6 +43,6 @@ def _mujoco_warnings_as_python_warnings():
         yield
         return
     previous = mujoco.get_mju_user_warning()
-    mujoco.set_mju_user_warning(lambda msg: warnings.warn(f"MuJoCo: {msg}", RuntimeWarning))
+    mujoco.set_mju_user_warning(lambda msg: warnings.warn(f"MuJoCo: {msg}", RuntimeWarning, stacklevel=2))
     yield
     mujoco.set_mju_user_warning(previous)

@@ -23,12 +23,13 @@ from omegaconf import OmegaConf
 from torchrl.collectors import Collector
 from tqdm import tqdm
 
-from brl_torchrl.loggers import check_logger_config, finish_logger, log_image, log_metrics, make_logger, metric_key
+from brl_torchrl.loggers import finish_logger, log_image, log_metrics, make_logger, metric_key
 from brl_torchrl.results import format_table, make_run_dir, mean_ci95, register_resolvers, write_csv_atomic
 
 # Absolute imports: the recipe runs the same through `brl run classical` and as a script.
 from brl_recipes.classical.utils import PRESETS, PresetConfig, check_experiment, make_agent, make_env, optimum
-from brl_recipes.schema import ConfigError, RunConfig, check_output_dir, config_dict, recipe_main, setting, validate
+from brl_recipes.schema import (ConfigError, RunConfig, check_output_dir, config_dict, recipe_main, setting,
+                                validate)
 
 register_resolvers()  # ${generate_exp_name:...} in config.yaml's hydra.run.dir
 

@@ -18,7 +18,7 @@ import hydra
 import torch
 
 from brl_envs.domains import DOMAINS
-from brl_torchrl.loggers import check_logger_config, finish_logger, log_metrics, make_logger, metric_key
+from brl_torchrl.loggers import finish_logger, log_metrics, make_logger, metric_key
 from brl_torchrl.planning import average_reward, finite_horizon, value_iteration
 from brl_torchrl.results import format_table, make_run_dir, mean_ci95, register_resolvers, write_csv_atomic
 

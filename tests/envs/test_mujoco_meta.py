@@ -284,7 +284,8 @@ def test_bad_input_is_refused(make_env):
         genv.reset(options={"task": [-0.5]})
 
 
-@pytest.mark.parametrize(("family", "v5_id"), [("walker_rand_params", "Walker2d-v5"), ("hopper_rand_params", "Hopper-v5")])
+@pytest.mark.parametrize(("family", "v5_id"),
+                         [("walker_rand_params", "Walker2d-v5"), ("hopper_rand_params", "Hopper-v5")])
 def test_random_physics_families_follow_gymnasium_v5_with_the_same_physics(make_env, family, v5_id):
     """Each sub-env steps its own physics (base × 1.5^u, damping × 1.3^u); gymnasium's v5 env given the same
     parameters, frame skip 8 and our state takes the same step, and the reward is the family's formula on

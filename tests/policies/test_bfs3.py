@@ -30,7 +30,8 @@ def test_bounds_bracket_the_exact_bayes_adaptive_value_with_open_leaves():
     _, belief, rewards = _setup()
     counts = torch.tensor([[[3.0, 1.0]]])
     D = 3
-    exact = ExactBayesAdaptivePlanner(belief.posterior, rewards, discount=GAMMA).q_values(2, D + 1, counts=counts[0])
+    planner = ExactBayesAdaptivePlanner(belief.posterior, rewards, discount=GAMMA)
+    exact = planner.q_values(2, D + 1, counts=counts[0])
     policy = BFS3Policy(belief, rewards=rewards, depth=D, branching=400, budget=400 * 60, seed=0)
     lower, upper = policy.bounds(torch.tensor([2]), counts)
     v_min, v_max = _value_range(rewards[belief.posterior.valid])
@@ -80,7 +81,8 @@ def test_the_real_action_maximises_the_upper_bound():
     upper = torch.tensor([[2.0, 3.0]]).expand(3, -1)
     policy.bounds = lambda root, counts: (lower, upper)
     td = policy(env.reset())
-    assert td["action"].argmax(-1).tolist() == [1, 1, 1] if td["action"].dim() > 1 else td["action"].tolist() == [1, 1, 1]
+    actions = td["action"].argmax(-1) if td["action"].dim() > 1 else td["action"]
+    assert actions.tolist() == [1, 1, 1]
 
 
 def test_ties_at_the_root_are_broken_at_random():

@@ -47,7 +47,8 @@ def test_the_true_model_planned_on_the_full_belief_layout_keeps_its_optimal_valu
 
     mdp = SparseTabularMDP(post.successors, dense.gather(-1, post.successors), post.known_rewards(prior),
                            discount=0.95, initial=prior.initial)
-    assert float(value_iteration(mdp, stop="sup", epsilon=1e-10).value_from_start(mdp)) == pytest.approx(7.201, abs=5e-4)
+    value = float(value_iteration(mdp, stop="sup", epsilon=1e-10).value_from_start(mdp))
+    assert value == pytest.approx(7.201, abs=5e-4)
 
 
 def test_rewards_that_depend_on_the_successor_are_refused_where_the_prior_says_nothing():
@@ -61,7 +62,8 @@ def test_rewards_that_depend_on_the_successor_are_refused_where_the_prior_says_n
     assert torch.equal(DirichletBelief.from_prior(prior).posterior.known_rewards(prior), rewards)
     three = DirichletMDPPrior(torch.tensor([[[0, 1]], [[0, 1]], [[2, 2]]]), group=torch.tensor([[0], [1], [2]]),
                               alpha=torch.tensor([[1.0, 1.0], [1.0, 1.0], [1.0, 0.0]]),
-                              rewards=torch.tensor([[[0.0, 1.0]], [[0.0, 0.0]], [[0.0, 0.0]]], dtype=torch.float64))
+                              rewards=torch.tensor([[[0.0, 1.0]], [[0.0, 0.0]], [[0.0, 0.0]]],
+                                                   dtype=torch.float64))
     post = DirichletPosterior(TransitionTying.full(3, 1), prior_counts=1.0)
     with pytest.raises(ValueError, match=r"\(s=0, a=0\).*depends on the successor"):
         post.known_rewards(three)
@@ -72,7 +74,8 @@ def test_an_explicit_reward_for_the_successors_the_prior_lacks_is_taken():
 
     three = DirichletMDPPrior(torch.tensor([[[0, 1]], [[0, 1]], [[2, 2]]]), group=torch.tensor([[0], [1], [2]]),
                               alpha=torch.tensor([[1.0, 1.0], [1.0, 1.0], [1.0, 0.0]]),
-                              rewards=torch.tensor([[[0.0, 1.0]], [[0.0, 0.0]], [[3.0, 0.0]]], dtype=torch.float64))
+                              rewards=torch.tensor([[[0.0, 1.0]], [[0.0, 0.0]], [[3.0, 0.0]]],
+                                                   dtype=torch.float64))
     post = DirichletPosterior(TransitionTying.full(3, 1), prior_counts=1.0)
     r = post.known_rewards(three, unknown_reward=-5.0)
     assert r[0, 0].tolist() == [0.0, 1.0, -5.0]  # successor-dependent: the stated value where unknown
