@@ -38,6 +38,7 @@ __all__ = ["MetaTask", "HalfCheetahVel", "HalfCheetahDir", "META_TASKS", "Mujoco
            "make_meta_task", "MUJOCO_GYM_IDS"]
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
+_CTRL = mujoco.mjtState.mjSTATE_CTRL.value
 
 
 def _asset(name: str) -> Path:
@@ -676,6 +677,9 @@ class MujocoMetaEnv(EnvBase):
         self._t = torch.zeros(N, dtype=torch.long)
         self._episode = torch.zeros(N, dtype=torch.long)
         self._control = np.zeros((N, self.task.frame_skip, model.nu))
+        # the rollout's outputs, allocated once: each step calls it without the wrapper's checks
+        self._rollout_state = np.empty((N, self.task.frame_skip, self._physics.size))
+        self._rollout_sensors = np.empty((N, self.task.frame_skip, model.nsensordata))
         self._make_specs(model)
         self._set_seed(seed)
 
@@ -787,8 +791,12 @@ class MujocoMetaEnv(EnvBase):
             raise ValueError(f"MujocoMetaEnv: actions must be finite [{N}, {self._control.shape[-1]}], got "
                              f"shape {tuple(action.shape)}")
         self._control[:] = action.numpy()[:, None, :]
-        states, _ = self._runner.rollout(self._models, self._datas, self._state, self._control)
-        s_next = states[:, -1]
+        # shapes, dtypes and C order are this env's own (fixed at construction), so the wrapper's checks
+        # are skipped; the output buffer is reused, so the state reached is copied out of it
+        self._runner.rollout(self._models, self._datas, self._state, self._control, control_spec=_CTRL,
+                             skip_checks=True, nstep=self.task.frame_skip, state=self._rollout_state,
+                             sensordata=self._rollout_sensors)
+        s_next = self._rollout_state[:, -1].copy()
         next_obs, next_info = self._physics.describe(self.task, s_next, self._control[:, -1], self._datas[0])
         reward = self.task.reward(self._tasks, self._obs, action, next_obs, self._info, next_info)
         term = self.task.terminated(next_obs, next_info).squeeze(-1)

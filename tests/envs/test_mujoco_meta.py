@@ -259,6 +259,24 @@ def test_seeded_runs_repeat(make_env):
     assert (a == b).all() and not torch.equal(a["task"], c["task"])
 
 
+@pytest.mark.parametrize("family", FAMILIES)
+@pytest.mark.parametrize("n", [1, 3])
+def test_a_step_output_is_not_overwritten_by_later_steps(make_env, family, n):
+    # the rollout's output buffer is reused across steps: nothing a step returned may alias it
+    env = make_env(family, n, horizon=3, expose_task=True, seed=0)
+    td = env.reset()
+    torch.manual_seed(0)
+    kept = []
+    for _ in range(7):  # through an inner episode's restart and a trial's end
+        td["action"] = env.action_spec.rand()
+        out = env.step(td)
+        kept.append((out, out.clone()))
+        td = env.step_mdp(out)
+    for out, copy in kept:
+        assert (out == copy).all()
+    assert not torch.equal(kept[0][0]["next", "observation"], kept[1][0]["next", "observation"])
+
+
 def test_bad_input_is_refused(make_env):
     with pytest.raises(ValueError, match="unknown MuJoCo meta-task 'cheetah_fly'; available: cheetah_vel"):
         MujocoMetaEnv("cheetah_fly")
