@@ -667,6 +667,9 @@ class MujocoMetaEnv(EnvBase):
         from mujoco import rollout
 
         self._runner = rollout.Rollout(nthread=n_threads if n_threads > 1 else 0)
+        # one chunk of sub-envs per thread (MuJoCo's default, N / (10 threads), costs 10-25% more per step
+        # at 16-64 sub-envs on 2 cores)
+        self._chunk = max(1, -(-num_envs // n_threads))
         self._gen = torch.Generator()
         self._rng = np.random.default_rng(0)
         N = num_envs
@@ -795,7 +798,7 @@ class MujocoMetaEnv(EnvBase):
         # are skipped; the output buffer is reused, so the state reached is copied out of it
         self._runner.rollout(self._models, self._datas, self._state, self._control, control_spec=_CTRL,
                              skip_checks=True, nstep=self.task.frame_skip, state=self._rollout_state,
-                             sensordata=self._rollout_sensors)
+                             sensordata=self._rollout_sensors, chunk_size=self._chunk)
         s_next = self._rollout_state[:, -1].copy()
         next_obs, next_info = self._physics.describe(self.task, s_next, self._control[:, -1], self._datas[0])
         reward = self.task.reward(self._tasks, self._obs, action, next_obs, self._info, next_info)
