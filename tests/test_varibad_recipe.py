@@ -72,6 +72,7 @@ def test_checkpoint_then_resume_gives_the_same_next_losses(tmp_path, agent, env)
     ("agent=pearl", "agent='pearl': must be one of"),
     ("vae.kl_to=next", "vae.kl_to='next': must be one of"),
     ("loss.clip_value=0", "loss.clip_value=0.0: must be a number > 0"),
+    ("network.init=xavier", "network.init='xavier': must be one of default, normc"),
     ("resume=/nonexistent/checkpoint.pt", "no such checkpoint file"),
 ])
 def test_bad_config_fails_at_start_up_and_writes_nothing(tmp_path, capsys, override, message):
@@ -125,6 +126,38 @@ def test_annealed_lr_falls_linearly_with_the_larger_of_frames_and_time_used(tmp_
     out = run(load_config("varibad", QUICK + ["optim.anneal_lr=true", "collector.total_frames=1536",
                                               "eval.interval=1000", f"output_dir={tmp_path}"]))
     assert out["losses"]["train/lr"] == pytest.approx(7e-4 / 3)
+
+
+def test_normc_init_is_the_references_policy_initialisation():
+    """``network.init=normc``: hidden layers of actor and critic have rows of norm 5/3 (tanh's gain) and
+    zero biases, the logits layer is orthogonal with gain 0.01 (a near-uniform first policy), the critic's
+    output layer keeps PyTorch's initialisation; ``default`` changes nothing."""
+    import torch
+    from torch import nn
+
+    from brl_recipes.varibad.tasks import env_info
+    from brl_recipes.varibad.utils import make_agent, make_prior
+
+    def linears(module):
+        return [m for m in module.modules() if isinstance(m, nn.Linear)]
+
+    agents = {}
+    for init in ("default", "normc"):
+        torch.manual_seed(0)
+        cfg = load_config("varibad", QUICK + [f"network.init={init}"])
+        agents[init] = make_agent(cfg, make_prior(cfg), "cpu", env_info(cfg))
+    ref = agents["normc"]
+    for module in (ref.actor, ref.critic):
+        *hidden, last = linears(module)[-3:]  # the embeddings (if any) come first; the heads' two hidden layers
+        for lin in hidden:
+            torch.testing.assert_close(lin.weight.norm(dim=1), torch.full((lin.out_features,), 5 / 3))
+            assert bool((lin.bias == 0).all())
+    logits = linears(ref.actor)[-1].weight
+    torch.testing.assert_close(logits @ logits.T, 1e-4 * torch.eye(logits.shape[0]))  # orthogonal rows x 0.01
+    default_critic_out = linears(agents["default"].critic)[-1]
+    assert not bool((linears(ref.critic)[-1].bias == 0).all())  # left at PyTorch's default
+    assert default_critic_out.weight.abs().max() > 0.01
+    assert float(linears(agents["default"].actor)[-1].weight.abs().max()) > 0.05  # default: not the reference's
 
 
 def test_clip_value_reaches_torchrls_clipped_critic_loss(tmp_path):

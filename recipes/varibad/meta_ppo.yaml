@@ -32,6 +32,7 @@ network:
   state_embedding: 0      # policy input embeddings (Linear+ReLU; 0: raw input)
   latent_embedding: 0     #   of the state, and of the belief (mean, logvar) or task
   normalize_inputs: false # policy inputs normalised by running moments
+  init: default           # default (PyTorch's) | normc (the reference's: normc hidden layers, logits x 0.01)
 optim:
   lr: 7.0e-4
   eps: 1.0e-8

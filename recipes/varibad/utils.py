@@ -77,6 +77,9 @@ class NetworkConfig:
     state_embedding: int = setting(0, ge=0)  # policy input: state through Linear+ReLU of this size (0: raw)
     latent_embedding: int = setting(0, ge=0)  # policy input: (mean, logvar) / task likewise (0: raw)
     normalize_inputs: bool = setting(False)  # policy inputs normalised by running moments (not for rl2)
+    # default: PyTorch's nn.Linear initialisation; normc: the reference's (hidden layers normc × the
+    # activation's gain, zero biases; logits orthogonal × 0.01, a Gaussian mean normc × 1; critic output default)
+    init: str = setting("default", choices=("default", "normc"))
 
 
 @dataclass
@@ -416,17 +419,48 @@ class StateIndependentScale(nn.Module):
         return loc, self.log_std.clamp(-5.0, 2.0).exp().expand_as(loc)
 
 
+def normc_(weight: torch.Tensor, gain: float = 1.0) -> torch.Tensor:
+    """Normal entries, each row (a unit's input weights) scaled to norm ``gain`` (OpenAI baselines' normc)."""
+    with torch.no_grad():
+        weight.normal_(0.0, 1.0)
+        weight.mul_(gain / weight.square().sum(1, keepdim=True).sqrt())
+    return weight
+
+
+def reference_init_(net: nn.Sequential, activation: str, out: str | None) -> nn.Sequential:
+    """The variBAD reference's policy initialisation of an :func:`mlp`: the hidden ``Linear`` layers normc
+    with the activation's gain (5/3 for tanh), zero biases; the output layer orthogonal with gain 0.01
+    (``out="logits"``: a near-uniform first policy), normc with gain 1 (``"mean"``), or as built (None)."""
+    linears = [m for m in net if isinstance(m, nn.Linear)]
+    hidden, last = (linears[:-1], linears[-1]) if linears else ([], None)
+    for lin in hidden:
+        normc_(lin.weight, nn.init.calculate_gain(activation))
+        nn.init.zeros_(lin.bias)
+    if out is not None and last is not None:
+        if out == "logits":
+            nn.init.orthogonal_(last.weight, gain=0.01)
+        else:
+            normc_(last.weight, 1.0)
+        nn.init.zeros_(last.bias)
+    return net
+
+
 def _heads(cfg, in_dim, info: EnvInfo, in_key):
     act = ACTIVATIONS[cfg.network.activation]
     layers = list(cfg.network.layers)
+    init = cfg.network.get("init", "default")
+
+    def net(out_dim, out):
+        built = mlp(in_dim, layers, out_dim, act)
+        return reference_init_(built, cfg.network.activation, out) if init == "normc" else built
+
     if info.discrete:
-        actor_net = TensorDictModule(mlp(in_dim, layers, info.action_dim, act), in_keys=[in_key],
-                                     out_keys=["logits"])
+        actor_net = TensorDictModule(net(info.action_dim, "logits"), in_keys=[in_key], out_keys=["logits"])
     else:
-        actor_net = TensorDictModule(nn.Sequential(mlp(in_dim, layers, info.action_dim, act),
+        actor_net = TensorDictModule(nn.Sequential(net(info.action_dim, "mean"),
                                                    StateIndependentScale(info.action_dim)),
                                      in_keys=[in_key], out_keys=["loc", "scale"])
-    critic = ValueOperator(mlp(in_dim, layers, 1, act), in_keys=[in_key])
+    critic = ValueOperator(net(1, None), in_keys=[in_key])
     return actor_net, critic
 
 
