@@ -15,7 +15,8 @@ import torch
 from omegaconf import OmegaConf
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from brl_recipes.varibad.utils import make_agent, make_env, make_prior, per_episode_returns
+from brl_recipes.cli import load_config
+from brl_recipes.varibad.utils import load_checkpoint, make_agent, make_env, make_prior, per_episode_returns
 from brl_torchrl.beliefs import GoalPosterior
 from brl_torchrl.planning import goal_oracle_returns
 
@@ -26,8 +27,10 @@ def main():
     parser.add_argument("--trials", type=int, default=2000)
     parser.add_argument("--seed", type=int, default=999)
     args = parser.parse_args()
-    ckpt = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
-    cfg = OmegaConf.create(ckpt["config"])
+    ckpt = load_checkpoint(args.checkpoint)
+    # the checkpoint's config over the recipe's gridworld defaults: options added since it was saved
+    # take their defaults, as a resumed run does
+    cfg = OmegaConf.merge(load_config("varibad"), ckpt["config"])
     torch.set_num_threads(1)
     prior = make_prior(cfg)
     agent = make_agent(cfg, prior, "cpu")

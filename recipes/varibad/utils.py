@@ -448,11 +448,9 @@ def reference_init_(net: nn.Sequential, activation: str, out: str | None) -> nn.
 def _heads(cfg, in_dim, info: EnvInfo, in_key):
     act = ACTIVATIONS[cfg.network.activation]
     layers = list(cfg.network.layers)
-    init = cfg.network.get("init", "default")
-
     def net(out_dim, out):
         built = mlp(in_dim, layers, out_dim, act)
-        return reference_init_(built, cfg.network.activation, out) if init == "normc" else built
+        return reference_init_(built, cfg.network.activation, out) if cfg.network.init == "normc" else built
 
     if info.discrete:
         actor_net = TensorDictModule(net(info.action_dim, "logits"), in_keys=[in_key], out_keys=["logits"])
