@@ -71,6 +71,8 @@ from brl_recipes.varibad.visualise import belief_figure, curves_figure, task_fig
 register_resolvers()
 
 STAGES = ("collect", "vae", "relabel", "train", "eval", "all", "online")
+#: the online policy's reward (``online.reward``): the collected one, or R⁺ under the VAE's / the exact belief
+ONLINE_REWARDS = ("env", "belief_vae", "belief_exact")
 STAGE_FORMAT = "brl-borel-stage"
 #: the rollout keys a dataset keeps (the writer adds ``task`` and ``task_id``)
 DATASET_KEYS = ["observation", "action", "episode", ("next", "observation"), ("next", "final_observation"),
@@ -181,6 +183,8 @@ class OnlineConfig:
     eps_end: float = setting(0.1, ge=0.0, le=1.0)
     eps_frames: int = setting(200_000, ge=1)
     eval_interval: int = setting(20, ge=1)
+    reward: str = setting("env", choices=ONLINE_REWARDS)
+    belief_samples: int = setting(40, ge=1)
 
 
 @dataclass
@@ -222,6 +226,9 @@ def check_config(cfg) -> dict:
         raise ConfigError(f"train.loss={out['train']['loss']!r}: env.name={name} takes "
                           f"{' or '.join(LOSSES[name])} ({'discrete' if name == 'gridworld' else 'continuous'} "
                           f"actions)")
+    if out["online"]["reward"] == "belief_exact" and name != "gridworld":
+        raise ConfigError(f"online.reward=belief_exact: the exact goal posterior exists for env.name=gridworld "
+                          f"only (env.name={name}); use online.reward=belief_vae or env")
     need = NEEDS.get(out["stage"])
     if need is not None and out["inputs"][need] is None:
         raise ConfigError(f"stage={out['stage']} reads the previous stage's output: set inputs.{need}=PATH "

@@ -86,6 +86,10 @@ online:                   # stage=online: off-policy variBAD (the vae and train 
   eps_end: 0.1
   eps_frames: 2.0e5       # frames over which epsilon anneals
   eval_interval: 20       # iterations between evaluations on every goal
+  reward: env             # the policy's reward: env (the rewards collected) | belief_vae (R+, the VAE decoder's
+                          #   expected reward under the posterior before each step) | belief_exact (R+ under
+                          #   the exact goal posterior: oracle information, gridworld only; the reference's choice)
+  belief_samples: 40      # posterior draws per transition for belief_vae's expectation
 progress: true
 plot: true
 output_dir: runs/borel

@@ -8,6 +8,12 @@ policy, both uniformly random over the first ``online.initial_trials``), stores 
 transitions of ``online.rl_batch_trials`` sampled trials whose hyper-states are recomputed with the
 current encoder (``StateRelabel``: old trials see the belief the encoder gives now, not the one they
 were collected with). The agent's settings are the ``train`` group's, the VAE's the ``vae`` group's.
+
+``online.reward`` picks the policy's reward: the rewards collected (``env``), or the belief reward
+``R⁺_t = E_{m ~ b_t}[R]`` (:class:`~brl_torchrl.data.BeliefReward`) under the VAE's posterior before each
+step (``belief_vae``, ``online.belief_samples`` draws) or under the exact goal posterior (``belief_exact``,
+the gridworld only: oracle information, as the BOReL reference's online gridworld uses). Where the
+Q-target ends (``train.terminal=goal``) is read from the collected rewards either way.
 """
 from __future__ import annotations
 
@@ -25,21 +31,36 @@ from torchrl.modules import EGreedyModule
 from tqdm import tqdm
 
 from brl_torchrl.beliefs import VAEBelief
-from brl_torchrl.data import StateRelabel
+from brl_torchrl.beliefs import GoalPosterior
+from brl_torchrl.data import BeliefReward, StateRelabel
 from brl_torchrl.loggers import log_image, log_metrics
 from brl_torchrl.results import save_figure_atomic, write_csv_atomic
 
 from brl_recipes.borel.agents import HYPER_STATE, hyper_state_policy, mark_terminal
 from brl_recipes.borel.continuous import UniformRandomActions, per_sample_spec
-from brl_recipes.borel.tasks import build_offline_agent, build_vae, evaluate, goal_reward, is_grid, make_base_env
+from brl_recipes.borel.tasks import (build_offline_agent, build_vae, evaluate, goal_reward, is_grid, make_base_env,
+                                    make_prior)
 from brl_recipes.varibad.references import reference_values
 from brl_recipes.varibad.utils import rollout_trial
 from brl_recipes.varibad.visualise import curves_figure
 
-__all__ = ["TRIAL_KEYS", "online"]
+__all__ = ["TRIAL_KEYS", "make_belief_reward", "online"]
 
 TRIAL_KEYS = ["observation", "action", "task", ("next", "observation"), ("next", "final_observation"),
               ("next", "reward"), ("next", "done")]
+
+
+def make_belief_reward(cfg, vae) -> BeliefReward | None:
+    """The :class:`~brl_torchrl.data.BeliefReward` of ``online.reward`` (``None`` for ``env``)."""
+    o = cfg.online
+    if o.reward == "env":
+        return None
+    if o.reward == "belief_exact":
+        return BeliefReward(GoalPosterior(make_prior(cfg)))
+    prior = make_prior(cfg)
+    rewards = {"goal_reward": float(prior.goal_reward), "step_reward": float(prior.step_reward)} if prior else {}
+    gen = torch.Generator(device=cfg.device).manual_seed(cfg.seed + 104729)
+    return BeliefReward(vae.reward_decoder, num_samples=o.belief_samples, generator=gen, **rewards)
 
 
 def online(cfg, run_dir: Path, logger, write_stage) -> dict:
@@ -64,6 +85,7 @@ def online(cfg, run_dir: Path, logger, write_stage) -> dict:
     buffer = ReplayBuffer(storage=LazyTensorStorage(o.buffer_trials, device=dev), sampler=RandomSampler())
     relabel = StateRelabel(vae.encoder, hyperstate_key=HYPER_STATE,
                            next_hyperstate_observation_key=None if grid else "final_observation")
+    belief_reward = make_belief_reward(cfg, vae)
     episodes = cfg.env.episodes + cfg.eval.extra_episodes
     refs = reference_values(env.base_env.prior, cfg.env.horizon, cfg.env.episodes, episodes) if grid else {}
     iterations = max(1, int(float(o.frames)) // (o.num_envs * T))
@@ -88,8 +110,12 @@ def online(cfg, run_dir: Path, logger, write_stage) -> dict:
                 vae_optim.step()
                 logs["online/vae_loss"] = float(loss.detach())
             for _ in range(o.rl_updates):
-                batch = relabel(buffer.sample(o.rl_batch_trials)).reshape(-1)
-                mark_terminal(batch, cfg.train.terminal, goal_reward(cfg))
+                batch = relabel(buffer.sample(o.rl_batch_trials))
+                if belief_reward is not None:
+                    belief_reward(batch)
+                batch = mark_terminal(batch.reshape(-1), cfg.train.terminal, goal_reward(cfg))
+                if belief_reward is not None:
+                    batch.set(("next", "reward"), batch.get(("next", "belief_reward")))
                 logs["online/rl_loss"] = agent.update(batch)
         log_metrics(logger, logs, frames)
         if it % o.eval_interval == 0 or it == iterations:

@@ -227,6 +227,57 @@ def test_online_borel_trains_from_its_buffer_and_writes_its_curves(tmp_path, vae
     assert (out["out_dir"] / "online_eval.csv").read_text().startswith("iteration,frames,wall_s,episode_1")
 
 
+
+@pytest.mark.parametrize("reward", ["belief_exact", "belief_vae"])
+def test_online_borel_trains_the_dqn_on_the_belief_reward(tmp_path, monkeypatch, reward):
+    """``online.reward=belief_*``: every DQN batch's reward is R⁺ (the exact value: recomputed from the
+    batch's own trials with the exact posterior), and the goal terminal still comes from the collected
+    rewards."""
+    from brl_recipes.borel import online as online_mod
+    from brl_recipes.borel.agents import OfflineAgent
+    from brl_torchrl.beliefs import GoalPosterior
+    from brl_torchrl.data import BeliefReward
+
+    seen = []
+    update = OfflineAgent.update
+
+    def spy(self, batch):
+        seen.append(batch.clone())
+        return update(self, batch)
+
+    monkeypatch.setattr(OfflineAgent, "update", spy)
+    made = []
+    make = online_mod.make_belief_reward
+    monkeypatch.setattr(online_mod, "make_belief_reward", lambda cfg, vae: made.append(make(cfg, vae)) or made[-1])
+    overrides = ["stage=online", "online.frames=2880", "online.num_envs=16", "online.initial_trials=16",
+                 "online.vae_updates=1", "online.rl_updates=2", "online.rl_batch_trials=4",
+                 "online.eval_interval=3", f"online.reward={reward}", "online.belief_samples=3", "vae.batch_trials=8",
+                 "logger.backend=none", "progress=false", "plot=false", f"output_dir={tmp_path}"]
+    borel.run(load_config("borel", overrides))
+    assert len(seen) == 4 and isinstance(made[0], BeliefReward)
+    exact = BeliefReward(GoalPosterior(varibad_gridworld()))
+    for batch in seen:
+        trials = batch.reshape(4, 60)
+        # the collected reward, from the goal terminal (train.terminal=goal: where it paid the goal reward)
+        env_reward = torch.where(trials["next", "terminated"], 1.0, -0.1)
+        if reward == "belief_exact":
+            redo = trials.clone()
+            redo["next", "reward"] = env_reward
+            torch.testing.assert_close(trials["next", "reward"], exact(redo)["next", "belief_reward"])
+        else:  # the decoder's: between the two rewards, and not the collected ones
+            r = trials["next", "reward"]
+            assert ((r >= -0.1 - 1e-6) & (r <= 1.0 + 1e-6)).all() and not torch.equal(r, env_reward)
+
+
+def test_online_belief_exact_is_refused_off_the_gridworld(tmp_path, capsys):
+    assert main(["run", "borel", "env=point_robot", "stage=online", "online.reward=belief_exact",
+                 f"output_dir={tmp_path / 'out'}"]) == 2
+    err = capsys.readouterr().err
+    assert "online.reward=belief_exact" in err and "gridworld only" in err
+    assert not (tmp_path / "out").exists()
+    assert main(["run", "borel", "stage=online", "online.reward=belief", f"output_dir={tmp_path / 'o2'}"]) == 2
+    assert "online.reward" in capsys.readouterr().err
+
 # ---------------------------------------------------------------------------------------------- point robot
 POINT = ["env=point_robot", "env.train_tasks=3", "env.eval_tasks=4", "collect.trials_per_task=4",
          "collect.initial_trials=2", "collect.trials_per_iteration=1", "collect.updates_per_iteration=3",
