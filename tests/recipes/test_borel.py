@@ -251,8 +251,9 @@ def test_online_borel_trains_the_dqn_on_the_belief_reward(tmp_path, monkeypatch,
     monkeypatch.setattr(online_mod, "make_belief_reward", lambda cfg, vae: made.append(make(cfg, vae)) or made[-1])
     overrides = ["stage=online", "online.frames=2880", "online.num_envs=16", "online.initial_trials=16",
                  "online.vae_updates=1", "online.rl_updates=2", "online.rl_batch_trials=4",
-                 "online.eval_interval=3", f"online.reward={reward}", "online.belief_samples=3", "vae.batch_trials=8",
-                 "logger.backend=none", "progress=false", "plot=false", f"output_dir={tmp_path}"]
+                 "online.eval_interval=3", f"online.reward={reward}", "online.belief_samples=3",
+                 "vae.batch_trials=8", "logger.backend=none", "progress=false", "plot=false",
+                 f"output_dir={tmp_path}"]
     borel.run(load_config("borel", overrides))
     assert len(seen) == 4 and isinstance(made[0], BeliefReward)
     exact = BeliefReward(GoalPosterior(varibad_gridworld()))
