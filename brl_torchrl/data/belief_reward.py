@@ -15,7 +15,10 @@ online off-policy variBAD on ``R⁺``.
 - :class:`~brl_torchrl.beliefs.GoalPosterior`, the exact posterior of a goal-search domain (recomputed
   along each trial): ``R⁺ = b_t(c′) r_goal + (1 − b_t(c′)) r_step`` with ``c′`` the cell reached;
 - :class:`~brl_torchrl.modules.MultiHeadBernoulliRewardDecoder`, the VAE's: the same with ``b_t(c′)``
-  replaced by ``E_{m ~ N(μ_t, σ_t²)}[σ(f(m)[c′])]`` over ``num_samples`` draws;
+  replaced by ``E_{m ~ N(μ_t, σ_t²)}[σ(f(m)[c′])]`` over ``num_samples`` draws (``normalise=True``: each
+  draw's heads as one goal distribution, ``σ(f(m)[c′]) / Σ_c σ(f(m)[c])``, for domains with exactly one goal
+  cell; independent heads need not sum to one, and their excess mass on the cells already searched makes
+  searching look cheaper than it is);
 - :class:`~brl_torchrl.modules.RewardRegressionDecoder`, the VAE's for continuous rewards:
   ``R⁺ = E_{m ~ N(μ_t, σ_t²)}[ r̂(m, s_t, a_t, s_{t+1}) ]``.
 
@@ -61,6 +64,7 @@ class BeliefReward(Transform):
         goal_reward, step_reward: the two rewards of a goal-search domain (default: the
             ``GoalPosterior``'s prior's); required with the Bernoulli decoder, unused by the regression one.
         num_samples: latent draws per transition for the decoders' expectation (the reference: 40).
+        normalise: Bernoulli decoder only: normalise each draw's heads over the cells (one goal cell).
         generator: the ``torch.Generator`` of those draws (default: torch's global one).
         next_observation_key: the ``"next"`` state reached (default ``final_observation`` when the data
             have it: the state before an in-step inner-episode reset; else ``observation``).
@@ -72,7 +76,7 @@ class BeliefReward(Transform):
     """
 
     def __init__(self, belief, *, goal_reward: float | None = None, step_reward: float | None = None,
-                 num_samples: int = 40, generator: torch.Generator | None = None, observation_key="observation",
+                 num_samples: int = 40, normalise: bool = False, generator: torch.Generator | None = None, observation_key="observation",
                  action_key="action", next_observation_key=None, mean_key="belief_mean",
                  logvar_key="belief_logvar", out_key="belief_reward"):
         if not isinstance(belief, BELIEF_SOURCES):
@@ -84,13 +88,16 @@ class BeliefReward(Transform):
         elif isinstance(belief, MultiHeadBernoulliRewardDecoder) and (goal_reward is None or step_reward is None):
             raise ValueError("BeliefReward: a MultiHeadBernoulliRewardDecoder predicts whether the goal is "
                              "reached; give goal_reward and step_reward (the domain's two rewards)")
+        if normalise and not isinstance(belief, MultiHeadBernoulliRewardDecoder):
+            raise ValueError(f"BeliefReward: normalise=True applies to a MultiHeadBernoulliRewardDecoder's heads, "
+                             f"not to a {type(belief).__name__}")
         if int(num_samples) < 1:
             raise ValueError(f"BeliefReward: num_samples must be >= 1, got {num_samples}")
         super().__init__(in_keys=[], out_keys=[("next", out_key)])
         self.belief = belief
         self.goal_reward = None if goal_reward is None else float(goal_reward)
         self.step_reward = None if step_reward is None else float(step_reward)
-        self.num_samples, self.generator = int(num_samples), generator
+        self.num_samples, self.normalise, self.generator = int(num_samples), bool(normalise), generator
         self.observation_key, self.action_key = observation_key, action_key
         self._next_obs_key = next_observation_key
         self.mean_key, self.logvar_key, self.out_key = mean_key, logvar_key, out_key
@@ -133,7 +140,10 @@ class BeliefReward(Transform):
             s2 = self._per_transition(reached, td.batch_dims, n).to(dev)
             if isinstance(dec, MultiHeadBernoulliRewardDecoder):
                 cells = dec.cells(s2).reshape(n, 1, 1).expand(n, z.shape[1], 1)
-                out = self._mix(dec.probabilities(z).gather(-1, cells).mean(1))
+                probs = dec.probabilities(z)  # [N, K, S]
+                if self.normalise:
+                    probs = probs / probs.sum(-1, keepdim=True)
+                out = self._mix(probs.gather(-1, cells).mean(1))
             else:
                 obs = self._per_transition(td.get(self.observation_key), td.batch_dims, n).to(dev)
                 act = self._per_transition(td.get(self.action_key), td.batch_dims, n).to(dev)

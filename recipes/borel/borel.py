@@ -185,6 +185,7 @@ class OnlineConfig:
     eval_interval: int = setting(20, ge=1)
     reward: str = setting("env", choices=ONLINE_REWARDS)
     belief_samples: int = setting(40, ge=1)
+    belief_normalise: bool = setting(True)
 
 
 @dataclass

@@ -90,6 +90,8 @@ online:                   # stage=online: off-policy variBAD (the vae and train 
                           #   expected reward under the posterior before each step) | belief_exact (R+ under
                           #   the exact goal posterior: oracle information, gridworld only; the reference's choice)
   belief_samples: 40      # posterior draws per transition for belief_vae's expectation
+  belief_normalise: true  # belief_vae on the gridworld: each draw's Bernoulli heads as one goal distribution over
+                          #   the cells (the gridworld has one goal; unused by the point robot's regression decoder)
 progress: true
 plot: true
 output_dir: runs/borel

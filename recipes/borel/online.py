@@ -11,7 +11,8 @@ were collected with). The agent's settings are the ``train`` group's, the VAE's 
 
 ``online.reward`` picks the policy's reward: the rewards collected (``env``), or the belief reward
 ``R⁺_t = E_{m ~ b_t}[R]`` (:class:`~brl_torchrl.data.BeliefReward`) under the VAE's posterior before each
-step (``belief_vae``, ``online.belief_samples`` draws) or under the exact goal posterior (``belief_exact``,
+step (``belief_vae``, ``online.belief_samples`` draws; on the gridworld each draw's Bernoulli heads normalised
+into one goal distribution unless ``online.belief_normalise=false``) or under the exact goal posterior (``belief_exact``,
 the gridworld only: oracle information, as the BOReL reference's online gridworld uses). Where the
 Q-target ends (``train.terminal=goal``) is read from the collected rewards either way.
 """
@@ -60,7 +61,8 @@ def make_belief_reward(cfg, vae) -> BeliefReward | None:
     prior = make_prior(cfg)
     rewards = {"goal_reward": float(prior.goal_reward), "step_reward": float(prior.step_reward)} if prior else {}
     gen = torch.Generator(device=cfg.device).manual_seed(cfg.seed + 104729)
-    return BeliefReward(vae.reward_decoder, num_samples=o.belief_samples, generator=gen, **rewards)
+    return BeliefReward(vae.reward_decoder, num_samples=o.belief_samples, generator=gen,
+                        normalise=bool(o.belief_normalise) and prior is not None, **rewards)
 
 
 def online(cfg, run_dir: Path, logger, write_stage) -> dict:

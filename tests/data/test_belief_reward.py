@@ -91,6 +91,22 @@ def test_bernoulli_decoder_belief_reward_is_its_success_probability_mixed():
     torch.testing.assert_close(got, p[cells] * 1.0 + (1 - p[cells]) * -0.1)
 
 
+def test_normalised_heads_are_one_goal_distribution_per_draw():
+    """normalise=True: heads of constant probabilities p_c give p_c / Σ p at the cell reached."""
+    dec = MultiHeadBernoulliRewardDecoder(3, 25, [8], cell_index=grid_cell_index(5))
+    p = torch.linspace(0.02, 0.5, 25)
+    with torch.no_grad():
+        dec.net[-1].weight.zero_()
+        dec.net[-1].bias.copy_(torch.log(p / (1 - p)))
+    cells = torch.tensor([[2, 3, 7, 24]])
+    td = _posterior(_grid_trials(cells, torch.tensor([7])), torch.zeros(3), 0.0)
+    got = BeliefReward(dec, goal_reward=1.0, step_reward=-0.1, num_samples=4, normalise=True)(td)
+    q = p[cells] / p.sum()
+    torch.testing.assert_close(got["next", "belief_reward"].squeeze(-1), q * 1.1 - 0.1)
+    with pytest.raises(ValueError, match="normalise=True applies to a MultiHeadBernoulliRewardDecoder"):
+        BeliefReward(GoalPosterior(PRIOR), normalise=True)
+
+
 def test_decoder_belief_reward_averages_over_posterior_samples():
     """With a latent-dependent decoder: a near-zero posterior variance gives the decoder at the mean; a wide
     one gives the Monte-Carlo mean over draws of the same generator."""

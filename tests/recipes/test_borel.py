@@ -256,6 +256,7 @@ def test_online_borel_trains_the_dqn_on_the_belief_reward(tmp_path, monkeypatch,
                  f"output_dir={tmp_path}"]
     borel.run(load_config("borel", overrides))
     assert len(seen) == 4 and isinstance(made[0], BeliefReward)
+    assert made[0].normalise == (reward == "belief_vae")  # the gridworld's heads: one goal distribution
     exact = BeliefReward(GoalPosterior(varibad_gridworld()))
     for batch in seen:
         trials = batch.reshape(4, 60)
