@@ -76,9 +76,9 @@ class BeliefReward(Transform):
     """
 
     def __init__(self, belief, *, goal_reward: float | None = None, step_reward: float | None = None,
-                 num_samples: int = 40, normalise: bool = False, generator: torch.Generator | None = None, observation_key="observation",
-                 action_key="action", next_observation_key=None, mean_key="belief_mean",
-                 logvar_key="belief_logvar", out_key="belief_reward"):
+                 num_samples: int = 40, normalise: bool = False, generator: torch.Generator | None = None,
+                 observation_key="observation", action_key="action", next_observation_key=None,
+                 mean_key="belief_mean", logvar_key="belief_logvar", out_key="belief_reward"):
         if not isinstance(belief, BELIEF_SOURCES):
             allowed = ", ".join(c.__name__ for c in BELIEF_SOURCES)
             raise TypeError(f"BeliefReward: belief must be one of {allowed}; got {type(belief).__name__}")

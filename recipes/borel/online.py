@@ -11,9 +11,10 @@ were collected with). The agent's settings are the ``train`` group's, the VAE's 
 
 ``online.reward`` picks the policy's reward: the rewards collected (``env``), or the belief reward
 ``R⁺_t = E_{m ~ b_t}[R]`` (:class:`~brl_torchrl.data.BeliefReward`) under the VAE's posterior before each
-step (``belief_vae``, ``online.belief_samples`` draws; on the gridworld each draw's Bernoulli heads normalised
-into one goal distribution unless ``online.belief_normalise=false``) or under the exact goal posterior (``belief_exact``,
-the gridworld only: oracle information, as the BOReL reference's online gridworld uses). Where the
+step (``belief_vae``, ``online.belief_samples`` draws; on the gridworld each draw's Bernoulli heads
+normalised into one goal distribution unless ``online.belief_normalise=false``) or under the exact goal
+posterior (``belief_exact``, the gridworld only: oracle information, as the BOReL reference's online
+gridworld uses). Where the
 Q-target ends (``train.terminal=goal``) is read from the collected rewards either way.
 """
 from __future__ import annotations
