@@ -113,9 +113,9 @@ class BeliefReward(Transform):
                                f"StateRelabel or VAEBelief writes it)")
         mean = td.get(self.mean_key).reshape(-1, 1, td.get(self.mean_key).shape[-1])
         std = td.get(self.logvar_key).reshape(mean.shape).mul(0.5).exp()
+        where = mean.device if self.generator is None else self.generator.device
         noise = torch.randn((mean.shape[0], self.num_samples, mean.shape[-1]), generator=self.generator,
-                            dtype=mean.dtype, device=mean.device if self.generator is None else
-                            self.generator.device)
+                            dtype=mean.dtype, device=where)
         return mean + std * noise.to(mean.device)
 
     @torch.no_grad()

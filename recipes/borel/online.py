@@ -14,8 +14,8 @@ were collected with). The agent's settings are the ``train`` group's, the VAE's 
 step (``belief_vae``, ``online.belief_samples`` draws; on the gridworld each draw's Bernoulli heads
 normalised into one goal distribution unless ``online.belief_normalise=false``) or under the exact goal
 posterior (``belief_exact``, the gridworld only: oracle information, as the BOReL reference's online
-gridworld uses). Where the
-Q-target ends (``train.terminal=goal``) is read from the collected rewards either way.
+gridworld uses). Where the Q-target ends (``train.terminal=goal``) is read from the collected rewards
+either way.
 """
 from __future__ import annotations
 
@@ -32,8 +32,7 @@ from torchrl.envs.utils import ExplorationType
 from torchrl.modules import EGreedyModule
 from tqdm import tqdm
 
-from brl_torchrl.beliefs import VAEBelief
-from brl_torchrl.beliefs import GoalPosterior
+from brl_torchrl.beliefs import GoalPosterior, VAEBelief
 from brl_torchrl.data import BeliefReward, StateRelabel
 from brl_torchrl.loggers import log_image, log_metrics
 from brl_torchrl.results import save_figure_atomic, write_csv_atomic
@@ -57,9 +56,9 @@ def make_belief_reward(cfg, vae) -> BeliefReward | None:
     o = cfg.online
     if o.reward == "env":
         return None
-    if o.reward == "belief_exact":
-        return BeliefReward(GoalPosterior(make_prior(cfg)))
     prior = make_prior(cfg)
+    if o.reward == "belief_exact":
+        return BeliefReward(GoalPosterior(prior))
     rewards = {"goal_reward": float(prior.goal_reward), "step_reward": float(prior.step_reward)} if prior else {}
     gen = torch.Generator(device=cfg.device).manual_seed(cfg.seed + 104729)
     return BeliefReward(vae.reward_decoder, num_samples=o.belief_samples, generator=gen,

@@ -339,8 +339,16 @@ def test_a_killed_point_robot_collection_resumes_to_exactly_the_uninterrupted_da
     assert a.manifest["tasks"] == b.manifest["tasks"] and (ta == tb).all()
 
 
-def test_online_borel_on_the_point_robot_trains_sac_from_its_buffer(tmp_path):
+@pytest.mark.parametrize("reward", ["env", "belief_vae"])
+def test_online_borel_on_the_point_robot_trains_sac_from_its_buffer(tmp_path, monkeypatch, reward):
+    from brl_recipes.borel.agents import OfflineAgent
+
+    rewards = []
+    update = OfflineAgent.update
+    monkeypatch.setattr(OfflineAgent, "update",
+                        lambda self, b: rewards.append(b["next", "reward"]) or update(self, b))
     overrides = ["env=point_robot", "stage=online", "online.frames=3840", "online.num_envs=16",
+                 f"online.reward={reward}", "online.belief_samples=4",
                  "online.initial_trials=16", "online.vae_updates=2", "online.rl_updates=2",
                  "online.rl_batch_trials=4", "online.eval_interval=1", "env.eval_tasks=3", "vae.batch_trials=8",
                  "logger.backend=none", "progress=false", "plot=false", f"output_dir={tmp_path}"]
@@ -349,3 +357,5 @@ def test_online_borel_on_the_point_robot_trains_sac_from_its_buffer(tmp_path):
     assert [h["frames"] for h in history] == [1920, 3840]  # 16 trials of 2 x 60 steps per iteration
     assert all(len([k for k in h if k.startswith("episode_")]) == 2 for h in history)
     assert out["online"]["references"] == {}
+    sparse = torch.cat(rewards).unique()  # the collected rewards are 0 or 1; R+ is the decoder's mean prediction
+    assert (sparse.tolist() in ([0.0], [0.0, 1.0], [1.0])) == (reward == "env")
