@@ -225,6 +225,11 @@ class GoalPosterior(EnvCheckedTransform):
             return "coords"
         return "one_hot"
 
+    def data_cells(self, value: torch.Tensor, batch_ndim: int) -> torch.Tensor:
+        """Cell indices of stored observations ``value`` whose leading ``batch_ndim`` dims are the batch (the
+        observation mode of the env, or read from the data as ``forward`` does)."""
+        return cells_from_observation(value, self._data_mode(value, batch_ndim), self.coords)
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Recompute the goal posterior of stored trajectories ``[*B, T]`` (see the class docstring)."""
         td = tensordict
@@ -232,7 +237,7 @@ class GoalPosterior(EnvCheckedTransform):
         nk = self.next_observation_key if self._checked else next_key(td, self._next_obs_key_arg,
                                                                       self.observation_key)
         value = td.get(("next", nk))
-        cell = cells_from_observation(value, self._data_mode(value, td.batch_dims), self.coords)
+        cell = self.data_cells(value, td.batch_dims)
         reward = td.get(("next", self.reward_key)).to(torch.float32)
         batch = cell.shape
         fresh = self.prior_probs.to(reward.device).expand(*batch[:-1], self.num_states)

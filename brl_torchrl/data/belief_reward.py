@@ -45,7 +45,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs import Transform
 
-from brl_torchrl.beliefs.goal_posterior import GoalPosterior, cells_from_observation
+from brl_torchrl.beliefs.goal_posterior import GoalPosterior
 from brl_torchrl.modules.varibad import MultiHeadBernoulliRewardDecoder, RewardRegressionDecoder, _pairwise_inputs
 
 __all__ = ["BeliefReward", "BELIEF_SOURCES"]
@@ -129,8 +129,7 @@ class BeliefReward(Transform):
         reached = nxt.get(nk)
         if isinstance(self.belief, GoalPosterior):
             post = self.belief.forward(td.clone(False)).get(self.belief.posterior_key)  # b_t, before the step
-            cell = cells_from_observation(reached, self.belief._data_mode(reached, td.batch_dims),
-                                          self.belief.coords)
+            cell = self.belief.data_cells(reached, td.batch_dims)
             out = self._mix(post.gather(-1, cell.unsqueeze(-1).to(post.device)))
         else:
             dec = self.belief
