@@ -14,8 +14,9 @@ were collected with). The agent's settings are the ``train`` group's, the VAE's 
 step (``belief_vae``, ``online.belief_samples`` draws; on the gridworld each draw's Bernoulli heads
 normalised into one goal distribution unless ``online.belief_normalise=false``) or under the exact goal
 posterior (``belief_exact``, the gridworld only: oracle information, as the BOReL reference's online
-gridworld uses). Where the Q-target ends (``train.terminal=goal``) is read from the collected rewards
-either way.
+gridworld uses). The exact R⁺ depends on a trial alone, so it is computed once, when the trial is stored;
+the VAE's changes with the VAE and is recomputed for every sampled batch. Where the Q-target ends
+(``train.terminal=goal``) is read from the collected rewards either way.
 """
 from __future__ import annotations
 
@@ -88,6 +89,10 @@ def online(cfg, run_dir: Path, logger, write_stage) -> dict:
     relabel = StateRelabel(vae.encoder, hyperstate_key=HYPER_STATE,
                            next_hyperstate_observation_key=None if grid else "final_observation")
     belief_reward = make_belief_reward(cfg, vae)
+    # the exact posterior's R+ is a function of the trial alone: stored with it, not redone per batch
+    stored_reward = belief_reward is not None and isinstance(belief_reward.belief, GoalPosterior)
+    keys = [*TRIAL_KEYS, ("next", "belief_reward")] if stored_reward else TRIAL_KEYS
+    terminal_reward = goal_reward(cfg)
     episodes = cfg.env.episodes + cfg.eval.extra_episodes
     refs = reference_values(env.base_env.prior, cfg.env.horizon, cfg.env.episodes, episodes) if grid else {}
     iterations = max(1, int(float(o.frames)) // (o.num_envs * T))
@@ -100,7 +105,9 @@ def online(cfg, run_dir: Path, logger, write_stage) -> dict:
         explore.eps.fill_(eps)
         td = rollout_trial(env, policy, T, ExplorationType.RANDOM)
         td["task"] = td["next", "task"]
-        buffer.extend(td.select(*TRIAL_KEYS))
+        if stored_reward:
+            belief_reward(td)
+        buffer.extend(td.select(*keys))
         frames += o.num_envs * T
         logs = {"online/trial_return": float(td["next", "reward"].sum() / o.num_envs), "online/epsilon": eps}
         if it > initial:
@@ -113,9 +120,9 @@ def online(cfg, run_dir: Path, logger, write_stage) -> dict:
                 logs["online/vae_loss"] = float(loss.detach())
             for _ in range(o.rl_updates):
                 batch = relabel(buffer.sample(o.rl_batch_trials))
-                if belief_reward is not None:
+                if belief_reward is not None and not stored_reward:
                     belief_reward(batch)
-                batch = mark_terminal(batch.reshape(-1), cfg.train.terminal, goal_reward(cfg))
+                batch = mark_terminal(batch.reshape(-1), cfg.train.terminal, terminal_reward)
                 if belief_reward is not None:
                     batch.set(("next", "reward"), batch.get(("next", "belief_reward")))
                 logs["online/rl_loss"] = agent.update(batch)
