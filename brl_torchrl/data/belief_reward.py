@@ -111,7 +111,8 @@ class BeliefReward(Transform):
             if key not in td.keys():
                 raise KeyError(f"BeliefReward: the data have no {key!r} (the posterior before each step; "
                                f"StateRelabel or VAEBelief writes it)")
-        mean = td.get(self.mean_key).reshape(-1, 1, td.get(self.mean_key).shape[-1])
+        mean = td.get(self.mean_key)
+        mean = mean.reshape(-1, 1, mean.shape[-1])
         std = td.get(self.logvar_key).reshape(mean.shape).mul(0.5).exp()
         where = mean.device if self.generator is None else self.generator.device
         noise = torch.randn((mean.shape[0], self.num_samples, mean.shape[-1]), generator=self.generator,
