@@ -2,6 +2,9 @@
 
     .venv/bin/python benchmarks/borel_belief_error.py DATASET VAE_DIR [--trials 1000] [--seed 0]
 
+VAE_DIR is a VAE stage's folder (``<run dir>/vae``) or an online BOReL run's (``<run dir>/online``: the VAE
+trained online beside the DQN).
+
 For trials drawn from a gridworld dataset (``brl run borel stage=collect``), as collected and with their
 first two episodes reward-relabelled (BOReL's relabelling), prints the mean total-variation distance
 between the decoder's goal distribution at the posterior mean (normalised over the cells) and the exact
@@ -10,18 +13,31 @@ posterior over the goal cells (``GoalPosterior``) after steps 1, 8, 15, 22, 30, 
 from __future__ import annotations
 
 import argparse
+import json
+from pathlib import Path
 
 import torch
 from omegaconf import OmegaConf
 
-from brl_recipes.borel.borel import load_vae
-from brl_recipes.borel.tasks import make_base_env, make_prior, reward_function
+from brl_recipes.borel.borel import load_vae, read_stage
+from brl_recipes.borel.tasks import build_vae, make_base_env, make_prior, reward_function
 from brl_torchrl.beliefs import GoalPosterior
 from brl_torchrl.data import RewardRelabel, StateRelabel, load_dataset
 
 KEYS = ["observation", "action", "episode", ("next", "observation"), ("next", "final_observation"),
         ("next", "reward"), ("next", "done"), ("next", "inner_done"), "task", "task_id"]
 STEPS = (1, 8, 15, 22, 30, 45, 60)
+
+
+def trained_vae(cfg, folder: Path):
+    """The VAE of a VAE stage's folder or of an online BOReL run's ``online`` folder."""
+    mpath = folder / "manifest.json"
+    if not mpath.is_file() or json.loads(mpath.read_text()).get("stage") != "online":
+        return load_vae(cfg, folder)[1]  # checks the folder, with its own messages
+    manifest, weights = read_stage(folder, "online")
+    vae = build_vae(cfg, OmegaConf.create(manifest["vae_config"]))
+    vae.load_state_dict(weights["vae"])
+    return vae
 
 
 def main():
@@ -37,7 +53,7 @@ def main():
     ds = load_dataset(a.dataset)
     rows = torch.randperm(ds.data.shape[0], generator=torch.Generator().manual_seed(a.seed))[: a.trials]
     data = ds.data[rows].select(*KEYS).to_tensordict()
-    _, vae = load_vae(cfg, a.vae)
+    vae = trained_vae(cfg, Path(a.vae))
     relabel = RewardRelabel(ds, reward_function(cfg, make_base_env(cfg, 1, 4, 0)), episodes=2, seed=a.seed + 5)
     print(f"# mean TV distance to the exact posterior after steps {', '.join(map(str, STEPS))} "
           f"({a.trials} trials)")
