@@ -35,6 +35,9 @@ def trained_vae(cfg, folder: Path):
     if not mpath.is_file() or json.loads(mpath.read_text()).get("stage") != "online":
         return load_vae(cfg, folder)[1]  # checks the folder, with its own messages
     manifest, weights = read_stage(folder, "online")
+    if "vae" not in weights:
+        belief = manifest["config"].get("belief")
+        raise SystemExit(f"{folder}: an online run with online.belief={belief} has no VAE to measure")
     vae = build_vae(cfg, OmegaConf.create(manifest["vae_config"]))
     vae.load_state_dict(weights["vae"])
     return vae

@@ -192,12 +192,14 @@ def make_vae(v, prior, obs_dim: int, num_actions: int, size: int, device) -> Var
 HYPER_STATE = "hyper_state"
 
 
-def hyper_state_policy(actor: QValueActor, observation_key="observation", mean_key="belief_mean",
-                       logvar_key="belief_logvar") -> TensorDictSequential:
-    """The acting policy of an offline-trained DQN: ``hyper_state = (s, μ, logvar)`` (what
+def hyper_state_policy(actor: QValueActor, observation_key="observation",
+                       belief_keys=("belief_mean", "belief_logvar")) -> TensorDictSequential:
+    """The acting policy of a DQN on hyper-states: ``hyper_state = (s, μ, logvar)`` (what
     :func:`~brl_torchrl.data.relabel_states` wrote into the dataset) from the keys
-    :class:`~brl_torchrl.beliefs.VAEBelief` writes online, then the greedy action."""
-    concat = TensorDictModule(Concat(), in_keys=[observation_key, mean_key, logvar_key], out_keys=[HYPER_STATE])
+    :class:`~brl_torchrl.beliefs.VAEBelief` writes online, then the greedy action. Other beliefs give
+    other ``belief_keys``, e.g. ``("goal_posterior",)`` for the exact
+    :class:`~brl_torchrl.beliefs.GoalPosterior` (``hyper_state = (s, b)``)."""
+    concat = TensorDictModule(Concat(), in_keys=[observation_key, *belief_keys], out_keys=[HYPER_STATE])
     return TensorDictSequential(concat, actor)
 
 

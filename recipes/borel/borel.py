@@ -73,6 +73,8 @@ register_resolvers()
 STAGES = ("collect", "vae", "relabel", "train", "eval", "all", "online")
 #: the online policy's reward (``online.reward``): the collected one, or R⁺ under the VAE's / the exact belief
 ONLINE_REWARDS = ("env", "belief_vae", "belief_exact")
+#: the online policy's belief input (``online.belief``): the VAE's posterior, or the exact one (gridworld)
+ONLINE_BELIEFS = ("vae", "exact")
 STAGE_FORMAT = "brl-borel-stage"
 #: the rollout keys a dataset keeps (the writer adds ``task`` and ``task_id``)
 DATASET_KEYS = ["observation", "action", "episode", ("next", "observation"), ("next", "final_observation"),
@@ -184,6 +186,7 @@ class OnlineConfig:
     eps_frames: int = setting(200_000, ge=1)
     eval_interval: int = setting(20, ge=1)
     reward: str = setting("env", choices=ONLINE_REWARDS)
+    belief: str = setting("vae", choices=ONLINE_BELIEFS)
     belief_samples: int = setting(40, ge=1)
     belief_normalise: bool = setting(True)
 
@@ -230,6 +233,13 @@ def check_config(cfg) -> dict:
     if out["online"]["reward"] == "belief_exact" and name != "gridworld":
         raise ConfigError(f"online.reward=belief_exact: the exact goal posterior exists for env.name=gridworld "
                           f"only (env.name={name}); use online.reward=belief_vae or env")
+    o = out["online"]
+    if o["belief"] == "exact" and name != "gridworld":
+        raise ConfigError(f"online.belief=exact: the exact goal posterior exists for env.name=gridworld only "
+                          f"(env.name={name}); use online.belief=vae")
+    if o["belief"] == "exact" and o["reward"] == "belief_vae":
+        raise ConfigError("online.reward=belief_vae: it needs the VAE, which online.belief=exact does not train; "
+                          "use online.reward=env or belief_exact, or online.belief=vae")
     need = NEEDS.get(out["stage"])
     if need is not None and out["inputs"][need] is None:
         raise ConfigError(f"stage={out['stage']} reads the previous stage's output: set inputs.{need}=PATH "

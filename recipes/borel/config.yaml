@@ -89,6 +89,9 @@ online:                   # stage=online: off-policy variBAD (the vae and train 
   reward: env             # the policy's reward: env (the rewards collected) | belief_vae (R+, the VAE decoder's
                           #   expected reward under the posterior before each step) | belief_exact (R+ under
                           #   the exact goal posterior: oracle information, gridworld only; the reference's choice)
+  belief: vae             # the policy's belief input: vae (the online VAE's (mu, logvar), variBAD) | exact (the
+                          #   exact goal posterior over the cells, no VAE: oracle information, gridworld only;
+                          #   it separates what the RL learns from what the VAE's belief allows)
   belief_samples: 40      # posterior draws per transition for belief_vae's expectation
   belief_normalise: true  # belief_vae on the gridworld: each draw's Bernoulli heads as one goal distribution over
                           #   the cells (the gridworld has one goal; unused by the point robot's regression decoder)

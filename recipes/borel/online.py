@@ -17,6 +17,12 @@ posterior (``belief_exact``, the gridworld only: oracle information, as the BORe
 gridworld uses). The exact R⁺ depends on a trial alone, so it is computed once, when the trial is stored;
 the VAE's changes with the VAE and is recomputed for every sampled batch. Where the Q-target ends
 (``train.terminal=goal``) is read from the collected rewards either way.
+
+``online.belief=exact`` (the gridworld only) replaces the VAE by the exact goal posterior
+(:class:`~brl_torchrl.beliefs.GoalPosterior`): the DQN acts on ``(s, b)`` with ``b`` the posterior over the
+cells, no VAE is trained, and the hyper-states are stored with the trials. It is oracle information, the
+off-policy counterpart of variBAD's belief oracle: it measures what the DQN learns when the belief is
+exact, apart from what the VAE's belief allows.
 """
 from __future__ import annotations
 
@@ -40,8 +46,8 @@ from brl_torchrl.results import save_figure_atomic, write_csv_atomic
 
 from brl_recipes.borel.agents import HYPER_STATE, hyper_state_policy, mark_terminal
 from brl_recipes.borel.continuous import UniformRandomActions, per_sample_spec
-from brl_recipes.borel.tasks import (build_offline_agent, build_vae, evaluate, goal_reward, is_grid, make_base_env,
-                                    make_prior)
+from brl_recipes.borel.tasks import (EXACT_BELIEF_KEY, build_offline_agent, build_vae, evaluate, goal_reward,
+                                    is_grid, make_base_env, make_prior)
 from brl_recipes.varibad.references import reference_values
 from brl_recipes.varibad.utils import rollout_trial
 from brl_recipes.varibad.visualise import curves_figure
@@ -74,24 +80,38 @@ def online(cfg, run_dir: Path, logger, write_stage) -> dict:
     T = cfg.env.horizon * cfg.env.episodes
     grid = is_grid(cfg)
     env = TransformedEnv(make_base_env(cfg, o.num_envs, cfg.env.episodes, cfg.seed))
-    vae = build_vae(cfg, v)
-    vae_optim = torch.optim.Adam(vae.parameters(), lr=v.lr)
-    env.append_transform(VAEBelief(vae.encoder))
-    agent = build_offline_agent(cfg, cfg.train, 2 + 2 * v.latent_dim)
+    exact = o.belief == "exact"  # the exact goal posterior as the policy's belief: no VAE at all
+    obs_dim = env.observation_spec["observation"].shape[-1]
+    if exact:
+        vae = vae_optim = None
+        env.append_transform(GoalPosterior(env.base_env.prior))
+        belief_keys, in_dim = (EXACT_BELIEF_KEY,), obs_dim + env.base_env.prior.num_states
+    else:
+        vae = build_vae(cfg, v)
+        vae_optim = torch.optim.Adam(vae.parameters(), lr=v.lr)
+        env.append_transform(VAEBelief(vae.encoder))
+        belief_keys, in_dim = ("belief_mean", "belief_logvar"), obs_dim + 2 * v.latent_dim
+    agent = build_offline_agent(cfg, cfg.train, in_dim)
     if grid:
         explore = EGreedyModule(Categorical(env.base_env.prior.num_actions, device=dev), eps_init=o.eps_init,
                                 eps_end=o.eps_end, annealing_num_steps=1).to(dev)
     else:  # SAC explores by sampling its policy; eps: the probability of a uniform action instead
         space = per_sample_spec(env.action_spec).space
         explore = UniformRandomActions(space.low, space.high).to(dev)
-    policy = TensorDictSequential(hyper_state_policy(agent.actor), explore)
+    act = hyper_state_policy(agent.actor, belief_keys=belief_keys)
+    policy = TensorDictSequential(act, explore)
     buffer = ReplayBuffer(storage=LazyTensorStorage(o.buffer_trials, device=dev), sampler=RandomSampler())
-    relabel = StateRelabel(vae.encoder, hyperstate_key=HYPER_STATE,
-                           next_hyperstate_observation_key=None if grid else "final_observation")
+    # the VAE's hyper-states are recomputed with the current encoder for every batch; the exact ones are
+    # a function of the trial alone, stored with it (the next hyper-state: the next observation with the
+    # posterior after the step, as StateRelabel builds it on the gridworld)
+    next_key = None if grid else "final_observation"
+    relabel = None if exact else StateRelabel(vae.encoder, hyperstate_key=HYPER_STATE,
+                                              next_hyperstate_observation_key=next_key)
     belief_reward = make_belief_reward(cfg, vae)
-    # the exact posterior's R+ is a function of the trial alone: stored with it, not redone per batch
+    # the exact posterior's R+ is a function of the trial alone too: stored, not redone per batch
     stored_reward = belief_reward is not None and isinstance(belief_reward.belief, GoalPosterior)
-    keys = [*TRIAL_KEYS, ("next", "belief_reward")] if stored_reward else TRIAL_KEYS
+    keys = [*TRIAL_KEYS, *([("next", "belief_reward")] if stored_reward else []),
+            *([HYPER_STATE, ("next", HYPER_STATE)] if exact else [])]
     terminal_reward = goal_reward(cfg)
     episodes = cfg.env.episodes + cfg.eval.extra_episodes
     refs = reference_values(env.base_env.prior, cfg.env.horizon, cfg.env.episodes, episodes) if grid else {}
@@ -107,11 +127,14 @@ def online(cfg, run_dir: Path, logger, write_stage) -> dict:
         td["task"] = td["next", "task"]
         if stored_reward:
             belief_reward(td)
+        if exact:
+            act[0](td)
+            act[0](td["next"])
         buffer.extend(td.select(*keys))
         frames += o.num_envs * T
         logs = {"online/trial_return": float(td["next", "reward"].sum() / o.num_envs), "online/epsilon": eps}
         if it > initial:
-            for _ in range(o.vae_updates):
+            for _ in range(o.vae_updates if vae is not None else 0):
                 out = vae(buffer.sample(v.batch_trials))
                 loss = sum(val for k, val in out.items() if k.startswith("loss_"))
                 vae_optim.zero_grad(set_to_none=True)
@@ -119,7 +142,8 @@ def online(cfg, run_dir: Path, logger, write_stage) -> dict:
                 vae_optim.step()
                 logs["online/vae_loss"] = float(loss.detach())
             for _ in range(o.rl_updates):
-                batch = relabel(buffer.sample(o.rl_batch_trials))
+                batch = buffer.sample(o.rl_batch_trials)
+                batch = batch if relabel is None else relabel(batch)
                 if belief_reward is not None and not stored_reward:
                     belief_reward(batch)
                 batch = mark_terminal(batch.reshape(-1), cfg.train.terminal, terminal_reward)
@@ -128,7 +152,7 @@ def online(cfg, run_dir: Path, logger, write_stage) -> dict:
                 logs["online/rl_loss"] = agent.update(batch)
         log_metrics(logger, logs, frames)
         if it % o.eval_interval == 0 or it == iterations:
-            returns = evaluate(cfg, agent.actor, vae.encoder, episodes, cfg.seed + 7919).mean(0)
+            returns = evaluate(cfg, agent.actor, None if exact else vae.encoder, episodes, cfg.seed + 7919).mean(0)
             row = {"iteration": it, "frames": frames, "wall_s": round(time.perf_counter() - start, 2),
                    **{f"episode_{e + 1}": round(float(r), 4) for e, r in enumerate(returns)}}
             history.append(row)
@@ -138,13 +162,14 @@ def online(cfg, run_dir: Path, logger, write_stage) -> dict:
     write_csv_atomic(run_dir / "online_eval.csv", header, [[r[h] for h in header] for r in history])
     if cfg.plot:
         algo = "DQN" if grid else "SAC"
-        fig = curves_figure(history, refs, cfg.env.episodes, title=f"online off-policy variBAD ({algo})")
+        title = f"online off-policy variBAD ({algo}{', exact belief' if exact else ''})"
+        fig = curves_figure(history, refs, cfg.env.episodes, title=title)
         save_figure_atomic(fig, run_dir / "online_curves.png", dpi=110, bbox_inches="tight")
         log_image(logger, "online/curves", run_dir / "online_curves.png", frames)
     info = {"config": OmegaConf.to_container(cfg.online, resolve=True), "history": history,
             "vae_config": OmegaConf.to_container(v, resolve=True),
             "train_config": OmegaConf.to_container(cfg.train, resolve=True),
             "env": OmegaConf.to_container(cfg.env)}
-    write_stage(run_dir / "online", "online", {"vae": vae.state_dict(), "actor": agent.actor.state_dict()}, {},
-                info)
+    weights = {"actor": agent.actor.state_dict(), **({} if exact else {"vae": vae.state_dict()})}
+    write_stage(run_dir / "online", "online", weights, {}, info)
     return {"history": history, "references": refs, "frames": frames}

@@ -10,7 +10,7 @@ from torchrl.envs.utils import ExplorationType
 
 from brl_envs import PointRobotEnv, TabularBAMDPEnv
 from brl_envs.domains import varibad_gridworld
-from brl_torchrl.beliefs import VAEBelief
+from brl_torchrl.beliefs import GoalPosterior, VAEBelief
 from brl_torchrl.data import goal_reward_function
 
 from brl_recipes.borel.agents import hyper_state_policy, make_offline_agent, make_vae
@@ -18,12 +18,14 @@ from brl_recipes.borel.continuous import make_offline_sac, make_regression_vae, 
 from brl_recipes.varibad.utils import per_episode_returns, rollout_trial
 
 __all__ = ["ENVS", "LOSSES", "is_grid", "make_prior", "make_base_env", "train_goals", "eval_goals", "goal_reward",
-           "reward_function", "build_vae", "build_offline_agent", "evaluate"]
+           "reward_function", "build_vae", "build_offline_agent", "evaluate", "EXACT_BELIEF_KEY"]
 
 TASK_SEED_OFFSET = 32452843  # the point robot's training goals: a generator of seed + this
 ENVS = ("gridworld", "point_robot")
 #: the offline losses each env family takes (discrete actions: DQN / CQL; continuous: SAC)
 LOSSES = {"gridworld": ("dqn", "cql"), "point_robot": ("sac",)}
+#: where the gridworld's exact goal posterior (``GoalPosterior``) writes its belief over the cells
+EXACT_BELIEF_KEY = "goal_posterior"
 
 
 def is_grid(cfg) -> bool:
@@ -93,10 +95,16 @@ def reward_function(cfg, env):
 
 def evaluate(cfg, actor, encoder, episodes: int, seed: int) -> torch.Tensor:
     """Per-episode returns ``[goals, episodes]`` of the greedy policy online, one trial per goal (the
-    env and the policy are deterministic: one trial per goal is exact), the belief updated every step."""
+    env and the policy are deterministic: one trial per goal is exact), the belief updated every step:
+    the VAE's (``VAEBelief(encoder)``), or with ``encoder=None`` the exact goal posterior (the gridworld's
+    ``GoalPosterior``, ``hyper_state = (s, b)``: online BOReL's ``online.belief=exact``)."""
     goals = eval_goals(cfg)
-    env = TransformedEnv(make_base_env(cfg, len(goals), episodes, seed), VAEBelief(encoder))
-    policy = hyper_state_policy(actor)
+    if encoder is None:
+        belief, keys = GoalPosterior(make_prior(cfg)), (EXACT_BELIEF_KEY,)
+    else:
+        belief, keys = VAEBelief(encoder), ("belief_mean", "belief_logvar")
+    env = TransformedEnv(make_base_env(cfg, len(goals), episodes, seed), belief)
+    policy = hyper_state_policy(actor, belief_keys=keys)
     td = rollout_trial(env, policy, episodes * cfg.env.horizon, ExplorationType.DETERMINISTIC,
                        goals.to(env.device))
     return per_episode_returns(td, episodes)

@@ -271,6 +271,55 @@ def test_online_borel_trains_the_dqn_on_the_belief_reward(tmp_path, monkeypatch,
             assert ((r >= -0.1 - 1e-6) & (r <= 1.0 + 1e-6)).all() and not torch.equal(r, env_reward)
 
 
+def test_online_borel_on_the_exact_belief_acts_and_learns_on_exact_hyper_states(tmp_path, monkeypatch):
+    """``online.belief=exact``: no VAE; every DQN batch's hyper-state is ``(s, b_t)`` before the step and
+    ``(s', b_{t+1})`` after it, with ``b`` the exact goal posterior of the batch's own trials (recomputed
+    here with Bayes' rule), and the evaluation's Q-network sees exact posteriors, the prior first."""
+    from brl_recipes.borel import online as online_mod
+    from brl_recipes.borel.agents import HYPER_STATE, OfflineAgent
+    from brl_torchrl.beliefs import GoalPosterior
+
+    seen, evaluated = [], []
+    update = OfflineAgent.update
+    monkeypatch.setattr(OfflineAgent, "update",
+                        lambda self, batch: seen.append(batch.clone()) or update(self, batch))
+    evaluate = online_mod.evaluate
+
+    def spy_evaluate(cfg, actor, encoder, episodes, seed):
+        assert encoder is None
+        record = actor.register_forward_pre_hook(lambda m, args: evaluated.append(args[0][HYPER_STATE].clone()))
+        try:
+            return evaluate(cfg, actor, encoder, episodes, seed)
+        finally:
+            record.remove()
+
+    monkeypatch.setattr(online_mod, "evaluate", spy_evaluate)
+    overrides = ["stage=online", "online.belief=exact", "online.reward=belief_exact", "online.frames=2880",
+                 "online.num_envs=16", "online.initial_trials=16", "online.rl_updates=2",
+                 "online.rl_batch_trials=4", "online.eval_interval=3", "logger.backend=none", "progress=false",
+                 "plot=false",
+                 f"output_dir={tmp_path}"]
+    out = borel.run(load_config("borel", overrides))
+    assert len(seen) == 4 and len(out["online"]["history"]) == 1
+    exact = GoalPosterior(varibad_gridworld())
+    for batch in seen:
+        trials = batch.reshape(4, 60).clone()
+        trials["next", "reward"] = torch.where(trials["next", "terminated"], 1.0, -0.1)  # the collected reward
+        exact(trials)
+        before = torch.cat([trials["observation"], trials["goal_posterior"]], -1)
+        torch.testing.assert_close(trials[HYPER_STATE], before)
+        after = torch.cat([trials["next", "observation"], trials["next", "goal_posterior"]], -1)
+        torch.testing.assert_close(trials["next", HYPER_STATE], after)
+    # evaluation: one row per goal and step, a distribution over the 25 cells, the uniform prior first
+    assert len(evaluated) == 6 * 15 and all(x.shape == (21, 27) for x in evaluated)
+    beliefs = torch.stack(evaluated)[..., 2:]
+    torch.testing.assert_close(beliefs.sum(-1), torch.ones(90, 21))
+    first = beliefs[0]
+    assert ((first > 0).sum(-1) == 21).all() and torch.allclose(first.max(-1).values, torch.tensor(1 / 21))
+    _, weights = borel.read_stage(out["out_dir"] / "online", "online")
+    assert set(weights) == {"actor"}  # no VAE built
+
+
 def test_online_belief_exact_is_refused_off_the_gridworld(tmp_path, capsys):
     assert main(["run", "borel", "env=point_robot", "stage=online", "online.reward=belief_exact",
                  f"output_dir={tmp_path / 'out'}"]) == 2
@@ -279,6 +328,14 @@ def test_online_belief_exact_is_refused_off_the_gridworld(tmp_path, capsys):
     assert not (tmp_path / "out").exists()
     assert main(["run", "borel", "stage=online", "online.reward=belief", f"output_dir={tmp_path / 'o2'}"]) == 2
     assert "online.reward" in capsys.readouterr().err
+    assert main(["run", "borel", "env=point_robot", "stage=online", "online.belief=exact",
+                 f"output_dir={tmp_path / 'o3'}"]) == 2
+    err = capsys.readouterr().err
+    assert "online.belief=exact" in err and "gridworld only" in err
+    assert main(["run", "borel", "stage=online", "online.belief=exact", "online.reward=belief_vae",
+                 f"output_dir={tmp_path / 'o4'}"]) == 2
+    assert "online.reward=belief_vae: it needs the VAE" in capsys.readouterr().err
+    assert not (tmp_path / "o3").exists() and not (tmp_path / "o4").exists()
 
 # ---------------------------------------------------------------------------------------------- point robot
 POINT = ["env=point_robot", "env.train_tasks=3", "env.eval_tasks=4", "collect.trials_per_task=4",
