@@ -20,8 +20,7 @@ import torch
 from omegaconf import OmegaConf
 
 from brl_recipes.borel.borel import load_vae, read_stage
-from brl_recipes.borel.tasks import build_vae, make_base_env, make_prior, reward_function
-from brl_torchrl.beliefs import GoalPosterior
+from brl_recipes.borel.tasks import build_vae, goal_belief_error, make_base_env, make_prior, reward_function
 from brl_torchrl.data import RewardRelabel, StateRelabel, load_dataset
 
 KEYS = ["observation", "action", "episode", ("next", "observation"), ("next", "final_observation"),
@@ -62,11 +61,7 @@ def main():
           f"({a.trials} trials)")
     for name, td in (("collected", data.clone()), ("relabelled", relabel(data.clone()))):
         with torch.no_grad():
-            td = StateRelabel(vae.encoder.eval())(td)
-            td = GoalPosterior(prior, observation_mode="coords")(td)
-            belief = vae.reward_decoder.probabilities(td["next", "belief_mean"])
-            belief = belief / belief.sum(-1, keepdim=True)
-            tv = 0.5 * (belief - td["next", "goal_posterior"]).abs().sum(-1).mean(0)
+            tv = goal_belief_error(vae.reward_decoder, prior, StateRelabel(vae.encoder.eval())(td))
         print(f"{name:>10}: " + " ".join(f"{float(tv[t - 1]):.3f}" for t in STEPS))
 
 

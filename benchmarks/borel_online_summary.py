@@ -28,7 +28,7 @@ EPISODES = 4
 
 
 def read(run_dir: Path, name: str) -> list[dict]:
-    """The evaluation rows (frames, episode_1..4) of a run directory."""
+    """The evaluation rows (frames, episode_1..4, belief_error where logged) of a run directory."""
     table = run_dir / name
     if table.exists():
         with open(table) as f:
@@ -38,9 +38,12 @@ def read(run_dir: Path, name: str) -> list[dict]:
         raise SystemExit(f"{run_dir}: no {name} and no scalars/online/eval (not a run directory?)")
     cols = {e: [line.split(",") for line in (found[0].parent / f"episode_{e}.csv").read_text().split()]
             for e in range(1, EPISODES + 1)}
+    err = found[0].parent / "belief_error.csv"  # online.belief=vae on the gridworld
+    if err.exists():
+        cols["belief_error"] = [line.split(",") for line in err.read_text().split()]
     n = min(len(c) for c in cols.values())
-    return [{"frames": float(cols[1][i][0]), **{f"episode_{e}": float(cols[e][i][1]) for e in cols}}
-            for i in range(n)]
+    return [{"frames": float(cols[1][i][0]), **{k if k == "belief_error" else f"episode_{k}": float(cols[k][i][1])
+                                                for k in cols}} for i in range(n)]
 
 
 def seed(run_dir: Path) -> str:
@@ -71,8 +74,12 @@ def main():
         for th in a.thresholds:
             hit = next((r["frames"] for r in rows if r["episode_2"] >= th), None)
             hits.append("never" if hit is None else f"{hit:.3g}")
+        error = ""
+        if "belief_error" in rows[-1]:
+            error = (f"; belief error (TV) last {rows[-1]['belief_error']:.3f}, mean of the last 5 "
+                     f"{sum(r['belief_error'] for r in last) / len(last):.3f}")
         print(f"{kind}, seed {seed(d)} ({d}): last ({rows[-1]['frames']:.4g} frames) {returns(rows[-1])}; "
-              f"mean of the last 5 {returns(mean)}; first: {' / '.join(hits)}")
+              f"mean of the last 5 {returns(mean)}; first: {' / '.join(hits)}{error}")
     if a.png:
         refs = reference_values(varibad_gridworld(), 15, EPISODES, EPISODES)
         fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)

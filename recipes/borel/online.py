@@ -46,8 +46,8 @@ from brl_torchrl.results import save_figure_atomic, write_csv_atomic
 
 from brl_recipes.borel.agents import HYPER_STATE, hyper_state_policy, mark_terminal
 from brl_recipes.borel.continuous import UniformRandomActions, per_sample_spec
-from brl_recipes.borel.tasks import (EXACT_BELIEF_KEY, build_offline_agent, build_vae, evaluate, goal_reward,
-                                    is_grid, make_base_env, make_prior)
+from brl_recipes.borel.tasks import (EXACT_BELIEF_KEY, build_offline_agent, build_vae, evaluate,
+                                    goal_belief_error, goal_reward, is_grid, make_base_env, make_prior)
 from brl_recipes.varibad.references import reference_values
 from brl_recipes.varibad.utils import rollout_trial
 from brl_recipes.varibad.visualise import curves_figure
@@ -152,11 +152,17 @@ def online(cfg, run_dir: Path, logger, write_stage) -> dict:
                 logs["online/rl_loss"] = agent.update(batch)
         log_metrics(logger, logs, frames)
         if it % o.eval_interval == 0 or it == iterations:
-            returns = evaluate(cfg, agent.actor, None if exact else vae.encoder, episodes, cfg.seed + 7919).mean(0)
+            returns, trials = evaluate(cfg, agent.actor, None if exact else vae.encoder, episodes, cfg.seed + 7919,
+                                       return_trials=True)
+            returns = returns.mean(0)
             row = {"iteration": it, "frames": frames, "wall_s": round(time.perf_counter() - start, 2),
                    **{f"episode_{e + 1}": round(float(r), 4) for e, r in enumerate(returns)}}
+            if grid and not exact:  # the VAE's belief against the exact one, on the greedy policy's own trials
+                row["belief_error"] = round(float(goal_belief_error(vae.reward_decoder, env.base_env.prior,
+                                                                    trials[:, :T]).mean()), 4)
             history.append(row)
-            log_metrics(logger, {f"online/eval/episode_{e + 1}": float(r) for e, r in enumerate(returns)}, frames)
+            log_metrics(logger, {f"online/eval/{k}": float(val) for k, val in row.items()
+                                 if k.startswith("episode_") or k == "belief_error"}, frames)
             bar.set_postfix(ep=" ".join(f"{float(r):.2f}" for r in returns[: cfg.env.episodes]))
     header = list(history[0])
     write_csv_atomic(run_dir / "online_eval.csv", header, [[r[h] for h in header] for r in history])

@@ -18,7 +18,8 @@ from brl_recipes.borel.continuous import make_offline_sac, make_regression_vae, 
 from brl_recipes.varibad.utils import per_episode_returns, rollout_trial
 
 __all__ = ["ENVS", "LOSSES", "is_grid", "make_prior", "make_base_env", "train_goals", "eval_goals", "goal_reward",
-           "reward_function", "build_vae", "build_offline_agent", "evaluate", "EXACT_BELIEF_KEY"]
+           "reward_function", "build_vae", "build_offline_agent", "evaluate", "goal_belief_error",
+           "EXACT_BELIEF_KEY"]
 
 TASK_SEED_OFFSET = 32452843  # the point robot's training goals: a generator of seed + this
 ENVS = ("gridworld", "point_robot")
@@ -93,11 +94,12 @@ def reward_function(cfg, env):
     return goal_reward_function(make_prior(cfg), "coords") if is_grid(cfg) else env.reward_function
 
 
-def evaluate(cfg, actor, encoder, episodes: int, seed: int) -> torch.Tensor:
+def evaluate(cfg, actor, encoder, episodes: int, seed: int, return_trials: bool = False):
     """Per-episode returns ``[goals, episodes]`` of the greedy policy online, one trial per goal (the
     env and the policy are deterministic: one trial per goal is exact), the belief updated every step:
     the VAE's (``VAEBelief(encoder)``), or with ``encoder=None`` the exact goal posterior (the gridworld's
-    ``GoalPosterior``, ``hyper_state = (s, b)``: online BOReL's ``online.belief=exact``)."""
+    ``GoalPosterior``, ``hyper_state = (s, b)``: online BOReL's ``online.belief=exact``). With
+    ``return_trials``, ``(returns, trials)``: the rollout ``[goals, steps]`` too."""
     goals = eval_goals(cfg)
     if encoder is None:
         belief, keys = GoalPosterior(make_prior(cfg)), (EXACT_BELIEF_KEY,)
@@ -107,4 +109,18 @@ def evaluate(cfg, actor, encoder, episodes: int, seed: int) -> torch.Tensor:
     policy = hyper_state_policy(actor, belief_keys=keys)
     td = rollout_trial(env, policy, episodes * cfg.env.horizon, ExplorationType.DETERMINISTIC,
                        goals.to(env.device))
-    return per_episode_returns(td, episodes)
+    returns = per_episode_returns(td, episodes)
+    return (returns, td) if return_trials else returns
+
+
+def goal_belief_error(decoder, prior, trials) -> torch.Tensor:
+    """How far a gridworld VAE's belief is from the exact one along trials ``[B, T]``: per step ``[T]``,
+    the mean total-variation distance ``½ Σ_c |q(c) − b(c)|`` between the Bernoulli reward decoder's heads
+    at the posterior mean after the step (``("next", "belief_mean")``), normalised into a goal distribution
+    ``q`` over the cells, and the exact goal posterior ``b`` after the step (``GoalPosterior``). 0 is
+    exact; 1 is disjoint support."""
+    with torch.no_grad():
+        td = GoalPosterior(prior, observation_mode="coords")(trials.clone())
+        q = decoder.probabilities(td["next", "belief_mean"])
+        q = q / q.sum(-1, keepdim=True)
+        return 0.5 * (q - td["next", EXACT_BELIEF_KEY]).abs().sum(-1).mean(0)

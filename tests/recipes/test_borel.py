@@ -212,6 +212,31 @@ def test_an_existing_collect_path_is_refused(tmp_path, capsys):
     assert "a dataset exists there already" in capsys.readouterr().err
 
 
+def test_goal_belief_error_is_the_total_variation_to_the_exact_posterior():
+    """A decoder whose heads are all equal gives ``q = 1/25`` on every cell, so its distance to a posterior
+    uniform over ``n`` candidate cells is ``1 − n/25``; heads proportional to the exact posterior give 0."""
+    from brl_recipes.borel.tasks import goal_belief_error
+    from brl_torchrl.beliefs import GoalPosterior
+
+    class Heads(nn.Module):  # the decoder's probabilities are the "posterior mean" itself
+        def probabilities(self, latent):
+            return latent
+
+    prior = varibad_gridworld()
+    env = TabularBAMDPEnv(prior, num_envs=6, episodes_per_trial=4, horizon=15, tasks="prior",
+                          observation_mode="coords", seed=3)
+    torch.manual_seed(3)
+    trials = env.rollout(60, break_when_any_done=False)
+    exact = GoalPosterior(prior, observation_mode="coords")(trials.clone())["next", "goal_posterior"]
+    n = (exact > 0).sum(-1).double()
+    assert n.min() < n.max()  # some candidates ruled out, some goals found: the values vary
+    trials["next", "belief_mean"] = torch.ones(6, 60, 25)
+    torch.testing.assert_close(goal_belief_error(Heads(), prior, trials).double(), (1 - n / 25).mean(0),
+                               atol=1e-6, rtol=0)
+    trials["next", "belief_mean"] = 0.5 * exact
+    torch.testing.assert_close(goal_belief_error(Heads(), prior, trials), torch.zeros(60), atol=1e-6, rtol=0)
+
+
 @pytest.mark.parametrize("vae_updates", [0, 2])
 def test_online_borel_trains_from_its_buffer_and_writes_its_curves(tmp_path, vae_updates):
     overrides = ["stage=online", "online.frames=3840", "online.num_envs=16", "online.initial_trials=16",
@@ -221,6 +246,7 @@ def test_online_borel_trains_from_its_buffer_and_writes_its_curves(tmp_path, vae
     out = borel.run(load_config("borel", overrides))
     history = out["online"]["history"]
     assert [h["frames"] for h in history] == [1920, 3840]  # 16 trials of 60 steps per iteration
+    assert all(0 <= h["belief_error"] <= 1 for h in history)  # the VAE's belief against the exact one
     assert all(len([k for k in h if k.startswith("episode_")]) == 6 for h in history)
     manifest, weights = borel.read_stage(out["out_dir"] / "online", "online")
     assert set(weights) == {"vae", "actor"} and manifest["history"] == history
@@ -285,11 +311,11 @@ def test_online_borel_on_the_exact_belief_acts_and_learns_on_exact_hyper_states(
                         lambda self, batch: seen.append(batch.clone()) or update(self, batch))
     evaluate = online_mod.evaluate
 
-    def spy_evaluate(cfg, actor, encoder, episodes, seed):
+    def spy_evaluate(cfg, actor, encoder, episodes, seed, **kwargs):
         assert encoder is None
         record = actor.register_forward_pre_hook(lambda m, args: evaluated.append(args[0][HYPER_STATE].clone()))
         try:
-            return evaluate(cfg, actor, encoder, episodes, seed)
+            return evaluate(cfg, actor, encoder, episodes, seed, **kwargs)
         finally:
             record.remove()
 
