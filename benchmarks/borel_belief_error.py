@@ -1,6 +1,7 @@
 """How far a BOReL VAE's belief is from the exact posterior, on collected and on reward-relabelled trials.
 
     .venv/bin/python benchmarks/borel_belief_error.py DATASET VAE_DIR [--trials 1000] [--seed 0]
+    .venv/bin/python benchmarks/borel_belief_error.py policy RUN_DIR/online
 
 VAE_DIR is a VAE stage's folder (``<run dir>/vae``) or an online BOReL run's (``<run dir>/online``: the VAE
 trained online beside the DQN).
@@ -9,6 +10,10 @@ For trials drawn from a gridworld dataset (``brl run borel stage=collect``), as 
 first two episodes reward-relabelled (BOReL's relabelling), prints the mean total-variation distance
 between the decoder's goal distribution at the posterior mean (normalised over the cells) and the exact
 posterior over the goal cells (``GoalPosterior``) after steps 1, 8, 15, 22, 30, 45 and 60.
+
+DATASET ``policy`` (VAE_DIR an online run's ``online`` folder) measures on the run's own greedy policy
+instead, one trial per goal, and also prints how much of the decoder's goal mass lies on cells the exact
+posterior rules out: cells the trial has visited without the goal, and cells it has not visited.
 """
 from __future__ import annotations
 
@@ -20,7 +25,10 @@ import torch
 from omegaconf import OmegaConf
 
 from brl_recipes.borel.borel import load_vae, read_stage
-from brl_recipes.borel.tasks import build_vae, goal_belief_error, make_base_env, make_prior, reward_function
+from brl_recipes.borel.tasks import (build_offline_agent, build_vae, evaluate, goal_belief_error, make_base_env,
+                                     make_prior, reward_function)
+from brl_torchrl.beliefs import GoalPosterior
+from brl_torchrl.modules import grid_cell_index
 from brl_torchrl.data import RewardRelabel, StateRelabel, load_dataset
 
 KEYS = ["observation", "action", "episode", ("next", "observation"), ("next", "final_observation"),
@@ -42,6 +50,39 @@ def trained_vae(cfg, folder: Path):
     return vae
 
 
+def own_trials(cfg, prior, folder: Path):
+    """The online run's VAE on its own greedy policy's trials, one per goal: the TV per step, and where the
+    decoder's goal mass off the exact posterior's support lies (cells the trial has visited without the goal,
+    or cells it has not visited)."""
+    vae = trained_vae(cfg, folder)  # refuses a folder without a VAE
+    manifest, weights = read_stage(folder, "online")
+    t = OmegaConf.create(manifest["train_config"])
+    agent = build_offline_agent(cfg, t, 2 + 2 * int(manifest["vae_config"]["latent_dim"]))
+    agent.actor.load_state_dict(weights["actor"])
+    episodes = cfg.env.episodes
+    with torch.no_grad():
+        returns, td = evaluate(cfg, agent.actor, vae.encoder.eval(), episodes, cfg.seed, return_trials=True)
+        tv = goal_belief_error(vae.reward_decoder, prior, td)
+        exact = GoalPosterior(prior, observation_mode="coords")(td.clone())["next", "goal_posterior"]
+        q = vae.reward_decoder.probabilities(td["next", "belief_mean"])
+        q = q / q.sum(-1, keepdim=True)
+    cells = grid_cell_index(cfg.env.size)(td["next", "final_observation"])
+    visited = torch.zeros_like(q, dtype=torch.bool)
+    seen = torch.zeros(q.shape[0], q.shape[-1], dtype=torch.bool)
+    for step in range(q.shape[1]):
+        seen[torch.arange(q.shape[0]), cells[:, step]] = True
+        visited[:, step] = seen
+    off = exact == 0
+    on_visited = (q * (off & visited)).sum(-1).mean(0)
+    on_unvisited = (q * (off & ~visited)).sum(-1).mean(0)
+    mean = " / ".join(f"{float(r):.3f}" for r in returns.mean(0))
+    print(f"# the online run's own greedy trials, one per goal: returns {mean}")
+    print(f"# after steps {', '.join(map(str, STEPS))}")
+    print("TV to the exact posterior:        " + " ".join(f"{float(tv[s - 1]):.3f}" for s in STEPS))
+    print("decoder mass on visited cells:    " + " ".join(f"{float(on_visited[s - 1]):.3f}" for s in STEPS))
+    print("... on unvisited excluded cells:  " + " ".join(f"{float(on_unvisited[s - 1]):.3f}" for s in STEPS))
+
+
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("dataset")
@@ -52,6 +93,8 @@ def main():
     cfg = OmegaConf.create({"env": {"name": "gridworld", "size": 5, "horizon": 15, "episodes": 4},
                             "device": "cpu", "seed": a.seed})
     prior = make_prior(cfg)
+    if a.dataset == "policy":
+        return own_trials(cfg, prior, Path(a.vae))
     ds = load_dataset(a.dataset)
     rows = torch.randperm(ds.data.shape[0], generator=torch.Generator().manual_seed(a.seed))[: a.trials]
     data = ds.data[rows].select(*KEYS).to_tensordict()
