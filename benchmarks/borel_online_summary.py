@@ -94,7 +94,7 @@ def main():
             ax.set_title(f"episode {e}")
             ax.set_xlabel("environment frames")
         axes[0].set_ylabel("return")
-        axes[1].legend(fontsize=7, loc="upper left")
+        axes[1].legend(fontsize=7, loc="lower right")
         fig.tight_layout()
         a.png.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(a.png, dpi=110)
