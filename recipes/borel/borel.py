@@ -187,6 +187,7 @@ class OnlineConfig:
     eval_interval: int = setting(20, ge=1)
     reward: str = setting("env", choices=ONLINE_REWARDS)
     belief: str = setting("vae", choices=ONLINE_BELIEFS)
+    kl_weight: float | None = setting(None, ge=0.0)  # the online VAE's KL weight (null: vae.kl_weight)
     belief_samples: int = setting(40, ge=1)
     belief_normalise: bool = setting(True)
 

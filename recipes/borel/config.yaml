@@ -92,6 +92,8 @@ online:                   # stage=online: off-policy variBAD (the vae and train 
   belief: vae             # the policy's belief input: vae (the online VAE's (mu, logvar), variBAD) | exact (the
                           #   exact goal posterior over the cells, no VAE: oracle information, gridworld only;
                           #   it separates what the RL learns from what the VAE's belief allows)
+  kl_weight: null         # the online VAE's KL weight (null: vae.kl_weight, the offline VAE's; the reference's
+                          #   online gridworld uses 1)
   belief_samples: 40      # posterior draws per transition for belief_vae's expectation
   belief_normalise: true  # belief_vae on the gridworld: each draw's Bernoulli heads as one goal distribution over
                           #   the cells (the gridworld has one goal; unused by the point robot's regression decoder)

@@ -16,7 +16,8 @@ normalised into one goal distribution unless ``online.belief_normalise=false``) 
 posterior (``belief_exact``, the gridworld only: oracle information, as the BOReL reference's online
 gridworld uses). The exact R⁺ depends on a trial alone, so it is computed once, when the trial is stored;
 the VAE's changes with the VAE and is recomputed for every sampled batch. Where the Q-target ends
-(``train.terminal=goal``) is read from the collected rewards either way.
+(``train.terminal=goal``) is read from the collected rewards either way. ``online.kl_weight`` sets the
+online VAE's KL weight apart from the offline VAE's ``vae.kl_weight``.
 
 ``online.belief=exact`` (the gridworld only) replaces the VAE by the exact goal posterior
 (:class:`~brl_torchrl.beliefs.GoalPosterior`): the DQN acts on ``(s, b)`` with ``b`` the posterior over the
@@ -77,6 +78,8 @@ def online(cfg, run_dir: Path, logger, write_stage) -> dict:
     ``online/`` (weights and manifest), ``online_eval.csv`` and ``online_curves.png``; returns the
     history (frames and per-episode returns)."""
     o, v, dev = cfg.online, cfg.vae, torch.device(cfg.device)
+    if o.get("kl_weight") is not None:  # the online VAE's own KL weight
+        v = OmegaConf.merge(v, {"kl_weight": float(o.kl_weight)})
     T = cfg.env.horizon * cfg.env.episodes
     grid = is_grid(cfg)
     env = TransformedEnv(make_base_env(cfg, o.num_envs, cfg.env.episodes, cfg.seed))

@@ -237,19 +237,27 @@ def test_goal_belief_error_is_the_total_variation_to_the_exact_posterior():
     torch.testing.assert_close(goal_belief_error(Heads(), prior, trials), torch.zeros(60), atol=1e-6, rtol=0)
 
 
-@pytest.mark.parametrize("vae_updates", [0, 2])
-def test_online_borel_trains_from_its_buffer_and_writes_its_curves(tmp_path, vae_updates):
+@pytest.mark.parametrize("vae_updates, kl_weight", [(0, None), (2, 1.0)])
+def test_online_borel_trains_from_its_buffer_and_writes_its_curves(tmp_path, monkeypatch, vae_updates, kl_weight):
+    from brl_recipes.borel import online as online_mod
+
+    built = []
+    build = online_mod.build_vae
+    monkeypatch.setattr(online_mod, "build_vae", lambda cfg, v: built.append(build(cfg, v)) or built[-1])
     overrides = ["stage=online", "online.frames=3840", "online.num_envs=16", "online.initial_trials=16",
                  f"online.vae_updates={vae_updates}", "online.rl_updates=2", "online.rl_batch_trials=4",
                  "online.eval_interval=2", "vae.batch_trials=8", "logger.backend=none", "progress=false",
-                 "plot=false", f"output_dir={tmp_path}"]
+                 "plot=false", f"output_dir={tmp_path}", *([f"online.kl_weight={kl_weight}"] if kl_weight else [])]
     out = borel.run(load_config("borel", overrides))
+    # online.kl_weight: the online VAE's own KL weight; unset, the vae group's (0.05)
+    assert built[0].kl_weight == (kl_weight or 0.05)
     history = out["online"]["history"]
     assert [h["frames"] for h in history] == [1920, 3840]  # 16 trials of 60 steps per iteration
     assert all(0 <= h["belief_error"] <= 1 for h in history)  # the VAE's belief against the exact one
     assert all(len([k for k in h if k.startswith("episode_")]) == 6 for h in history)
     manifest, weights = borel.read_stage(out["out_dir"] / "online", "online")
     assert set(weights) == {"vae", "actor"} and manifest["history"] == history
+    assert manifest["vae_config"]["kl_weight"] == (kl_weight or 0.05)
     assert (out["out_dir"] / "online_eval.csv").read_text().startswith("iteration,frames,wall_s,episode_1")
 
 
