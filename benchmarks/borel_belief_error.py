@@ -25,9 +25,8 @@ import torch
 from omegaconf import OmegaConf
 
 from brl_recipes.borel.borel import load_vae, read_stage
-from brl_recipes.borel.tasks import (build_offline_agent, build_vae, evaluate, goal_belief_error, make_base_env,
-                                     make_prior, reward_function)
-from brl_torchrl.beliefs import GoalPosterior
+from brl_recipes.borel.tasks import (build_offline_agent, build_vae, evaluate, goal_belief_error, goal_beliefs,
+                                     make_base_env, make_prior, reward_function)
 from brl_torchrl.modules import grid_cell_index
 from brl_torchrl.data import RewardRelabel, StateRelabel, load_dataset
 
@@ -62,16 +61,10 @@ def own_trials(cfg, prior, folder: Path):
     episodes = cfg.env.episodes
     with torch.no_grad():
         returns, td = evaluate(cfg, agent.actor, vae.encoder.eval(), episodes, cfg.seed, return_trials=True)
-        tv = goal_belief_error(vae.reward_decoder, prior, td)
-        exact = GoalPosterior(prior, observation_mode="coords")(td.clone())["next", "goal_posterior"]
-        q = vae.reward_decoder.probabilities(td["next", "belief_mean"])
-        q = q / q.sum(-1, keepdim=True)
+    q, exact = goal_beliefs(vae.reward_decoder, prior, td)
+    tv = 0.5 * (q - exact).abs().sum(-1).mean(0)
     cells = grid_cell_index(cfg.env.size)(td["next", "final_observation"])
-    visited = torch.zeros_like(q, dtype=torch.bool)
-    seen = torch.zeros(q.shape[0], q.shape[-1], dtype=torch.bool)
-    for step in range(q.shape[1]):
-        seen[torch.arange(q.shape[0]), cells[:, step]] = True
-        visited[:, step] = seen
+    visited = torch.nn.functional.one_hot(cells, q.shape[-1]).cummax(1).values.bool()  # reached by step t
     off = exact == 0
     on_visited = (q * (off & visited)).sum(-1).mean(0)
     on_unvisited = (q * (off & ~visited)).sum(-1).mean(0)

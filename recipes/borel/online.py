@@ -130,14 +130,15 @@ def online(cfg, run_dir: Path, logger, write_stage) -> dict:
         td["task"] = td["next", "task"]
         if stored_reward:
             belief_reward(td)
-        if exact:
-            act[0](td)
-            act[0](td["next"])
+        if exact:  # the concatenation (s, b) before and after each step, once per trial
+            concat = act[0]
+            concat(td)
+            concat(td["next"])
         buffer.extend(td.select(*keys))
         frames += o.num_envs * T
         logs = {"online/trial_return": float(td["next", "reward"].sum() / o.num_envs), "online/epsilon": eps}
         if it > initial:
-            for _ in range(o.vae_updates if vae is not None else 0):
+            for _ in range(0 if exact else o.vae_updates):
                 out = vae(buffer.sample(v.batch_trials))
                 loss = sum(val for k, val in out.items() if k.startswith("loss_"))
                 vae_optim.zero_grad(set_to_none=True)

@@ -18,7 +18,7 @@ from brl_recipes.borel.continuous import make_offline_sac, make_regression_vae, 
 from brl_recipes.varibad.utils import per_episode_returns, rollout_trial
 
 __all__ = ["ENVS", "LOSSES", "is_grid", "make_prior", "make_base_env", "train_goals", "eval_goals", "goal_reward",
-           "reward_function", "build_vae", "build_offline_agent", "evaluate", "goal_belief_error",
+           "reward_function", "build_vae", "build_offline_agent", "evaluate", "goal_beliefs", "goal_belief_error",
            "EXACT_BELIEF_KEY"]
 
 TASK_SEED_OFFSET = 32452843  # the point robot's training goals: a generator of seed + this
@@ -113,14 +113,20 @@ def evaluate(cfg, actor, encoder, episodes: int, seed: int, return_trials: bool 
     return (returns, td) if return_trials else returns
 
 
+def goal_beliefs(decoder, prior, trials) -> tuple[torch.Tensor, torch.Tensor]:
+    """A gridworld VAE's goal distribution and the exact one after every step of trials ``[B, T]``, both
+    ``[B, T, cells]``: the Bernoulli reward decoder's heads at the posterior mean after the step
+    (``("next", "belief_mean")``) normalised over the cells, and the exact goal posterior after the step
+    (``GoalPosterior``)."""
+    with torch.no_grad():
+        exact = GoalPosterior(prior, observation_mode="coords")(trials.clone())["next", EXACT_BELIEF_KEY]
+        q = decoder.probabilities(trials["next", "belief_mean"])
+        return q / q.sum(-1, keepdim=True), exact
+
+
 def goal_belief_error(decoder, prior, trials) -> torch.Tensor:
     """How far a gridworld VAE's belief is from the exact one along trials ``[B, T]``: per step ``[T]``,
-    the mean total-variation distance ``½ Σ_c |q(c) − b(c)|`` between the Bernoulli reward decoder's heads
-    at the posterior mean after the step (``("next", "belief_mean")``), normalised into a goal distribution
-    ``q`` over the cells, and the exact goal posterior ``b`` after the step (``GoalPosterior``). 0 is
-    exact; 1 is disjoint support."""
-    with torch.no_grad():
-        td = GoalPosterior(prior, observation_mode="coords")(trials.clone())
-        q = decoder.probabilities(td["next", "belief_mean"])
-        q = q / q.sum(-1, keepdim=True)
-        return 0.5 * (q - td["next", EXACT_BELIEF_KEY]).abs().sum(-1).mean(0)
+    the mean total-variation distance ``½ Σ_c |q(c) − b(c)|`` between the two distributions of
+    :func:`goal_beliefs`. 0 is exact; 1 is disjoint support."""
+    q, b = goal_beliefs(decoder, prior, trials)
+    return 0.5 * (q - b).abs().sum(-1).mean(0)
