@@ -9,7 +9,8 @@ trained online beside the DQN).
 For trials drawn from a gridworld dataset (``brl run borel stage=collect``), as collected and with their
 first two episodes reward-relabelled (BOReL's relabelling), prints the mean total-variation distance
 between the decoder's goal distribution at the posterior mean (normalised over the cells) and the exact
-posterior over the goal cells (``GoalPosterior``) after steps 1, 8, 15, 22, 30, 45 and 60.
+posterior over the goal cells (``GoalPosterior``) after steps 1, 8, 15, 22, 30, 45 and 60; for a VAE trained
+with ``vae.decode_task``, also the task decoder's ``p(goal | m)``.
 
 DATASET ``policy`` (VAE_DIR an online run's ``online`` folder) measures on the run's own greedy policy
 instead, one trial per goal, and also prints how much of the decoder's goal mass lies on cells the exact
@@ -49,6 +50,15 @@ def trained_vae(cfg, folder: Path):
     return vae
 
 
+def decoders(vae):
+    """The goal distributions a VAE reads out: its reward decoder's heads, and with ``vae.decode_task`` its task
+    decoder's categorical ``p(goal | m)`` too."""
+    out = [(vae.reward_decoder, "")]
+    if vae.task_decoder is not None:
+        out.append((vae.task_decoder, " (task decoder)"))
+    return out
+
+
 def own_trials(cfg, prior, folder: Path):
     """The online run's VAE on its own greedy policy's trials, one per goal: the TV per step, and where the
     decoder's goal mass off the exact posterior's support lies (cells the trial has visited without the goal,
@@ -61,19 +71,22 @@ def own_trials(cfg, prior, folder: Path):
     episodes = cfg.env.episodes
     with torch.no_grad():
         returns, td = evaluate(cfg, agent.actor, vae.encoder.eval(), episodes, cfg.seed, return_trials=True)
-    q, exact = goal_beliefs(vae.reward_decoder, prior, td)
-    tv = 0.5 * (q - exact).abs().sum(-1).mean(0)
-    cells = grid_cell_index(cfg.env.size)(td["next", "final_observation"])
-    visited = torch.nn.functional.one_hot(cells, q.shape[-1]).cummax(1).values.bool()  # reached by step t
-    off = exact == 0
-    on_visited = (q * (off & visited)).sum(-1).mean(0)
-    on_unvisited = (q * (off & ~visited)).sum(-1).mean(0)
     mean = " / ".join(f"{float(r):.3f}" for r in returns.mean(0))
     print(f"# the online run's own greedy trials, one per goal: returns {mean}")
     print(f"# after steps {', '.join(map(str, STEPS))}")
-    print("TV to the exact posterior:        " + " ".join(f"{float(tv[s - 1]):.3f}" for s in STEPS))
-    print("decoder mass on visited cells:    " + " ".join(f"{float(on_visited[s - 1]):.3f}" for s in STEPS))
-    print("... on unvisited excluded cells:  " + " ".join(f"{float(on_unvisited[s - 1]):.3f}" for s in STEPS))
+    cells = grid_cell_index(cfg.env.size)(td["next", "final_observation"])
+    for decoder, what in decoders(vae):
+        q, exact = goal_beliefs(decoder, prior, td)
+        tv = 0.5 * (q - exact).abs().sum(-1).mean(0)
+        visited = torch.nn.functional.one_hot(cells, q.shape[-1]).cummax(1).values.bool()  # reached by step t
+        off = exact == 0
+        on_visited = (q * (off & visited)).sum(-1).mean(0)
+        on_unvisited = (q * (off & ~visited)).sum(-1).mean(0)
+        if what:
+            print(f"#{what}")
+        print("TV to the exact posterior:        " + " ".join(f"{float(tv[s - 1]):.3f}" for s in STEPS))
+        print("decoder mass on visited cells:    " + " ".join(f"{float(on_visited[s - 1]):.3f}" for s in STEPS))
+        print("... on unvisited excluded cells:  " + " ".join(f"{float(on_unvisited[s - 1]):.3f}" for s in STEPS))
 
 
 def main():
@@ -97,8 +110,10 @@ def main():
           f"({a.trials} trials)")
     for name, td in (("collected", data.clone()), ("relabelled", relabel(data.clone()))):
         with torch.no_grad():
-            tv = goal_belief_error(vae.reward_decoder, prior, StateRelabel(vae.encoder.eval())(td))
-        print(f"{name:>10}: " + " ".join(f"{float(tv[t - 1]):.3f}" for t in STEPS))
+            td = StateRelabel(vae.encoder.eval())(td)
+        for decoder, what in decoders(vae):
+            tv = goal_belief_error(decoder, prior, td)
+            print(f"{name:>10}{what}: " + " ".join(f"{float(tv[t - 1]):.3f}" for t in STEPS))
 
 
 if __name__ == "__main__":

@@ -319,6 +319,8 @@ class TaskDecoder(nn.Module):
         >>> dec = TaskDecoder(5, num_tasks=25)
         >>> dec.nll(torch.zeros(3, 4, 5), torch.tensor([[1.0], [2.0], [24.0]])).shape
         torch.Size([3, 4])
+        >>> dec.probabilities(torch.zeros(3, 5)).sum(-1)
+        tensor([1.0000, 1.0000, 1.0000], grad_fn=<SumBackward1>)
     """
 
     def __init__(self, latent_dim: int, *, num_tasks: int | None = None, task_dim: int | None = None,
@@ -329,6 +331,13 @@ class TaskDecoder(nn.Module):
             raise ValueError("TaskDecoder: give exactly one of num_tasks (task ids) or task_dim (task vectors)")
         self.num_tasks, self.task_dim = num_tasks, task_dim
         self.net = mlp(latent_dim, layers, num_tasks if num_tasks is not None else task_dim)
+
+    def probabilities(self, latent: torch.Tensor) -> torch.Tensor:
+        """``p(task = i | m)`` for every task id ``i``, ``[..., num_tasks]`` (categorical decoders only)."""
+        if self.num_tasks is None:
+            raise ValueError("TaskDecoder.probabilities: a regression on task vectors has no distribution over "
+                             "task ids (built with task_dim, not num_tasks)")
+        return self.net(latent).softmax(-1)
 
     def nll(self, latent: torch.Tensor, task: torch.Tensor) -> torch.Tensor:
         """``−log p(task | m_t)`` for latents ``[B, E, L]`` and a per-trial task ``[B, d]``: ``[B, E]``."""

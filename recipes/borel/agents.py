@@ -13,7 +13,7 @@ from torchrl.modules import MLP, EGreedyModule, QValueActor
 from torchrl.objectives import DiscreteCQLLoss, DQNLoss, SoftUpdate
 
 from brl_torchrl.losses import VariBADLoss
-from brl_torchrl.modules import MultiHeadBernoulliRewardDecoder, TrajectoryEncoder, grid_cell_index
+from brl_torchrl.modules import MultiHeadBernoulliRewardDecoder, TaskDecoder, TrajectoryEncoder, grid_cell_index
 
 from brl_recipes.varibad.utils import Concat
 
@@ -177,13 +177,18 @@ def make_collection_agent(c, goal_cells: torch.Tensor, num_states: int, obs_dim:
 # ---------------------------------------------------------------------------------------------- VAE
 def make_vae(v, prior, obs_dim: int, num_actions: int, size: int, device) -> VariBADLoss:
     """variBAD's encoder and multi-head Bernoulli reward decoder (one head per cell) in a
-    :class:`~brl_torchrl.losses.VariBADLoss`, config ``v`` (latent, GRU size, embeddings, KL weight)."""
+    :class:`~brl_torchrl.losses.VariBADLoss`, config ``v`` (latent, GRU size, embeddings, KL weight); with
+    ``v.decode_task`` also variBAD's task decoder, a categorical ``p(goal cell | m_t)`` trained by the
+    cross-entropy to the trial's goal at every step."""
     encoder = TrajectoryEncoder(obs_dim, num_actions, v.latent_dim, v.hidden_size,
                                 action_embedding=v.action_embedding, reward_embedding=v.reward_embedding,
                                 state_embedding=v.state_embedding, discrete_actions=True)
     decoder = MultiHeadBernoulliRewardDecoder(v.latent_dim, prior.num_states, list(v.decoder_layers),
                                               cell_index=grid_cell_index(size), positive_reward=prior.goal_reward)
-    return VariBADLoss(encoder, reward_decoder=decoder, kl_weight=v.kl_weight, kl_to=v.kl_to,
+    task_decoder = (TaskDecoder(v.latent_dim, num_tasks=prior.num_states, layers=list(v.decoder_layers))
+                    if v.get("decode_task") else None)
+    return VariBADLoss(encoder, reward_decoder=decoder, task_decoder=task_decoder, kl_weight=v.kl_weight,
+                       kl_to=v.kl_to,
                        elbo_subsample=v.get("elbo_subsample"),
                        decode_subsample=v.get("decode_subsample")).to(device)
 

@@ -141,6 +141,7 @@ class VAEConfig:
     updates: int = setting(3000, ge=1)
     elbo_subsample: int | None = setting(None, ge=1)  # ELBO terms (posteriors) drawn per trial; null: all
     decode_subsample: int | None = setting(None, ge=1)  # decoded steps drawn per posterior; null: all
+    decode_task: bool = setting(False)  # variBAD's task decoder beside the reward decoder (the trial's task)
 
 
 @dataclass

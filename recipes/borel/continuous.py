@@ -20,7 +20,7 @@ from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate
 
 from brl_torchrl.losses import VariBADLoss
-from brl_torchrl.modules import RewardRegressionDecoder, TrajectoryEncoder
+from brl_torchrl.modules import RewardRegressionDecoder, TaskDecoder, TrajectoryEncoder
 
 from brl_recipes.borel.agents import (HYPER_STATE, CollectionAgent, OfflineAgent, PerTaskBuffer, TaskEnsembleMLP,
                                       q_learning_step)
@@ -177,15 +177,19 @@ def make_sac_collection_agent(c, goals: torch.Tensor, obs_dim: int, action_spec,
                               PerTaskBuffer(K, capacity), goal_reward, slot)
 
 
-def make_regression_vae(v, obs_dim: int, action_dim: int, device) -> VariBADLoss:
+def make_regression_vae(v, obs_dim: int, action_dim: int, device, task_dim: int = 2) -> VariBADLoss:
     """variBAD's encoder (continuous actions) and a reward regression decoder ``r̂(m, s′)`` trained by
-    squared error, in a :class:`~brl_torchrl.losses.VariBADLoss` (config ``v``)."""
+    squared error, in a :class:`~brl_torchrl.losses.VariBADLoss` (config ``v``); with ``v.decode_task`` also
+    variBAD's task decoder, a regression of the task vector (``task_dim``: the goal's position) on ``m_t``."""
     encoder = TrajectoryEncoder(obs_dim, action_dim, v.latent_dim, v.hidden_size,
                                 action_embedding=v.action_embedding, reward_embedding=v.reward_embedding,
                                 state_embedding=v.state_embedding, discrete_actions=False)
     decoder = RewardRegressionDecoder(v.latent_dim, obs_dim, action_dim, list(v.decoder_layers),
                                       input_next_state=True, discrete_actions=False)
-    return VariBADLoss(encoder, reward_decoder=decoder, kl_weight=v.kl_weight, kl_to=v.kl_to,
+    task_decoder = (TaskDecoder(v.latent_dim, task_dim=task_dim, layers=list(v.decoder_layers))
+                    if v.get("decode_task") else None)
+    return VariBADLoss(encoder, reward_decoder=decoder, task_decoder=task_decoder, kl_weight=v.kl_weight,
+                       kl_to=v.kl_to,
                        elbo_subsample=v.get("elbo_subsample"),
                        decode_subsample=v.get("decode_subsample")).to(device)
 

@@ -162,11 +162,13 @@ def online(cfg, run_dir: Path, logger, write_stage) -> dict:
             row = {"iteration": it, "frames": frames, "wall_s": round(time.perf_counter() - start, 2),
                    **{f"episode_{e + 1}": round(float(r), 4) for e, r in enumerate(returns)}}
             if grid and not exact:  # the VAE's belief against the exact one, on the greedy policy's own trials
-                row["belief_error"] = round(float(goal_belief_error(vae.reward_decoder, env.base_env.prior,
-                                                                    trials[:, :T]).mean()), 4)
+                for key, decoder in (("belief_error", vae.reward_decoder), ("belief_error_task", vae.task_decoder)):
+                    if decoder is not None:  # the task decoder's p(goal | m) too, with vae.decode_task
+                        err = goal_belief_error(decoder, env.base_env.prior, trials[:, :T])
+                        row[key] = round(float(err.mean()), 4)
             history.append(row)
             log_metrics(logger, {f"online/eval/{k}": float(val) for k, val in row.items()
-                                 if k.startswith("episode_") or k == "belief_error"}, frames)
+                                 if k.startswith(("episode_", "belief_error"))}, frames)
             bar.set_postfix(ep=" ".join(f"{float(r):.2f}" for r in returns[: cfg.env.episodes]))
     header = list(history[0])
     write_csv_atomic(run_dir / "online_eval.csv", header, [[r[h] for h in header] for r in history])

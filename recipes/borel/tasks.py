@@ -116,8 +116,9 @@ def evaluate(cfg, actor, encoder, episodes: int, seed: int, return_trials: bool 
 def goal_beliefs(decoder, prior, trials) -> tuple[torch.Tensor, torch.Tensor]:
     """A gridworld VAE's goal distribution and the exact one after every step of trials ``[B, T]``, both
     ``[B, T, cells]``: the Bernoulli reward decoder's heads at the posterior mean after the step
-    (``("next", "belief_mean")``) normalised over the cells, and the exact goal posterior after the step
-    (``GoalPosterior``)."""
+    (``("next", "belief_mean")``) normalised over the cells (or a categorical task decoder's ``p(goal | m)``,
+    ``vae.decode_task``: any ``decoder`` with ``probabilities(m)`` over the cells), and the exact goal
+    posterior after the step (``GoalPosterior``)."""
     with torch.no_grad():
         exact = GoalPosterior(prior, observation_mode="coords")(trials.clone())["next", EXACT_BELIEF_KEY]
         q = decoder.probabilities(trials["next", "belief_mean"])

@@ -83,6 +83,19 @@ def test_the_encoder_and_decoders_use_torchrl_mlps():
     assert _count(MultiHeadBernoulliRewardDecoder(3, 25)) == (3 * 32 + 32) + (32 * 32 + 32) + (32 * 25 + 25)
 
 
+def test_the_task_decoders_probabilities_are_its_likelihood_of_each_task_id():
+    torch.manual_seed(0)
+    dec = TaskDecoder(3, num_tasks=25)
+    m = torch.randn(4, 1, 3)
+    p = dec.probabilities(m)  # [4, 1, 25]
+    torch.testing.assert_close(p.sum(-1), torch.ones(4, 1))
+    for i in (0, 7, 24):  # exp(−nll) of task id i at the same latent
+        nll = dec.nll(m, torch.full((4, 1), float(i)))
+        torch.testing.assert_close(p[..., i], (-nll).exp())
+    with pytest.raises(ValueError, match="no distribution over task ids"):
+        TaskDecoder(3, task_dim=2).probabilities(m)
+
+
 def _module_env(module, N=5, k=2, H=4, seed=3):
     base = TabularBAMDPEnv(varibad_gridworld(), num_envs=N, episodes_per_trial=k, horizon=H,
                            observation_mode="coords", seed=seed)

@@ -237,8 +237,55 @@ def test_goal_belief_error_is_the_total_variation_to_the_exact_posterior():
     torch.testing.assert_close(goal_belief_error(Heads(), prior, trials), torch.zeros(60), atol=1e-6, rtol=0)
 
 
-@pytest.mark.parametrize("vae_updates, kl_weight", [(0, None), (2, 1.0)])
-def test_online_borel_trains_from_its_buffer_and_writes_its_curves(tmp_path, monkeypatch, vae_updates, kl_weight):
+@pytest.mark.parametrize("env", ["gridworld", "point_robot"])
+def test_the_task_decoder_is_trained_on_the_trials_own_task_at_every_posterior(env):
+    """``vae.decode_task``: variBAD's task decoder beside the reward decoder. Its term sums, over a trial's
+    ``T + 1`` posteriors, ``−log p(goal | m_t)`` (gridworld: a categorical over the 25 cells) or
+    ``‖ĝ(m_t) − goal‖²`` (point robot), averaged over trials; with a constant output layer it is known by
+    hand whatever latents the encoder draws."""
+    from brl_recipes.borel.tasks import build_vae, make_base_env
+
+    cfg = load_config("borel", [f"env={env}", "vae.decode_task=true"])
+    vae = build_vae(cfg, cfg.vae)
+    assert load_config("borel", [f"env={env}"]).vae.decode_task is False  # off by default
+    assert build_vae(cfg, load_config("borel", [f"env={env}"]).vae).task_decoder is None
+    base = make_base_env(cfg, 6, cfg.env.episodes, 5)
+    T = cfg.env.horizon * cfg.env.episodes
+    torch.manual_seed(5)
+    trials = base.rollout(T, break_when_any_done=False)
+    trials["task"] = trials["next", "task"]
+    out_layer = vae.task_decoder.net[-1]
+    with torch.no_grad():
+        out_layer.weight.zero_()
+        if env == "gridworld":  # logit 30 on the first trial's goal cell c, 0 elsewhere
+            goal = trials["task"][:, 0, 0].long()
+            c = int(goal[0])
+            assert (goal != c).any()
+            out_layer.bias.zero_()
+            out_layer.bias[c] = 30.0
+            lse = torch.logsumexp(out_layer.bias.double(), 0)
+            ce = torch.where(goal == c, lse - 30.0, lse)
+        else:  # the prediction (0.3, 0.4) for every posterior
+            out_layer.bias.copy_(torch.tensor([0.3, 0.4]))
+            ce = (trials["task"][:, 0].double() - torch.tensor([0.3, 0.4], dtype=torch.float64)).pow(2).sum(-1)
+    loss = vae(trials)["loss_task"]
+    torch.testing.assert_close(loss.double(), (T + 1) * ce.mean(), rtol=1e-5, atol=1e-4)
+    fresh = build_vae(cfg, cfg.vae)  # as built, the term trains the encoder too: the latents carry the task
+    fresh(trials)["loss_task"].backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in fresh.encoder.parameters())
+
+
+def test_a_vae_stage_with_the_task_decoder_saves_and_reloads_it(tmp_path):
+    out = borel.run(load_config("borel", [*TINY, "vae.decode_task=true", "stage=all", f"output_dir={tmp_path}"]))
+    manifest, vae = borel.load_vae(load_config("borel", TINY), out["out_dir"] / "vae")
+    assert manifest["config"]["decode_task"] is True and vae.task_decoder is not None
+    _, weights = borel.read_stage(out["out_dir"] / "vae", "vae")
+    assert any(k.startswith("task_decoder.") for k in weights["vae"])
+
+
+@pytest.mark.parametrize("vae_updates, kl_weight, decode_task", [(0, None, False), (2, 1.0, True)])
+def test_online_borel_trains_from_its_buffer_and_writes_its_curves(tmp_path, monkeypatch, vae_updates, kl_weight,
+                                                                   decode_task):
     from brl_recipes.borel import online as online_mod
 
     built = []
@@ -247,13 +294,18 @@ def test_online_borel_trains_from_its_buffer_and_writes_its_curves(tmp_path, mon
     overrides = ["stage=online", "online.frames=3840", "online.num_envs=16", "online.initial_trials=16",
                  f"online.vae_updates={vae_updates}", "online.rl_updates=2", "online.rl_batch_trials=4",
                  "online.eval_interval=2", "vae.batch_trials=8", "logger.backend=none", "progress=false",
-                 "plot=false", f"output_dir={tmp_path}", *([f"online.kl_weight={kl_weight}"] if kl_weight else [])]
+                 "plot=false", f"output_dir={tmp_path}", f"vae.decode_task={decode_task}",
+                 *([f"online.kl_weight={kl_weight}"] if kl_weight else [])]
     out = borel.run(load_config("borel", overrides))
     # online.kl_weight: the online VAE's own KL weight; unset, the vae group's (0.05)
     assert built[0].kl_weight == (kl_weight or 0.05)
     history = out["online"]["history"]
     assert [h["frames"] for h in history] == [1920, 3840]  # 16 trials of 60 steps per iteration
     assert all(0 <= h["belief_error"] <= 1 for h in history)  # the VAE's belief against the exact one
+    # with the task decoder, its p(goal | m) against the exact posterior too
+    assert all(("belief_error_task" in h) == decode_task for h in history)
+    assert all(0 <= h.get("belief_error_task", 0) <= 1 for h in history)
+    assert (built[0].task_decoder is not None) == decode_task
     assert all(len([k for k in h if k.startswith("episode_")]) == 6 for h in history)
     manifest, weights = borel.read_stage(out["out_dir"] / "online", "online")
     assert set(weights) == {"vae", "actor"} and manifest["history"] == history
