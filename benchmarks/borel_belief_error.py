@@ -66,11 +66,14 @@ def own_trials(cfg, prior, folder: Path):
     vae = trained_vae(cfg, folder)  # refuses a folder without a VAE
     manifest, weights = read_stage(folder, "online")
     t = OmegaConf.create(manifest["train_config"])
-    agent = build_offline_agent(cfg, t, 2 + 2 * int(manifest["vae_config"]["latent_dim"]))
+    decoded = manifest["config"].get("belief") == "decoded"  # the policy saw (s, q(mu)): online.belief=decoded
+    in_dim = 2 + (prior.num_states if decoded else 2 * int(manifest["vae_config"]["latent_dim"]))
+    agent = build_offline_agent(cfg, t, in_dim)
     agent.actor.load_state_dict(weights["actor"])
     episodes = cfg.env.episodes
     with torch.no_grad():
-        returns, td = evaluate(cfg, agent.actor, vae.encoder.eval(), episodes, cfg.seed, return_trials=True)
+        returns, td = evaluate(cfg, agent.actor, vae.encoder.eval(), episodes, cfg.seed, return_trials=True,
+                               belief_decoder=vae.reward_decoder if decoded else None)
     mean = " / ".join(f"{float(r):.3f}" for r in returns.mean(0))
     print(f"# the online run's own greedy trials, one per goal: returns {mean}")
     print(f"# after steps {', '.join(map(str, STEPS))}")

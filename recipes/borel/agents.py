@@ -18,7 +18,8 @@ from brl_torchrl.modules import MultiHeadBernoulliRewardDecoder, TaskDecoder, Tr
 from brl_recipes.varibad.utils import Concat
 
 __all__ = ["TaskEnsembleMLP", "CollectionAgent", "make_collection_agent", "make_vae", "make_offline_agent",
-           "OfflineAgent", "hyper_state_policy", "TaskBatchSampler", "PerTaskBuffer", "mark_terminal", "TERMINALS"]
+           "OfflineAgent", "hyper_state_policy", "TaskBatchSampler", "PerTaskBuffer", "mark_terminal", "TERMINALS",
+           "DECODED_BELIEF_KEY", "DecodedGoalBelief", "decoded_belief_policy", "decode_hyper_states"]
 
 
 # ---------------------------------------------------------------------------------------------- collection
@@ -195,6 +196,50 @@ def make_vae(v, prior, obs_dim: int, num_actions: int, size: int, device) -> Var
 
 # ---------------------------------------------------------------------------------------------- offline RL
 HYPER_STATE = "hyper_state"
+
+
+#: where :class:`DecodedGoalBelief` writes the VAE's belief read out over the cells (``online.belief=decoded``)
+DECODED_BELIEF_KEY = "decoded_goal_belief"
+
+
+class DecodedGoalBelief(nn.Module):
+    """The VAE's belief as a goal distribution over the cells: the multi-head reward decoder's heads at the
+    posterior mean, ``q(c) ∝ p(r = goal reward | m, c)`` (the gridworld has one goal). A function of ``m``
+    alone, in coordinates that keep their meaning while the encoder's latent space moves.
+
+    Examples:
+        >>> dec = MultiHeadBernoulliRewardDecoder(5, 25, cell_index=grid_cell_index(5))
+        >>> DecodedGoalBelief(dec)(torch.zeros(3, 5)).sum(-1)
+        tensor([1.0000, 1.0000, 1.0000])
+    """
+
+    def __init__(self, decoder: MultiHeadBernoulliRewardDecoder):
+        super().__init__()
+        self.decoder = decoder
+
+    @torch.no_grad()
+    def forward(self, mean: torch.Tensor) -> torch.Tensor:
+        q = self.decoder.probabilities(mean)
+        return q / q.sum(-1, keepdim=True)
+
+
+def decoded_belief_policy(actor: QValueActor, decoder: MultiHeadBernoulliRewardDecoder,
+                          mean_key="belief_mean") -> TensorDictSequential:
+    """:func:`hyper_state_policy` on ``(s, q)``, ``q`` the :class:`DecodedGoalBelief` of the VAE's posterior mean
+    (``VAEBelief``'s ``mean_key``)."""
+    decode = TensorDictModule(DecodedGoalBelief(decoder), in_keys=[mean_key], out_keys=[DECODED_BELIEF_KEY])
+    return TensorDictSequential(decode, hyper_state_policy(actor, belief_keys=(DECODED_BELIEF_KEY,)))
+
+
+def decode_hyper_states(batch: TensorDict, decoder: MultiHeadBernoulliRewardDecoder, obs_dim: int,
+                        mean_key="belief_mean") -> TensorDict:
+    """Replace the ``(s, μ, logvar)`` hyper-states :class:`~brl_torchrl.data.StateRelabel` wrote (root and
+    ``"next"``) by ``(s, q(μ))``, ``q`` the :class:`DecodedGoalBelief`."""
+    decode = DecodedGoalBelief(decoder)
+    for part in (batch, batch.get("next")):
+        s = part.get(HYPER_STATE)[..., :obs_dim]
+        part.set(HYPER_STATE, torch.cat([s, decode(part.get(mean_key)).to(s.dtype)], -1))
+    return batch
 
 
 def hyper_state_policy(actor: QValueActor, observation_key="observation",

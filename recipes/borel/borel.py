@@ -73,8 +73,9 @@ register_resolvers()
 STAGES = ("collect", "vae", "relabel", "train", "eval", "all", "online")
 #: the online policy's reward (``online.reward``): the collected one, or R⁺ under the VAE's / the exact belief
 ONLINE_REWARDS = ("env", "belief_vae", "belief_exact")
-#: the online policy's belief input (``online.belief``): the VAE's posterior, or the exact one (gridworld)
-ONLINE_BELIEFS = ("vae", "exact")
+#: the online policy's belief input (``online.belief``): the VAE's posterior, its reward decoder's goal
+#: distribution over the cells (gridworld), or the exact posterior (gridworld)
+ONLINE_BELIEFS = ("vae", "decoded", "exact")
 STAGE_FORMAT = "brl-borel-stage"
 #: the rollout keys a dataset keeps (the writer adds ``task`` and ``task_id``)
 DATASET_KEYS = ["observation", "action", "episode", ("next", "observation"), ("next", "final_observation"),
@@ -239,6 +240,9 @@ def check_config(cfg) -> dict:
     if o["belief"] == "exact" and name != "gridworld":
         raise ConfigError(f"online.belief=exact: the exact goal posterior exists for env.name=gridworld only "
                           f"(env.name={name}); use online.belief=vae")
+    if o["belief"] == "decoded" and name != "gridworld":
+        raise ConfigError(f"online.belief=decoded: a goal distribution over the cells needs the gridworld's "
+                          f"multi-head reward decoder (env.name={name}); use online.belief=vae")
     if o["belief"] == "exact" and o["reward"] == "belief_vae":
         raise ConfigError("online.reward=belief_vae: it needs the VAE, which online.belief=exact does not train; "
                           "use online.reward=env or belief_exact, or online.belief=vae")

@@ -91,7 +91,9 @@ online:                   # stage=online: off-policy variBAD (the vae and train 
   reward: env             # the policy's reward: env (the rewards collected) | belief_vae (R+, the VAE decoder's
                           #   expected reward under the posterior before each step) | belief_exact (R+ under
                           #   the exact goal posterior: oracle information, gridworld only; the reference's choice)
-  belief: vae             # the policy's belief input: vae (the online VAE's (mu, logvar), variBAD) | exact (the
+  belief: vae             # the policy's belief input: vae (the online VAE's (mu, logvar), variBAD) | decoded (the
+                          #   VAE's reward decoder's heads at mu, normalised into a goal distribution over the cells:
+                          #   coordinates that keep their meaning while the latent space moves; gridworld) | exact (the
                           #   exact goal posterior over the cells, no VAE: oracle information, gridworld only;
                           #   it separates what the RL learns from what the VAE's belief allows)
   kl_weight: null         # the online VAE's KL weight (null: vae.kl_weight, the offline VAE's; the reference's

@@ -24,6 +24,12 @@ online VAE's KL weight apart from the offline VAE's ``vae.kl_weight``.
 cells, no VAE is trained, and the hyper-states are stored with the trials. It is oracle information, the
 off-policy counterpart of variBAD's belief oracle: it measures what the DQN learns when the belief is
 exact, apart from what the VAE's belief allows.
+
+``online.belief=decoded`` (the gridworld only) keeps the VAE but gives the DQN ``(s, q)``, ``q`` the reward
+decoder's heads at the posterior mean normalised into a goal distribution over the cells
+(:class:`~brl_recipes.borel.agents.DecodedGoalBelief`), in place of ``(μ, logvar)``. ``q`` is a function of
+``μ``; what changes is that its coordinates mean the same thing (a probability per cell) while the VAE
+trains and its latent space moves under the DQN.
 """
 from __future__ import annotations
 
@@ -45,7 +51,8 @@ from brl_torchrl.data import BeliefReward, StateRelabel
 from brl_torchrl.loggers import log_image, log_metrics
 from brl_torchrl.results import save_figure_atomic, write_csv_atomic
 
-from brl_recipes.borel.agents import HYPER_STATE, hyper_state_policy, mark_terminal
+from brl_recipes.borel.agents import (HYPER_STATE, decode_hyper_states, decoded_belief_policy, hyper_state_policy,
+                                      mark_terminal)
 from brl_recipes.borel.continuous import UniformRandomActions, per_sample_spec
 from brl_recipes.borel.tasks import (EXACT_BELIEF_KEY, build_offline_agent, build_vae, evaluate,
                                     goal_belief_error, goal_reward, is_grid, make_base_env, make_prior)
@@ -94,6 +101,9 @@ def online(cfg, run_dir: Path, logger, write_stage) -> dict:
         vae_optim = torch.optim.Adam(vae.parameters(), lr=v.lr)
         env.append_transform(VAEBelief(vae.encoder))
         belief_keys, in_dim = ("belief_mean", "belief_logvar"), obs_dim + 2 * v.latent_dim
+    decoder = vae.reward_decoder if o.belief == "decoded" else None  # the policy sees (s, q(mu)) instead
+    if decoder is not None:
+        in_dim = obs_dim + env.base_env.prior.num_states
     agent = build_offline_agent(cfg, cfg.train, in_dim)
     if grid:
         explore = EGreedyModule(Categorical(env.base_env.prior.num_actions, device=dev), eps_init=o.eps_init,
@@ -101,7 +111,8 @@ def online(cfg, run_dir: Path, logger, write_stage) -> dict:
     else:  # SAC explores by sampling its policy; eps: the probability of a uniform action instead
         space = per_sample_spec(env.action_spec).space
         explore = UniformRandomActions(space.low, space.high).to(dev)
-    act = hyper_state_policy(agent.actor, belief_keys=belief_keys)
+    act = (hyper_state_policy(agent.actor, belief_keys=belief_keys) if decoder is None else
+           decoded_belief_policy(agent.actor, decoder))
     policy = TensorDictSequential(act, explore)
     buffer = ReplayBuffer(storage=LazyTensorStorage(o.buffer_trials, device=dev), sampler=RandomSampler())
     # the VAE's hyper-states are recomputed with the current encoder for every batch; the exact ones are
@@ -148,6 +159,8 @@ def online(cfg, run_dir: Path, logger, write_stage) -> dict:
             for _ in range(o.rl_updates):
                 batch = buffer.sample(o.rl_batch_trials)
                 batch = batch if relabel is None else relabel(batch)
+                if decoder is not None:
+                    batch = decode_hyper_states(batch, decoder, obs_dim)
                 if belief_reward is not None and not stored_reward:
                     belief_reward(batch)
                 batch = mark_terminal(batch.reshape(-1), cfg.train.terminal, terminal_reward)
@@ -157,7 +170,7 @@ def online(cfg, run_dir: Path, logger, write_stage) -> dict:
         log_metrics(logger, logs, frames)
         if it % o.eval_interval == 0 or it == iterations:
             returns, trials = evaluate(cfg, agent.actor, None if exact else vae.encoder, episodes, cfg.seed + 7919,
-                                       return_trials=True)
+                                       return_trials=True, belief_decoder=decoder)
             returns = returns.mean(0)
             row = {"iteration": it, "frames": frames, "wall_s": round(time.perf_counter() - start, 2),
                    **{f"episode_{e + 1}": round(float(r), 4) for e, r in enumerate(returns)}}
@@ -175,7 +188,8 @@ def online(cfg, run_dir: Path, logger, write_stage) -> dict:
     write_csv_atomic(run_dir / "online_eval.csv", header, [[r[h] for h in header] for r in history])
     if cfg.plot:
         algo = "DQN" if grid else "SAC"
-        title = f"online off-policy variBAD ({algo}{', exact belief' if exact else ''})"
+        title = f"online off-policy variBAD ({algo}{', exact belief' if exact else ''}" \
+                f"{', decoded belief' if decoder is not None else ''})"
         fig = curves_figure(history, refs, cfg.env.episodes, title=title)
         save_figure_atomic(fig, run_dir / "online_curves.png", dpi=110, bbox_inches="tight")
         log_image(logger, "online/curves", run_dir / "online_curves.png", frames)

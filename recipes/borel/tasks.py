@@ -13,7 +13,7 @@ from brl_envs.domains import varibad_gridworld
 from brl_torchrl.beliefs import GoalPosterior, VAEBelief
 from brl_torchrl.data import goal_reward_function
 
-from brl_recipes.borel.agents import hyper_state_policy, make_offline_agent, make_vae
+from brl_recipes.borel.agents import decoded_belief_policy, hyper_state_policy, make_offline_agent, make_vae
 from brl_recipes.borel.continuous import make_offline_sac, make_regression_vae, semicircle_task_goals
 from brl_recipes.varibad.utils import per_episode_returns, rollout_trial
 
@@ -94,19 +94,21 @@ def reward_function(cfg, env):
     return goal_reward_function(make_prior(cfg), "coords") if is_grid(cfg) else env.reward_function
 
 
-def evaluate(cfg, actor, encoder, episodes: int, seed: int, return_trials: bool = False):
+def evaluate(cfg, actor, encoder, episodes: int, seed: int, return_trials: bool = False, belief_decoder=None):
     """Per-episode returns ``[goals, episodes]`` of the greedy policy online, one trial per goal (the
     env and the policy are deterministic: one trial per goal is exact), the belief updated every step:
-    the VAE's (``VAEBelief(encoder)``), or with ``encoder=None`` the exact goal posterior (the gridworld's
-    ``GoalPosterior``, ``hyper_state = (s, b)``: online BOReL's ``online.belief=exact``). With
-    ``return_trials``, ``(returns, trials)``: the rollout ``[goals, steps]`` too."""
+    the VAE's (``VAEBelief(encoder)``, ``hyper_state = (s, μ, logvar)``; with ``belief_decoder``, the
+    gridworld's reward decoder, ``(s, q(μ))``: online BOReL's ``online.belief=decoded``), or with
+    ``encoder=None`` the exact goal posterior (the gridworld's ``GoalPosterior``, ``hyper_state = (s, b)``:
+    ``online.belief=exact``). With ``return_trials``, ``(returns, trials)``: the rollout ``[goals, steps]`` too."""
     goals = eval_goals(cfg)
     if encoder is None:
         belief, keys = GoalPosterior(make_prior(cfg)), (EXACT_BELIEF_KEY,)
     else:
         belief, keys = VAEBelief(encoder), ("belief_mean", "belief_logvar")
     env = TransformedEnv(make_base_env(cfg, len(goals), episodes, seed), belief)
-    policy = hyper_state_policy(actor, belief_keys=keys)
+    policy = (hyper_state_policy(actor, belief_keys=keys) if belief_decoder is None else
+              decoded_belief_policy(actor, belief_decoder))
     td = rollout_trial(env, policy, episodes * cfg.env.horizon, ExplorationType.DETERMINISTIC,
                        goals.to(env.device))
     returns = per_episode_returns(td, episodes)

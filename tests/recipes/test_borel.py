@@ -406,6 +406,51 @@ def test_online_borel_on_the_exact_belief_acts_and_learns_on_exact_hyper_states(
     assert set(weights) == {"actor"}  # no VAE built
 
 
+def test_online_borel_on_the_decoded_belief_learns_on_the_decoders_goal_distribution(tmp_path, monkeypatch):
+    """``online.belief=decoded``: the DQN's hyper-state is ``(s, q)``, ``q(c) ∝ p(r = 1 | μ, c)`` the reward
+    decoder's heads at the encoder's posterior mean over the batch's own trial (recomputed here with the
+    same VAE, kept fixed by ``online.vae_updates=0``), before and after each step; the evaluation's
+    Q-network sees goal distributions over the 25 cells."""
+    from brl_recipes.borel import online as online_mod
+    from brl_recipes.borel.agents import HYPER_STATE, OfflineAgent
+    from brl_torchrl.data import StateRelabel
+
+    seen, evaluated, built = [], [], []
+    update = OfflineAgent.update
+    monkeypatch.setattr(OfflineAgent, "update",
+                        lambda self, batch: seen.append(batch.clone()) or update(self, batch))
+    build = online_mod.build_vae
+    monkeypatch.setattr(online_mod, "build_vae", lambda cfg, v: built.append(build(cfg, v)) or built[-1])
+    evaluate = online_mod.evaluate
+
+    def spy_evaluate(cfg, actor, encoder, episodes, seed, **kwargs):
+        assert kwargs["belief_decoder"] is built[0].reward_decoder
+        record = actor.register_forward_pre_hook(lambda m, args: evaluated.append(args[0][HYPER_STATE].clone()))
+        try:
+            return evaluate(cfg, actor, encoder, episodes, seed, **kwargs)
+        finally:
+            record.remove()
+
+    monkeypatch.setattr(online_mod, "evaluate", spy_evaluate)
+    overrides = ["stage=online", "online.belief=decoded", "online.frames=2880", "online.num_envs=16",
+                 "online.initial_trials=16", "online.vae_updates=0", "online.rl_updates=2",
+                 "online.rl_batch_trials=4", "online.eval_interval=3", "logger.backend=none", "progress=false",
+                 "plot=false", f"output_dir={tmp_path}"]
+    out = borel.run(load_config("borel", overrides))
+    assert len(seen) == 4 and len(out["online"]["history"]) == 1
+    vae = built[0]
+    for batch in seen:
+        trials = StateRelabel(vae.encoder)(batch.reshape(4, 60).clone())
+        for part, obs in ((trials, trials["observation"]), (trials["next"], trials["next", "observation"])):
+            heads = vae.reward_decoder.probabilities(part["belief_mean"])
+            q = heads / heads.sum(-1, keepdim=True)
+            torch.testing.assert_close(part[HYPER_STATE], torch.cat([obs, q], -1))
+    assert len(evaluated) == 6 * 15 and all(x.shape == (21, 27) for x in evaluated)
+    torch.testing.assert_close(torch.stack(evaluated)[..., 2:].sum(-1), torch.ones(90, 21))
+    _, weights = borel.read_stage(out["out_dir"] / "online", "online")
+    assert set(weights) == {"vae", "actor"}
+
+
 def test_online_belief_exact_is_refused_off_the_gridworld(tmp_path, capsys):
     assert main(["run", "borel", "env=point_robot", "stage=online", "online.reward=belief_exact",
                  f"output_dir={tmp_path / 'out'}"]) == 2
@@ -421,7 +466,11 @@ def test_online_belief_exact_is_refused_off_the_gridworld(tmp_path, capsys):
     assert main(["run", "borel", "stage=online", "online.belief=exact", "online.reward=belief_vae",
                  f"output_dir={tmp_path / 'o4'}"]) == 2
     assert "online.reward=belief_vae: it needs the VAE" in capsys.readouterr().err
-    assert not (tmp_path / "o3").exists() and not (tmp_path / "o4").exists()
+    assert main(["run", "borel", "env=point_robot", "stage=online", "online.belief=decoded",
+                 f"output_dir={tmp_path / 'o5'}"]) == 2
+    err = capsys.readouterr().err
+    assert "online.belief=decoded" in err and "multi-head reward decoder" in err
+    assert not (tmp_path / "o3").exists() and not (tmp_path / "o4").exists() and not (tmp_path / "o5").exists()
 
 # ---------------------------------------------------------------------------------------------- point robot
 POINT = ["env=point_robot", "env.train_tasks=3", "env.eval_tasks=4", "collect.trials_per_task=4",
