@@ -1,13 +1,15 @@
 """BOReL's offline DQN on the gridworld, on the exact goal posterior or a trained VAE's, with or without
 reward-relabelled copies of the trials in the RL data.
 
-    .venv/bin/python benchmarks/borel_offline_dqn.py DATASET [--vae VAE_DIR] [--copies K] [--no-original]
-        [--belief-reward] [--updates 25000] [--eval-interval 2500] [--seed 0]
+    .venv/bin/python benchmarks/borel_offline_dqn.py DATASET [--vae VAE_DIR [--decoded]] [--copies K]
+        [--no-original] [--belief-reward] [--updates 25000] [--eval-interval 2500] [--seed 0]
 
 DATASET is a collected gridworld dataset (``brl run borel stage=collect``), VAE_DIR a VAE stage's folder
 (``stage=vae``). Without ``--vae`` the hyper-state is ``(s, b)`` with ``b`` the exact posterior over the
 goal cells (``GoalPosterior``), so the Bayes-optimal values 4.000 / 11.071 / 11.071 / 11.071 are the
-answer a perfect offline learner would reach. ``--copies K``: K reward-relabelled copies of every trial
+answer a perfect offline learner would reach. ``--decoded``: the VAE's hyper-state is ``(s, q)``, ``q`` its
+reward decoder's goal distribution over the cells at the posterior mean (as ``online.belief=decoded``), in
+place of ``(s, μ, logvar)``. ``--copies K``: K reward-relabelled copies of every trial
 (BOReL's relabelling of the first two episodes) join the RL data, the originals are kept unless
 ``--no-original``. ``--belief-reward``: each reward replaced by its expectation under the posterior
 before the step (exact posterior only). The DQN is the recipe's (double DQN, 64-64, 16 tasks x 256
@@ -25,7 +27,7 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import ExplorationType
 
-from brl_recipes.borel.agents import HYPER_STATE, TaskBatchSampler, make_offline_agent
+from brl_recipes.borel.agents import HYPER_STATE, TaskBatchSampler, decode_hyper_states, make_offline_agent
 from brl_recipes.borel.borel import load_vae
 from brl_recipes.borel.tasks import eval_goals, evaluate, make_base_env, make_prior, reward_function
 from brl_recipes.varibad.utils import Concat, per_episode_returns, rollout_trial
@@ -45,6 +47,7 @@ def main():
     p = argparse.ArgumentParser()
     p.add_argument("dataset")
     p.add_argument("--vae", default=None)
+    p.add_argument("--decoded", action="store_true")
     p.add_argument("--copies", type=int, default=0)
     p.add_argument("--no-original", action="store_true")
     p.add_argument("--belief-reward", action="store_true")
@@ -54,6 +57,8 @@ def main():
     a = p.parse_args()
     if a.belief_reward and a.vae:
         p.error("--belief-reward needs the exact posterior (no --vae)")
+    if a.decoded and not a.vae:
+        p.error("--decoded reads a VAE's decoder: give --vae")
     torch.manual_seed(a.seed)
     cfg = OmegaConf.create({"env": {"name": "gridworld", "size": 5, "horizon": 15, "episodes": 4},
                             "device": "cpu", "seed": a.seed})
@@ -77,6 +82,8 @@ def main():
         encoder = vae.encoder.eval()
         with torch.no_grad():
             data = chunks(StateRelabel(encoder, hyperstate_key=HYPER_STATE), data)
+            if a.decoded:
+                data = chunks(lambda td: decode_hyper_states(td, vae.reward_decoder, 2), data)
     else:
         data = GoalPosterior(prior, observation_mode="coords")(data)
         data[HYPER_STATE] = torch.cat([data["observation"].float(), data["goal_posterior"]], -1)
@@ -103,14 +110,16 @@ def main():
 
     def returns():
         if a.vae:
-            return evaluate(cfg, agent.actor, encoder, EPISODES, 123).mean(0)
+            return evaluate(cfg, agent.actor, encoder, EPISODES, 123,
+                            belief_decoder=vae.reward_decoder if a.decoded else None).mean(0)
         env = TransformedEnv(make_base_env(cfg, len(goals), EPISODES, 123), GoalPosterior(prior))
         concat = TensorDictModule(Concat(), in_keys=["observation", "goal_posterior"], out_keys=[HYPER_STATE])
         td = rollout_trial(env, TensorDictSequential(concat, agent.actor), EPISODES * 15,
                            ExplorationType.DETERMINISTIC, goals)
         return per_episode_returns(td, EPISODES).mean(0)
 
-    label = f"{'VAE' if a.vae else 'exact'} posterior, copies {a.copies}, original {not a.no_original}" + (
+    belief = f"{'VAE' if a.vae else 'exact'} posterior{' decoded' if a.decoded else ''}"
+    label = f"{belief}, copies {a.copies}, original {not a.no_original}" + (
         ", belief reward" if a.belief_reward else "")
     print(f"# {label}: {data.shape[0]} trials; updates, seconds, episodes 1-{EPISODES}")
     t0 = time.perf_counter()
