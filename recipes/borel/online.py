@@ -175,10 +175,10 @@ def online(cfg, run_dir: Path, logger, write_stage) -> dict:
             row = {"iteration": it, "frames": frames, "wall_s": round(time.perf_counter() - start, 2),
                    **{f"episode_{e + 1}": round(float(r), 4) for e, r in enumerate(returns)}}
             if grid and not exact:  # the VAE's belief against the exact one, on the greedy policy's own trials
-                decoders = {"belief_error": vae.reward_decoder, "belief_error_task": vae.task_decoder}
-                for key, decoder in decoders.items():
-                    if decoder is not None:  # the task decoder's p(goal | m) too, with vae.decode_task
-                        err = goal_belief_error(decoder, env.base_env.prior, trials[:, :T])
+                read_outs = {"belief_error": vae.reward_decoder, "belief_error_task": vae.task_decoder}
+                for key, read_out in read_outs.items():
+                    if read_out is not None:  # the task decoder's p(goal | m) too, with vae.decode_task
+                        err = goal_belief_error(read_out, env.base_env.prior, trials[:, :T])
                         row[key] = round(float(err.mean()), 4)
             history.append(row)
             log_metrics(logger, {f"online/eval/{k}": float(val) for k, val in row.items()

@@ -432,12 +432,13 @@ def test_online_borel_on_the_decoded_belief_learns_on_the_decoders_goal_distribu
             record.remove()
 
     monkeypatch.setattr(online_mod, "evaluate", spy_evaluate)
+    # an evaluation after every iteration, the first before any update: the updates after it still decode
     overrides = ["stage=online", "online.belief=decoded", "online.frames=2880", "online.num_envs=16",
                  "online.initial_trials=16", "online.vae_updates=0", "online.rl_updates=2",
-                 "online.rl_batch_trials=4", "online.eval_interval=3", "logger.backend=none", "progress=false",
+                 "online.rl_batch_trials=4", "online.eval_interval=1", "logger.backend=none", "progress=false",
                  "plot=false", f"output_dir={tmp_path}"]
     out = borel.run(load_config("borel", overrides))
-    assert len(seen) == 4 and len(out["online"]["history"]) == 1
+    assert len(seen) == 4 and len(out["online"]["history"]) == 3
     vae = built[0]
     for batch in seen:
         trials = StateRelabel(vae.encoder)(batch.reshape(4, 60).clone())
@@ -445,8 +446,8 @@ def test_online_borel_on_the_decoded_belief_learns_on_the_decoders_goal_distribu
             heads = vae.reward_decoder.probabilities(part["belief_mean"])
             q = heads / heads.sum(-1, keepdim=True)
             torch.testing.assert_close(part[HYPER_STATE], torch.cat([obs, q], -1))
-    assert len(evaluated) == 6 * 15 and all(x.shape == (21, 27) for x in evaluated)
-    torch.testing.assert_close(torch.stack(evaluated)[..., 2:].sum(-1), torch.ones(90, 21))
+    assert len(evaluated) == 3 * 6 * 15 and all(x.shape == (21, 27) for x in evaluated)
+    torch.testing.assert_close(torch.stack(evaluated)[..., 2:].sum(-1), torch.ones(270, 21))
     _, weights = borel.read_stage(out["out_dir"] / "online", "online")
     assert set(weights) == {"vae", "actor"}
 
