@@ -357,13 +357,11 @@ def test_online_borel_trains_the_dqn_on_the_belief_reward(tmp_path, monkeypatch,
             assert ((r >= -0.1 - 1e-6) & (r <= 1.0 + 1e-6)).all() and not torch.equal(r, env_reward)
 
 
-def test_online_borel_on_the_exact_belief_acts_and_learns_on_exact_hyper_states(tmp_path, monkeypatch):
-    """``online.belief=exact``: no VAE; every DQN batch's hyper-state is ``(s, b_t)`` before the step and
-    ``(s', b_{t+1})`` after it, with ``b`` the exact goal posterior of the batch's own trials (recomputed
-    here with Bayes' rule), and the evaluation's Q-network sees exact posteriors, the prior first."""
+def _spy_online_dqn(monkeypatch, check_evaluate):
+    """Record online BOReL's DQN batches (``seen``) and the hyper-states its evaluations' Q-network sees
+    (``evaluated``); every evaluation call must pass ``check_evaluate(encoder, kwargs)``."""
     from brl_recipes.borel import online as online_mod
     from brl_recipes.borel.agents import HYPER_STATE, OfflineAgent
-    from brl_torchrl.beliefs import GoalPosterior
 
     seen, evaluated = [], []
     update = OfflineAgent.update
@@ -372,7 +370,7 @@ def test_online_borel_on_the_exact_belief_acts_and_learns_on_exact_hyper_states(
     evaluate = online_mod.evaluate
 
     def spy_evaluate(cfg, actor, encoder, episodes, seed, **kwargs):
-        assert encoder is None
+        assert check_evaluate(encoder, kwargs)
         record = actor.register_forward_pre_hook(lambda m, args: evaluated.append(args[0][HYPER_STATE].clone()))
         try:
             return evaluate(cfg, actor, encoder, episodes, seed, **kwargs)
@@ -380,6 +378,17 @@ def test_online_borel_on_the_exact_belief_acts_and_learns_on_exact_hyper_states(
             record.remove()
 
     monkeypatch.setattr(online_mod, "evaluate", spy_evaluate)
+    return seen, evaluated
+
+
+def test_online_borel_on_the_exact_belief_acts_and_learns_on_exact_hyper_states(tmp_path, monkeypatch):
+    """``online.belief=exact``: no VAE; every DQN batch's hyper-state is ``(s, b_t)`` before the step and
+    ``(s', b_{t+1})`` after it, with ``b`` the exact goal posterior of the batch's own trials (recomputed
+    here with Bayes' rule), and the evaluation's Q-network sees exact posteriors, the prior first."""
+    from brl_recipes.borel.agents import HYPER_STATE
+    from brl_torchrl.beliefs import GoalPosterior
+
+    seen, evaluated = _spy_online_dqn(monkeypatch, lambda encoder, kwargs: encoder is None)
     overrides = ["stage=online", "online.belief=exact", "online.reward=belief_exact", "online.frames=2880",
                  "online.num_envs=16", "online.initial_trials=16", "online.rl_updates=2",
                  "online.rl_batch_trials=4", "online.eval_interval=3", "logger.backend=none", "progress=false",
@@ -412,26 +421,14 @@ def test_online_borel_on_the_decoded_belief_learns_on_the_decoders_goal_distribu
     same VAE, kept fixed by ``online.vae_updates=0``), before and after each step; the evaluation's
     Q-network sees goal distributions over the 25 cells."""
     from brl_recipes.borel import online as online_mod
-    from brl_recipes.borel.agents import HYPER_STATE, OfflineAgent
+    from brl_recipes.borel.agents import HYPER_STATE
     from brl_torchrl.data import StateRelabel
 
-    seen, evaluated, built = [], [], []
-    update = OfflineAgent.update
-    monkeypatch.setattr(OfflineAgent, "update",
-                        lambda self, batch: seen.append(batch.clone()) or update(self, batch))
+    built = []
     build = online_mod.build_vae
     monkeypatch.setattr(online_mod, "build_vae", lambda cfg, v: built.append(build(cfg, v)) or built[-1])
-    evaluate = online_mod.evaluate
-
-    def spy_evaluate(cfg, actor, encoder, episodes, seed, **kwargs):
-        assert kwargs["belief_decoder"] is built[0].reward_decoder
-        record = actor.register_forward_pre_hook(lambda m, args: evaluated.append(args[0][HYPER_STATE].clone()))
-        try:
-            return evaluate(cfg, actor, encoder, episodes, seed, **kwargs)
-        finally:
-            record.remove()
-
-    monkeypatch.setattr(online_mod, "evaluate", spy_evaluate)
+    seen, evaluated = _spy_online_dqn(monkeypatch,
+                                      lambda encoder, kwargs: kwargs["belief_decoder"] is built[0].reward_decoder)
     # an evaluation after every iteration, the first before any update: the updates after it still decode
     overrides = ["stage=online", "online.belief=decoded", "online.frames=2880", "online.num_envs=16",
                  "online.initial_trials=16", "online.vae_updates=0", "online.rl_updates=2",
