@@ -319,8 +319,8 @@ class TaskDecoder(nn.Module):
         >>> dec = TaskDecoder(5, num_tasks=25)
         >>> dec.nll(torch.zeros(3, 4, 5), torch.tensor([[1.0], [2.0], [24.0]])).shape
         torch.Size([3, 4])
-        >>> dec.probabilities(torch.zeros(3, 5)).sum(-1)
-        tensor([1.0000, 1.0000, 1.0000], grad_fn=<SumBackward1>)
+        >>> torch.allclose(dec.probabilities(torch.zeros(3, 5)).sum(-1), torch.ones(3))
+        True
     """
 
     def __init__(self, latent_dim: int, *, num_tasks: int | None = None, task_dim: int | None = None,

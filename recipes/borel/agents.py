@@ -209,8 +209,9 @@ class DecodedGoalBelief(nn.Module):
 
     Examples:
         >>> dec = MultiHeadBernoulliRewardDecoder(5, 25, cell_index=grid_cell_index(5))
-        >>> DecodedGoalBelief(dec)(torch.zeros(3, 5)).sum(-1)
-        tensor([1.0000, 1.0000, 1.0000])
+        >>> q = DecodedGoalBelief(dec)(torch.zeros(3, 5))
+        >>> q.shape, torch.allclose(q.sum(-1), torch.ones(3))
+        (torch.Size([3, 25]), True)
     """
 
     def __init__(self, decoder: MultiHeadBernoulliRewardDecoder):
