@@ -78,10 +78,10 @@ def own_trials(cfg, prior, folder: Path):
     print(f"# the online run's own greedy trials, one per goal: returns {mean}")
     print(f"# after steps {', '.join(map(str, STEPS))}")
     cells = grid_cell_index(cfg.env.size)(td["next", "final_observation"])
+    visited = torch.nn.functional.one_hot(cells, prior.num_states).cummax(1).values.bool()  # reached by step t
     for decoder, what in decoders(vae):
         q, exact = goal_beliefs(decoder, prior, td)
         tv = 0.5 * (q - exact).abs().sum(-1).mean(0)
-        visited = torch.nn.functional.one_hot(cells, q.shape[-1]).cummax(1).values.bool()  # reached by step t
         off = exact == 0
         on_visited = (q * (off & visited)).sum(-1).mean(0)
         on_unvisited = (q * (off & ~visited)).sum(-1).mean(0)

@@ -189,8 +189,7 @@ def make_vae(v, prior, obs_dim: int, num_actions: int, size: int, device) -> Var
     task_decoder = (TaskDecoder(v.latent_dim, num_tasks=prior.num_states, layers=list(v.decoder_layers))
                     if v.get("decode_task") else None)
     return VariBADLoss(encoder, reward_decoder=decoder, task_decoder=task_decoder, kl_weight=v.kl_weight,
-                       kl_to=v.kl_to,
-                       elbo_subsample=v.get("elbo_subsample"),
+                       kl_to=v.kl_to, elbo_subsample=v.get("elbo_subsample"),
                        decode_subsample=v.get("decode_subsample")).to(device)
 
 
@@ -205,7 +204,8 @@ DECODED_BELIEF_KEY = "decoded_goal_belief"
 class DecodedGoalBelief(nn.Module):
     """The VAE's belief as a goal distribution over the cells: the multi-head reward decoder's heads at the
     posterior mean, ``q(c) ∝ p(r = goal reward | m, c)`` (the gridworld has one goal). A function of ``m``
-    alone, in coordinates that keep their meaning while the encoder's latent space moves.
+    alone, in coordinates that keep their meaning while the encoder's latent space moves. Any decoder with
+    ``probabilities(m)`` over the cells serves (a categorical task decoder's are already normalised).
 
     Examples:
         >>> dec = MultiHeadBernoulliRewardDecoder(5, 25, cell_index=grid_cell_index(5))

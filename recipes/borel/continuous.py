@@ -189,8 +189,7 @@ def make_regression_vae(v, obs_dim: int, action_dim: int, device, task_dim: int 
     task_decoder = (TaskDecoder(v.latent_dim, task_dim=task_dim, layers=list(v.decoder_layers))
                     if v.get("decode_task") else None)
     return VariBADLoss(encoder, reward_decoder=decoder, task_decoder=task_decoder, kl_weight=v.kl_weight,
-                       kl_to=v.kl_to,
-                       elbo_subsample=v.get("elbo_subsample"),
+                       kl_to=v.kl_to, elbo_subsample=v.get("elbo_subsample"),
                        decode_subsample=v.get("decode_subsample")).to(device)
 
 

@@ -103,7 +103,7 @@ def online(cfg, run_dir: Path, logger, write_stage) -> dict:
         belief_keys, in_dim = ("belief_mean", "belief_logvar"), obs_dim + 2 * v.latent_dim
     decoder = vae.reward_decoder if o.belief == "decoded" else None  # the policy sees (s, q(mu)) instead
     if decoder is not None:
-        in_dim = obs_dim + env.base_env.prior.num_states
+        in_dim = obs_dim + decoder.num_cells
     agent = build_offline_agent(cfg, cfg.train, in_dim)
     if grid:
         explore = EGreedyModule(Categorical(env.base_env.prior.num_actions, device=dev), eps_init=o.eps_init,
@@ -188,8 +188,8 @@ def online(cfg, run_dir: Path, logger, write_stage) -> dict:
     write_csv_atomic(run_dir / "online_eval.csv", header, [[r[h] for h in header] for r in history])
     if cfg.plot:
         algo = "DQN" if grid else "SAC"
-        title = f"online off-policy variBAD ({algo}{', exact belief' if exact else ''}" \
-                f"{', decoded belief' if decoder is not None else ''})"
+        belief = {"exact": ", exact belief", "decoded": ", decoded belief"}.get(o.belief, "")
+        title = f"online off-policy variBAD ({algo}{belief})"
         fig = curves_figure(history, refs, cfg.env.episodes, title=title)
         save_figure_atomic(fig, run_dir / "online_curves.png", dpi=110, bbox_inches="tight")
         log_image(logger, "online/curves", run_dir / "online_curves.png", frames)

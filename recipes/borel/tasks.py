@@ -13,7 +13,8 @@ from brl_envs.domains import varibad_gridworld
 from brl_torchrl.beliefs import GoalPosterior, VAEBelief
 from brl_torchrl.data import goal_reward_function
 
-from brl_recipes.borel.agents import decoded_belief_policy, hyper_state_policy, make_offline_agent, make_vae
+from brl_recipes.borel.agents import (DecodedGoalBelief, decoded_belief_policy, hyper_state_policy,
+                                      make_offline_agent, make_vae)
 from brl_recipes.borel.continuous import make_offline_sac, make_regression_vae, semicircle_task_goals
 from brl_recipes.varibad.utils import per_episode_returns, rollout_trial
 
@@ -123,8 +124,7 @@ def goal_beliefs(decoder, prior, trials) -> tuple[torch.Tensor, torch.Tensor]:
     posterior after the step (``GoalPosterior``)."""
     with torch.no_grad():
         exact = GoalPosterior(prior, observation_mode="coords")(trials.clone())["next", EXACT_BELIEF_KEY]
-        q = decoder.probabilities(trials["next", "belief_mean"])
-        return q / q.sum(-1, keepdim=True), exact
+        return DecodedGoalBelief(decoder)(trials["next", "belief_mean"]), exact
 
 
 def goal_belief_error(decoder, prior, trials) -> torch.Tensor:
