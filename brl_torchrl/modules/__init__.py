@@ -2,6 +2,7 @@
 from .bayesian_q import NormalGammaQTable, expected_excess, student_t_cdf
 from .tabular import BoltzmannActionSelector, TabularQFunction, TabularValueFunction
 from .varibad import (
+    GridCellOneHot,
     MultiHeadBernoulliRewardDecoder,
     RewardRegressionDecoder,
     StateTransitionDecoder,
@@ -17,6 +18,6 @@ __all__ = [
     "NormalGammaQTable", "student_t_cdf", "expected_excess",
     "TabularQFunction", "TabularValueFunction", "BoltzmannActionSelector",
     "TrajectoryEncoder", "MultiHeadBernoulliRewardDecoder", "RewardRegressionDecoder",
-    "StateTransitionDecoder", "TaskDecoder", "grid_cell_index", "mlp", "VAEBeliefModule",
+    "StateTransitionDecoder", "TaskDecoder", "GridCellOneHot", "grid_cell_index", "mlp", "VAEBeliefModule",
     "ContextEncoder", "product_of_gaussians", "posterior_from_statistics", "prior_kl", "sample_latent",
 ]

@@ -23,6 +23,7 @@ __all__ = [
     "TaskDecoder",
     "mlp",
     "grid_cell_index",
+    "GridCellOneHot",
 ]
 
 
@@ -74,6 +75,9 @@ class TrajectoryEncoder(nn.Module):
         action_embedding, reward_embedding, state_embedding: embedding sizes (0: input not fed).
         layers_after_gru: hidden layers between the GRU and the Gaussian head.
         discrete_actions: whether actions arrive as indices (one-hot encoded here).
+        state_features: a module applied to ``s`` before its embedding (for instance
+            :class:`GridCellOneHot`: a grid cell one-hot instead of its coordinates); its
+            ``out_features`` is the embedding's input size. ``None``: ``s`` as it is.
 
     Examples:
         >>> import torch
@@ -96,9 +100,13 @@ class TrajectoryEncoder(nn.Module):
         state_embedding: int = 8,
         layers_after_gru: Sequence[int] = (),
         discrete_actions: bool = True,
+        state_features: nn.Module | None = None,
     ):
         super().__init__()
         self.obs_dim = _check_size("obs_dim", obs_dim, 1)
+        if state_features is not None and not isinstance(getattr(state_features, "out_features", None), int):
+            raise ValueError(f"TrajectoryEncoder: state_features must be a module with an integer out_features "
+                             f"(its output size), got {type(state_features).__name__}")
         self.action_dim = _check_size("action_dim", action_dim, 1)
         self.latent_dim = _check_size("latent_dim", latent_dim, 1)
         self.hidden_size = _check_size("hidden_size", hidden_size, 1)
@@ -110,7 +118,9 @@ class TrajectoryEncoder(nn.Module):
         self.discrete_actions = discrete_actions
         self.embed_action = _embedding(action_dim, action_embedding)
         self.embed_reward = _embedding(1, reward_embedding)
-        self.embed_state = _embedding(obs_dim, state_embedding)
+        self.state_features = state_features
+        self.embed_state = _embedding(obs_dim if state_features is None else state_features.out_features,
+                                      state_embedding)
         self.gru = nn.GRU(action_embedding + reward_embedding + state_embedding, hidden_size, batch_first=True)
         self.after = mlp(hidden_size, layers_after_gru, None)
         d = int(layers_after_gru[-1]) if len(layers_after_gru) else hidden_size
@@ -135,7 +145,8 @@ class TrajectoryEncoder(nn.Module):
         if self.embed_reward is not None:
             parts.append(self.embed_reward(reward.float()))
         if self.embed_state is not None:
-            parts.append(self.embed_state(next_obs.float()))
+            s = next_obs if self.state_features is None else self.state_features(next_obs)
+            parts.append(self.embed_state(s.float()))
         return torch.cat(parts, -1)
 
     def posterior(self, hidden: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -183,6 +194,39 @@ def grid_cell_index(size: int) -> Callable[[torch.Tensor], torch.Tensor]:
         return c[..., 0] * size + c[..., 1]
 
     return index
+
+
+class GridCellOneHot(nn.Module):
+    """``(x, y)`` coordinates of a ``size × size`` grid → the one-hot of cell ``x·size + y`` (float32
+    ``[*, size²]``).
+
+    An encoder input that makes a memory of visited cells a sum of one-hots rather than a function of
+    the two coordinates (``TrajectoryEncoder(state_features=GridCellOneHot(size))``). Coordinates off
+    the grid raise ``ValueError``.
+
+    Examples:
+        >>> import torch
+        >>> GridCellOneHot(3)(torch.tensor([[0., 1.], [2., 2.]])).argmax(-1)  # cells 0·3+1 and 2·3+2
+        tensor([1, 8])
+    """
+
+    def __init__(self, size: int):
+        super().__init__()
+        self.size = _check_size("size", size, 1)
+        self.out_features = self.size * self.size
+
+    def forward(self, coords: torch.Tensor) -> torch.Tensor:
+        if coords.shape[-1] != 2:
+            raise ValueError(f"GridCellOneHot: expected (x, y) coordinates in the last dimension, got shape "
+                             f"{tuple(coords.shape)}")
+        c = coords.round().long()
+        if bool(((c < 0) | (c >= self.size)).any()):
+            raise ValueError(f"GridCellOneHot: coordinates must lie in [0, {self.size - 1}] (a {self.size} x "
+                             f"{self.size} grid), got values in [{int(c.min())}, {int(c.max())}]")
+        return nn.functional.one_hot(c[..., 0] * self.size + c[..., 1], self.out_features).float()
+
+    def extra_repr(self) -> str:
+        return f"size={self.size}"
 
 
 class MultiHeadBernoulliRewardDecoder(nn.Module):

@@ -13,7 +13,8 @@ from torchrl.modules import MLP, EGreedyModule, QValueActor
 from torchrl.objectives import DiscreteCQLLoss, DQNLoss, SoftUpdate
 
 from brl_torchrl.losses import VariBADLoss
-from brl_torchrl.modules import MultiHeadBernoulliRewardDecoder, TaskDecoder, TrajectoryEncoder, grid_cell_index
+from brl_torchrl.modules import (GridCellOneHot, MultiHeadBernoulliRewardDecoder, TaskDecoder, TrajectoryEncoder,
+                                 grid_cell_index)
 
 from brl_recipes.varibad.utils import Concat
 
@@ -180,10 +181,12 @@ def make_vae(v, prior, obs_dim: int, num_actions: int, size: int, device) -> Var
     """variBAD's encoder and multi-head Bernoulli reward decoder (one head per cell) in a
     :class:`~brl_torchrl.losses.VariBADLoss`, config ``v`` (latent, GRU size, embeddings, KL weight); with
     ``v.decode_task`` also variBAD's task decoder, a categorical ``p(goal cell | m_t)`` trained by the
-    cross-entropy to the trial's goal at every step."""
+    cross-entropy to the trial's goal at every step; with ``v.state_input="cell"`` the encoder embeds the
+    cell's one-hot (:class:`~brl_torchrl.modules.GridCellOneHot`) instead of its ``(x, y)``."""
+    cells = GridCellOneHot(size) if v.get("state_input", "coords") == "cell" else None
     encoder = TrajectoryEncoder(obs_dim, num_actions, v.latent_dim, v.hidden_size,
                                 action_embedding=v.action_embedding, reward_embedding=v.reward_embedding,
-                                state_embedding=v.state_embedding, discrete_actions=True)
+                                state_embedding=v.state_embedding, discrete_actions=True, state_features=cells)
     decoder = MultiHeadBernoulliRewardDecoder(v.latent_dim, prior.num_states, list(v.decoder_layers),
                                               cell_index=grid_cell_index(size), positive_reward=prior.goal_reward)
     task_decoder = (TaskDecoder(v.latent_dim, num_tasks=prior.num_states, layers=list(v.decoder_layers))

@@ -143,6 +143,7 @@ class VAEConfig:
     elbo_subsample: int | None = setting(None, ge=1)  # ELBO terms (posteriors) drawn per trial; null: all
     decode_subsample: int | None = setting(None, ge=1)  # decoded steps drawn per posterior; null: all
     decode_task: bool = setting(False)  # variBAD's task decoder beside the reward decoder (the trial's task)
+    state_input: str = setting("coords", choices=("coords", "cell"))  # encoder input: (x, y) or the cell one-hot
 
 
 @dataclass
@@ -243,6 +244,9 @@ def check_config(cfg) -> dict:
     if o["belief"] == "decoded" and name != "gridworld":
         raise ConfigError(f"online.belief=decoded: a goal distribution over the cells needs the gridworld's "
                           f"multi-head reward decoder (env.name={name}); use online.belief=vae")
+    if out["vae"]["state_input"] == "cell" and name != "gridworld":
+        raise ConfigError(f"vae.state_input=cell: a one-hot of the cell needs the gridworld's cells "
+                          f"(env.name={name}); use vae.state_input=coords")
     if o["belief"] == "exact" and o["reward"] == "belief_vae":
         raise ConfigError("online.reward=belief_vae: it needs the VAE, which online.belief=exact does not train; "
                           "use online.reward=env or belief_exact, or online.belief=vae")

@@ -54,6 +54,7 @@ vae:
   decode_subsample: null  # steps decoded per posterior (null: every one)
   decode_task: false      # variBAD's task decoder beside the reward decoder: p(goal cell | m_t) (gridworld), or a
                           #   regression of the goal (point robot), trained at every step on the trial's own task
+  state_input: coords     # the encoder's state input: coords (x, y) | cell (the cell's one-hot; gridworld only)
 relabel:
   enabled: true           # reward relabelling while training the VAE (false: the "no relabelling" ablation)
   episodes: 2             # leading episodes of a trial replaced by another task's (2 of the gridworld's 4)

@@ -11,6 +11,7 @@ from brl_envs import TabularBAMDPEnv
 from brl_envs.domains import varibad_gridworld
 from brl_torchrl.beliefs import VAEBelief
 from brl_torchrl.modules import (
+    GridCellOneHot,
     MultiHeadBernoulliRewardDecoder,
     RewardRegressionDecoder,
     StateTransitionDecoder,
@@ -180,3 +181,40 @@ def test_belief_module_refuses_recurrent_mode_and_other_init_keys():
         VAEBeliefModule(enc, init_key="trial_start")
     with pytest.raises(TypeError, match="TrajectoryEncoder"):
         VAEBeliefModule(nn.GRU(3, 4))
+
+
+def test_grid_cell_one_hot_features_equal_feeding_the_one_hot_observation():
+    """``TrajectoryEncoder(obs_dim=2, state_features=GridCellOneHot(5))`` on ``(x, y)`` coordinates is the
+    encoder of a one-hot observation with the same weights, in the batched forward and in a
+    ``VAEBelief`` on the env (the same trial, coordinates against one-hot observations)."""
+    torch.manual_seed(0)
+    cells = GridCellOneHot(5)
+    assert cells.out_features == 25
+    enc = TrajectoryEncoder(obs_dim=2, action_dim=5, latent_dim=3, hidden_size=16, state_features=cells)
+    plain = TrajectoryEncoder(obs_dim=25, action_dim=5, latent_dim=3, hidden_size=16)
+    plain.load_state_dict(enc.state_dict())
+    idx = torch.randint(0, 25, (4, 7))
+    coords = torch.stack([idx // 5, idx % 5], -1).float()
+    action, reward = torch.randint(0, 5, (4, 7)), torch.randn(4, 7, 1)
+    torch.testing.assert_close(enc(action, reward, coords), plain(action, reward, torch.eye(25)[idx]))
+
+    beliefs = []
+    for obs, e in (("coords", enc), ("one_hot", plain)):
+        base = TabularBAMDPEnv(varibad_gridworld(), num_envs=3, episodes_per_trial=2, horizon=4,
+                               observation_mode=obs, seed=5)
+        env = TransformedEnv(base, VAEBelief(e))
+        check_env_specs(env)
+        torch.manual_seed(1)
+        beliefs.append(env.rollout(8, break_when_any_done=False)["next", "belief_mean"])
+    torch.testing.assert_close(beliefs[0], beliefs[1])
+
+
+def test_grid_cell_one_hot_refuses_off_grid_coordinates_and_encoders_check_the_features():
+    with pytest.raises(ValueError, match=r"must lie in \[0, 4\]"):
+        GridCellOneHot(5)(torch.tensor([[5.0, 0.0]]))
+    with pytest.raises(ValueError, match="coordinates in the last dimension"):
+        GridCellOneHot(5)(torch.zeros(3, 25))
+    with pytest.raises(ValueError, match="size must be an integer >= 1"):
+        GridCellOneHot(0)
+    with pytest.raises(ValueError, match="state_features must be a module with an integer out_features"):
+        TrajectoryEncoder(obs_dim=2, action_dim=5, state_features=nn.Identity())

@@ -197,6 +197,9 @@ def test_a_dataset_of_another_env_is_refused_before_training(tmp_path):
      "train.loss='dqn': env.name=point_robot takes sac (continuous actions)"),
     (["+train.lr_=1"], "unknown key 'train.lr_' (did you mean 'train.lr'?)"),
     (["train.terminal=never"], "train.terminal='never': must be one of goal, trial_end"),
+    (["vae.state_input=index"], "vae.state_input='index': must be one of coords, cell"),
+    (["env=point_robot", "vae.state_input=cell"],
+     "vae.state_input=cell: a one-hot of the cell needs the gridworld's cells (env.name=point_robot)"),
 ])
 def test_bad_borel_config_is_refused_before_anything_is_written(tmp_path, capsys, overrides, message):
     out = tmp_path / "out"
@@ -281,6 +284,25 @@ def test_a_vae_stage_with_the_task_decoder_saves_and_reloads_it(tmp_path):
     assert manifest["config"]["decode_task"] is True and vae.task_decoder is not None
     _, weights = borel.read_stage(out["out_dir"] / "vae", "vae")
     assert any(k.startswith("task_decoder.") for k in weights["vae"])
+
+
+def test_a_vae_stage_with_the_cell_input_saves_reloads_and_relabels_with_it(tmp_path):
+    """``vae.state_input=cell``: the encoder embeds the cell's one-hot; the stage records the choice, the
+    reloaded VAE has it, and the state-relabelled dataset's beliefs are that encoder's on the trials."""
+    from brl_torchrl.modules import GridCellOneHot
+
+    out = borel.run(load_config("borel", [*TINY, "vae.state_input=cell", "stage=all", f"output_dir={tmp_path}"]))
+    manifest, vae = borel.load_vae(load_config("borel", TINY), out["out_dir"] / "vae")
+    assert manifest["config"]["state_input"] == "cell"
+    assert isinstance(vae.encoder.state_features, GridCellOneHot) and vae.encoder.embed_state[0].in_features == 25
+    assert load_config("borel", TINY).vae.state_input == "coords"  # off by default
+    data = load_dataset(out["dataset"]).data.to_tensordict()
+    h = load_dataset(out["hyper_dataset"]).data.to_tensordict()
+    with torch.no_grad():
+        hidden = vae.encoder(data["action"], data["next", "reward"], data["next", "final_observation"])
+        mean, logvar = vae.encoder.posterior(hidden[:, :-1])
+    torch.testing.assert_close(h["hyper_state"], torch.cat([data["observation"], mean, logvar], -1))
+    assert len(out["final"]["returns"]) == 4 + 2
 
 
 @pytest.mark.parametrize("vae_updates, kl_weight, decode_task", [(0, None, False), (2, 1.0, True)])
