@@ -5,7 +5,10 @@
 Runs the checkpoint's policy (mode) on fresh tasks with the exact posterior (``GoalPosterior``)
 alongside, and splits episode 2's return by whether the goal was found in episode 1, next to the
 oracle's return on the same goals. The Bayes-optimal policy finds the goal in episode 1 with
-probability 14/21 and earns the oracle return in episode 2 either way.
+probability 14/21 and earns the oracle return in episode 2 either way. Last, the objective PPO
+maximises, the trial's return discounted by the run's ``loss.gamma`` (``Σ_t γ^t r_t``, averaged over the
+goals: exact for the deterministic policy once every goal has been drawn), beside the Bayes-optimal
+plan's for the same γ (``goal_search_bayes_optimal(discount=γ)``) and that plan's undiscounted episodes.
 """
 from __future__ import annotations
 
@@ -18,7 +21,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from brl_recipes.cli import load_config
 from brl_recipes.varibad.utils import load_checkpoint, make_agent, make_env, make_prior, per_episode_returns
 from brl_torchrl.beliefs import GoalPosterior
-from brl_torchrl.planning import goal_oracle_returns
+from brl_torchrl.planning import goal_oracle_returns, goal_search_bayes_optimal
 
 
 def main():
@@ -55,6 +58,20 @@ def main():
     print(f"episode 2 | found in ep 1: {float(returns[found, 1].mean()):.3f} (oracle on those goals "
           f"{float(oracle[found].mean()):.3f}); | not found: {float(returns[~found, 1].mean()):.3f} "
           f"(oracle {float(oracle[~found].mean()):.3f})")
+    gamma = float(cfg.loss.gamma)
+    reward = td["next", "reward"].reshape(args.trials, -1).double()
+    discounted = (reward * gamma ** torch.arange(reward.shape[1], dtype=torch.float64)).sum(-1)
+    per_goal = [discounted[goal == c] for c in prior.goal_cells.tolist()]
+    if any(len(v) == 0 for v in per_goal):
+        raise SystemExit("some goal was never drawn: use more --trials for the discounted objective")
+    if any(float(v.max() - v.min()) > 1e-6 for v in per_goal):
+        print("(the policy's discounted return differs between trials of one goal: not deterministic)")
+    policy_value = float(torch.stack([v.mean() for v in per_goal]).mean())
+    best = goal_search_bayes_optimal(prior, H, cfg.env.episodes, discount=gamma)
+    print(f"discounted trial return (gamma {gamma}), mean over the goals: policy {policy_value:.5f}, "
+          f"Bayes-optimal plan {best.value:.5f} (gap {best.value - policy_value:.5f}, "
+          f"{100 * (best.value - policy_value) / abs(best.value):.2f}%); that plan's episodes "
+          + " / ".join(f"{float(r):.3f}" for r in best.episode_returns))
 
 
 if __name__ == "__main__":
