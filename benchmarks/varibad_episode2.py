@@ -1,6 +1,6 @@
 """Where a trained variBAD / RL² policy loses return in episode 2 of the gridworld.
 
-    .venv/bin/python benchmarks/varibad_episode2.py RUN_DIR/checkpoint.pt [--trials 2000]
+    .venv/bin/python benchmarks/varibad_episode2.py RUN_DIR/checkpoint.pt [--trials 2000] [--gamma G]
 
 Runs the checkpoint's policy (mode) on fresh tasks with the exact posterior (``GoalPosterior``)
 alongside, and splits episode 2's return by whether the goal was found in episode 1, next to the
@@ -29,6 +29,8 @@ def main():
     parser.add_argument("checkpoint")
     parser.add_argument("--trials", type=int, default=2000)
     parser.add_argument("--seed", type=int, default=999)
+    parser.add_argument("--gamma", type=float, default=None, help="discount of the objective (default: the "
+                        "run's loss.gamma)")
     args = parser.parse_args()
     ckpt = load_checkpoint(args.checkpoint)
     # the checkpoint's config over the recipe's gridworld defaults: options added since it was saved
@@ -58,7 +60,7 @@ def main():
     print(f"episode 2 | found in ep 1: {float(returns[found, 1].mean()):.3f} (oracle on those goals "
           f"{float(oracle[found].mean()):.3f}); | not found: {float(returns[~found, 1].mean()):.3f} "
           f"(oracle {float(oracle[~found].mean()):.3f})")
-    gamma = float(cfg.loss.gamma)
+    gamma = float(cfg.loss.gamma if args.gamma is None else args.gamma)
     reward = td["next", "reward"].reshape(args.trials, -1).double()
     discounted = (reward * gamma ** torch.arange(reward.shape[1], dtype=torch.float64)).sum(-1)
     per_goal = [discounted[goal == c] for c in prior.goal_cells.tolist()]
