@@ -214,6 +214,7 @@ class GridCellOneHot(nn.Module):
         super().__init__()
         self.size = _check_size("size", size, 1)
         self.out_features = self.size * self.size
+        self._index = grid_cell_index(self.size)
 
     def forward(self, coords: torch.Tensor) -> torch.Tensor:
         if coords.shape[-1] != 2:
@@ -223,7 +224,7 @@ class GridCellOneHot(nn.Module):
         if bool(((c < 0) | (c >= self.size)).any()):
             raise ValueError(f"GridCellOneHot: coordinates must lie in [0, {self.size - 1}] (a {self.size} x "
                              f"{self.size} grid), got values in [{int(c.min())}, {int(c.max())}]")
-        return nn.functional.one_hot(c[..., 0] * self.size + c[..., 1], self.out_features).float()
+        return nn.functional.one_hot(self._index(coords), self.out_features).float()
 
     def extra_repr(self) -> str:
         return f"size={self.size}"

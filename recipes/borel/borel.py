@@ -218,6 +218,19 @@ class BorelConfig(RunConfig):
 NEEDS = {"vae": "dataset", "relabel": "vae", "train": "hyper_dataset", "eval": "policy"}
 
 
+#: options that only the gridworld serves: (field, value, why, what to use instead)
+GRID_ONLY = [
+    (("online", "reward"), "belief_exact", "the exact goal posterior exists for env.name=gridworld only",
+     "online.reward=belief_vae or env"),
+    (("online", "belief"), "exact", "the exact goal posterior exists for env.name=gridworld only",
+     "online.belief=vae"),
+    (("online", "belief"), "decoded", "a goal distribution over the cells needs the gridworld's multi-head "
+     "reward decoder", "online.belief=vae"),
+    (("vae", "state_input"), "cell", "a one-hot of the cell needs the gridworld's cells",
+     "vae.state_input=coords"),
+]
+
+
 def check_config(cfg) -> dict:
     """The config against :class:`BorelConfig`, then what ties fields together (``ConfigError`` naming the
     field), before anything is built or written."""
@@ -234,19 +247,11 @@ def check_config(cfg) -> dict:
         raise ConfigError(f"train.loss={out['train']['loss']!r}: env.name={name} takes "
                           f"{' or '.join(LOSSES[name])} ({'discrete' if name == 'gridworld' else 'continuous'} "
                           f"actions)")
-    if out["online"]["reward"] == "belief_exact" and name != "gridworld":
-        raise ConfigError(f"online.reward=belief_exact: the exact goal posterior exists for env.name=gridworld "
-                          f"only (env.name={name}); use online.reward=belief_vae or env")
     o = out["online"]
-    if o["belief"] == "exact" and name != "gridworld":
-        raise ConfigError(f"online.belief=exact: the exact goal posterior exists for env.name=gridworld only "
-                          f"(env.name={name}); use online.belief=vae")
-    if o["belief"] == "decoded" and name != "gridworld":
-        raise ConfigError(f"online.belief=decoded: a goal distribution over the cells needs the gridworld's "
-                          f"multi-head reward decoder (env.name={name}); use online.belief=vae")
-    if out["vae"]["state_input"] == "cell" and name != "gridworld":
-        raise ConfigError(f"vae.state_input=cell: a one-hot of the cell needs the gridworld's cells "
-                          f"(env.name={name}); use vae.state_input=coords")
+    if name != "gridworld":
+        for (group, key), value, why, instead in GRID_ONLY:
+            if out[group][key] == value:
+                raise ConfigError(f"{group}.{key}={value}: {why} (env.name={name}); use {instead}")
     if o["belief"] == "exact" and o["reward"] == "belief_vae":
         raise ConfigError("online.reward=belief_vae: it needs the VAE, which online.belief=exact does not train; "
                           "use online.reward=env or belief_exact, or online.belief=vae")
