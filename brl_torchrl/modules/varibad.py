@@ -60,6 +60,32 @@ def _embedding(in_dim: int, size: int) -> nn.Module | None:
     return nn.Sequential(nn.Linear(in_dim, size), nn.ReLU()) if size > 0 else None
 
 
+def _hooked(module: nn.Module) -> bool:
+    return bool(module._forward_hooks or module._forward_pre_hooks or nn.modules.module._global_forward_hooks
+                or nn.modules.module._global_forward_pre_hooks)
+
+
+def _apply(module: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    """``module(x)``; for a ``Linear`` or a ``Sequential`` of ``Linear`` / ``ReLU`` layers without hooks (the
+    embeddings, heads and ``mlp`` stacks built here) by the layers' functional ops, which give the same values
+    bit for bit without the cost of a module call per layer (on a CPU that call costs as much as a small
+    layer)."""
+    kind = type(module)
+    if kind is nn.Linear and not _hooked(module):
+        return nn.functional.linear(x, module.weight, module.bias)
+    if not (kind is nn.Sequential or (kind is MLP and not module._reshape_out)) or _hooked(module):
+        return module(x)
+    for layer in module:
+        kind = type(layer)
+        if kind is nn.Linear and not _hooked(layer):
+            x = nn.functional.linear(x, layer.weight, layer.bias)
+        elif kind is nn.ReLU and not _hooked(layer):
+            x = torch.relu(x)
+        else:
+            x = layer(x)
+    return x
+
+
 class TrajectoryEncoder(nn.Module):
     """Recurrent encoder of a trial's transitions into a Gaussian belief over the task embedding ``m``.
 
@@ -141,24 +167,34 @@ class TrajectoryEncoder(nn.Module):
         """Transition embeddings ``e_t`` (``[*, E]``) from actions, rewards ``[*, 1]`` and next states."""
         parts = []
         if self.embed_action is not None:
-            parts.append(self.embed_action(self._action_input(action, reward.ndim - 1)))
+            parts.append(_apply(self.embed_action, self._action_input(action, reward.ndim - 1)))
         if self.embed_reward is not None:
-            parts.append(self.embed_reward(reward.float()))
+            parts.append(_apply(self.embed_reward, reward.float()))
         if self.embed_state is not None:
             s = next_obs if self.state_features is None else self.state_features(next_obs)
-            parts.append(self.embed_state(s.float()))
+            parts.append(_apply(self.embed_state, s.float()))
         return torch.cat(parts, -1)
 
     def posterior(self, hidden: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(μ, logvar)`` of ``q(m | h)``."""
-        x = self.after(hidden)
-        return self.fc_mean(x), self.fc_logvar(x)
+        x = _apply(self.after, hidden)
+        return _apply(self.fc_mean, x), _apply(self.fc_logvar, x)
 
     def step(self, hidden, action, reward, next_obs) -> torch.Tensor:
-        """One GRU step ``h_{t+1} = GRU(e_t, h_t)`` for a batch ``[*B]`` of sub-envs."""
+        """One GRU step ``h_{t+1} = GRU(e_t, h_t)`` for a batch ``[*B]`` of sub-envs.
+
+        On the encoder's own one-layer GRU this is ``torch.gru_cell`` on the GRU's weights: the values of
+        ``nn.GRU`` on a one-step sequence without its per-call cost (which on a CPU is as large as the cell's
+        own maths for a few sub-envs); any other GRU is called as a module."""
         batch = hidden.shape[:-1]
-        e = self.embed(action, reward, next_obs).reshape(-1, 1, self.gru.input_size)
-        _, h = self.gru(e, hidden.reshape(1, -1, self.hidden_size).contiguous())
+        e = self.embed(action, reward, next_obs).reshape(-1, self.gru.input_size)
+        h = hidden.reshape(-1, self.hidden_size)
+        gru = self.gru
+        if (type(gru) is nn.GRU and gru.num_layers == 1 and gru.bias and not gru.bidirectional
+                and not _hooked(gru)):
+            h = torch.gru_cell(e, h, gru.weight_ih_l0, gru.weight_hh_l0, gru.bias_ih_l0, gru.bias_hh_l0)
+        else:
+            _, h = gru(e.unsqueeze(1), h.unsqueeze(0).contiguous())
         return h.reshape(*batch, self.hidden_size)
 
     def forward(self, action, reward, next_obs, hidden: torch.Tensor | None = None, *,

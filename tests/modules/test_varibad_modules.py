@@ -218,3 +218,69 @@ def test_grid_cell_one_hot_refuses_off_grid_coordinates_and_encoders_check_the_f
         GridCellOneHot(0)
     with pytest.raises(ValueError, match="state_features must be a module with an integer out_features"):
         TrajectoryEncoder(obs_dim=2, action_dim=5, state_features=nn.Identity())
+
+
+def _module_step(enc, h, action, reward, next_obs):
+    """The encoder's step and posterior through module calls (``nn.GRU`` on a one-step sequence)."""
+    parts = []
+    if enc.embed_action is not None:
+        parts.append(enc.embed_action(enc._action_input(action, reward.ndim - 1)))
+    parts.append(enc.embed_reward(reward))
+    s = next_obs if enc.state_features is None else enc.state_features(next_obs)
+    parts.append(enc.embed_state(s))
+    e = torch.cat(parts, -1).reshape(-1, 1, enc.gru.input_size)
+    _, h2 = enc.gru(e, h.reshape(1, -1, enc.hidden_size).contiguous())
+    h2 = h2.reshape(h.shape)
+    x = enc.after(h2)
+    return h2, enc.fc_mean(x), enc.fc_logvar(x)
+
+
+@pytest.mark.parametrize("kwargs", [
+    dict(obs_dim=20, action_dim=6, hidden_size=128, action_embedding=16, reward_embedding=16,
+         state_embedding=32, discrete_actions=False),  # cheetah-vel's encoder
+    dict(obs_dim=2, action_dim=5, hidden_size=16, layers_after_gru=(12, 7)),  # gridworld, layers after the GRU
+    dict(obs_dim=2, action_dim=5, hidden_size=16, action_embedding=4, state_features=GridCellOneHot(5)),
+])
+def test_encoder_step_equals_the_module_calls_bit_for_bit_values_and_gradients(kwargs):
+    """The step runs ``torch.gru_cell`` and functional layers on the modules' weights; the values and the
+    gradients are those of calling the modules (``nn.GRU`` on a one-step sequence)."""
+    torch.manual_seed(0)
+    enc = TrajectoryEncoder(**kwargs)
+    B = (3, 4)
+    continuous = not enc.discrete_actions
+    action = torch.randn(*B, enc.action_dim) if continuous else torch.randint(0, enc.action_dim, B)
+    reward = torch.randn(*B, 1)
+    next_obs = (torch.randn(*B, enc.obs_dim) if enc.state_features is None
+                else torch.randint(0, 5, (*B, 2)).float())
+    h = torch.randn(*B, enc.hidden_size)
+    with torch.no_grad():
+        fast = (h2 := enc.step(h, action, reward, next_obs)), *enc.posterior(h2)
+        ref = _module_step(enc, h, action, reward, next_obs)
+    for a, b in zip(fast, ref, strict=True):
+        assert a.shape == b.shape and torch.equal(a, b)
+    grads = []
+    for fn in (lambda: (lambda h2: (h2, *enc.posterior(h2)))(enc.step(h, action, reward, next_obs)),
+               lambda: _module_step(enc, h, action, reward, next_obs)):
+        enc.zero_grad()
+        sum(t.square().sum() for t in fn()).backward()
+        grads.append({n: p.grad.clone() for n, p in enc.named_parameters() if p.grad is not None})
+    assert grads[0].keys() == grads[1].keys() and len(grads[0]) == len(list(enc.parameters()))
+    for n in grads[0]:
+        assert torch.allclose(grads[0][n], grads[1][n], atol=1e-6), n
+
+
+def test_encoder_step_keeps_hooks_and_other_grus():
+    """A forward hook on a layer, or a GRU that ``torch.gru_cell`` cannot run, goes through the module."""
+    torch.manual_seed(0)
+    enc = TrajectoryEncoder(obs_dim=2, action_dim=5, hidden_size=8)
+    seen = []
+    enc.embed_state[0].register_forward_hook(lambda m, i, o: seen.append("state"))
+    enc.gru.register_forward_hook(lambda m, i, o: seen.append("gru"))
+    enc.fc_mean.register_forward_hook(lambda m, i, o: seen.append("mean"))
+    h = enc.step(enc.initial_hidden((3,)), torch.tensor([0, 1, 2]), torch.zeros(3, 1), torch.ones(3, 2))
+    enc.posterior(h)
+    assert seen == ["state", "gru", "mean"]
+    two = TrajectoryEncoder(obs_dim=2, action_dim=5, hidden_size=8)
+    two.gru = nn.GRU(two.gru.input_size, 8, num_layers=1, bias=False, batch_first=True)
+    h = two.step(two.initial_hidden((3,)), torch.tensor([0, 1, 2]), torch.zeros(3, 1), torch.ones(3, 2))
+    assert h.shape == (3, 8) and torch.isfinite(h).all()
