@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import InteractionType, TensorDictModule
+from tensordict.nn import InteractionType
 from tensordict.utils import NestedKey
 from torch import nn
 from torch.func import functional_call, grad, vmap
@@ -39,6 +39,8 @@ from torchrl.data import Bounded, Categorical, OneHot
 from torchrl.envs.utils import ExplorationType, exploration_type, set_exploration_type
 from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhNormal
 from torchrl.objectives import LossModule
+
+from brl_torchrl.modules.direct import DirectTensorDictModule
 
 __all__ = ["INNER_ESTIMATORS", "StateIndependentScale", "make_gaussian_actor", "actor_params", "actor_log_prob",
            "inner_objective", "adapt", "TaskAdaptedPolicy", "linear_feature_baseline", "task_advantages",
@@ -114,7 +116,7 @@ def make_gaussian_actor(obs_dim: int, action_spec, *, layers: Sequence[int] = (6
     net = nn.Sequential(MLP(in_features=obs_dim, out_features=action_dim, num_cells=list(layers),
                             activation_class=activation, device=device),
                         StateIndependentScale(action_dim, init_log_std).to(device))
-    module = TensorDictModule(net, in_keys=list(in_keys), out_keys=["loc", "scale"])
+    module = DirectTensorDictModule(net, in_keys=list(in_keys), out_keys=["loc", "scale"])
     spec = None if isinstance(action_spec, int) else action_spec
     if distribution == "normal":
         return ProbabilisticActor(module, in_keys=["loc", "scale"], out_keys=["action"], spec=spec,

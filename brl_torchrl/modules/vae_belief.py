@@ -6,12 +6,13 @@ from collections import OrderedDict
 import torch
 from torch import nn
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictSequential
+from tensordict.nn import TensorDictSequential
 from tensordict.utils import NestedKey
 from torchrl.data import Unbounded
 from torchrl.envs.transforms import TensorDictPrimer
 from torchrl.modules import GRUModule
 
+from .direct import DirectTensorDictModule
 from .varibad import TrajectoryEncoder
 
 __all__ = ["VAEBeliefModule"]
@@ -110,14 +111,14 @@ class VAEBeliefModule(TensorDictSequential):
         gru = GRUModule(gru=encoder.gru, in_keys=[embedding, gru_hidden, init_key],
                         out_keys=[gru_out, gru_hidden_out])
         modules = OrderedDict(
-            embed=TensorDictModule(_EncoderMethod(encoder, "embed"),
+            embed=DirectTensorDictModule(_EncoderMethod(encoder, "embed"),
                                    in_keys=[prev_action_key, prev_reward_key, observation_key],
                                    out_keys=[embedding]),
-            to_gru=TensorDictModule(_add_layer_dim, in_keys=[hidden_key], out_keys=[gru_hidden]),
+            to_gru=DirectTensorDictModule(_add_layer_dim, in_keys=[hidden_key], out_keys=[gru_hidden]),
             gru=gru,
-            prior_at_trial_start=TensorDictModule(_prior_at_trial_start, in_keys=[gru_out, init_key],
+            prior_at_trial_start=DirectTensorDictModule(_prior_at_trial_start, in_keys=[gru_out, init_key],
                                                   out_keys=[state, ("next", hidden_key)]),
-            head=TensorDictModule(_EncoderMethod(encoder, "posterior"), in_keys=[state],
+            head=DirectTensorDictModule(_EncoderMethod(encoder, "posterior"), in_keys=[state],
                                   out_keys=[mean_key, logvar_key]),
         )
         super().__init__(modules, selected_out_keys=[mean_key, logvar_key, ("next", hidden_key)])

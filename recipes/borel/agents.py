@@ -6,15 +6,15 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict
-from tensordict.nn import TensorDictModule, TensorDictSequential
+from tensordict.nn import TensorDictSequential
 from torch import nn
 from torchrl.data import Categorical
 from torchrl.modules import MLP, EGreedyModule, QValueActor
 from torchrl.objectives import DiscreteCQLLoss, DQNLoss, SoftUpdate
 
 from brl_torchrl.losses import VariBADLoss
-from brl_torchrl.modules import (GridCellOneHot, MultiHeadBernoulliRewardDecoder, TaskDecoder, TrajectoryEncoder,
-                                 grid_cell_index)
+from brl_torchrl.modules import (DirectTensorDictModule, GridCellOneHot, MultiHeadBernoulliRewardDecoder,
+                                 TaskDecoder, TrajectoryEncoder, grid_cell_index)
 
 from brl_recipes.varibad.utils import Concat
 
@@ -164,7 +164,7 @@ def make_collection_agent(c, goal_cells: torch.Tensor, num_states: int, obs_dim:
     num_actions = int(action_spec.space.n)
     action_spec = Categorical(num_actions, device=device)  # per sample (the env's is batched)
     ensemble = TaskEnsembleMLP(len(goal_cells), obs_dim, num_actions, list(c.layers))
-    qnet = TensorDictModule(_GoalSlotQ(goal_cells, num_states, ensemble), in_keys=["observation", "task"],
+    qnet = DirectTensorDictModule(_GoalSlotQ(goal_cells, num_states, ensemble), in_keys=["observation", "task"],
                             out_keys=["action_value"])
     actor = QValueActor(qnet, spec=action_spec).to(device)
     explore = EGreedyModule(action_spec, eps_init=c.eps_init, eps_end=c.eps_end,
@@ -231,7 +231,7 @@ def decoded_belief_policy(actor: QValueActor, decoder: MultiHeadBernoulliRewardD
                           mean_key="belief_mean") -> TensorDictSequential:
     """:func:`hyper_state_policy` on ``(s, q)``, ``q`` the :class:`DecodedGoalBelief` of the VAE's posterior mean
     (``VAEBelief``'s ``mean_key``)."""
-    decode = TensorDictModule(DecodedGoalBelief(decoder), in_keys=[mean_key], out_keys=[DECODED_BELIEF_KEY])
+    decode = DirectTensorDictModule(DecodedGoalBelief(decoder), in_keys=[mean_key], out_keys=[DECODED_BELIEF_KEY])
     return TensorDictSequential(decode, hyper_state_policy(actor, belief_keys=(DECODED_BELIEF_KEY,)))
 
 
@@ -253,7 +253,7 @@ def hyper_state_policy(actor: QValueActor, observation_key="observation",
     :class:`~brl_torchrl.beliefs.VAEBelief` writes online, then the greedy action. Other beliefs give
     other ``belief_keys``, e.g. ``("goal_posterior",)`` for the exact
     :class:`~brl_torchrl.beliefs.GoalPosterior` (``hyper_state = (s, b)``)."""
-    concat = TensorDictModule(Concat(), in_keys=[observation_key, *belief_keys], out_keys=[HYPER_STATE])
+    concat = DirectTensorDictModule(Concat(), in_keys=[observation_key, *belief_keys], out_keys=[HYPER_STATE])
     return TensorDictSequential(concat, actor)
 
 

@@ -20,7 +20,7 @@ from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate
 
 from brl_torchrl.losses import VariBADLoss
-from brl_torchrl.modules import RewardRegressionDecoder, TaskDecoder, TrajectoryEncoder
+from brl_torchrl.modules import DirectTensorDictModule, RewardRegressionDecoder, TaskDecoder, TrajectoryEncoder
 
 from brl_recipes.borel.agents import (HYPER_STATE, CollectionAgent, OfflineAgent, PerTaskBuffer, TaskEnsembleMLP,
                                       q_learning_step)
@@ -143,7 +143,7 @@ def per_sample_spec(action_spec):
 
 def _tanh_actor(module: nn.Module, in_keys, action_spec) -> ProbabilisticActor:
     space = action_spec.space
-    return ProbabilisticActor(TensorDictModule(module, in_keys, ["loc", "scale"]), in_keys=["loc", "scale"],
+    return ProbabilisticActor(DirectTensorDictModule(module, in_keys, ["loc", "scale"]), in_keys=["loc", "scale"],
                               out_keys=["action"], spec=action_spec, distribution_class=TanhNormal,
                               distribution_kwargs={"low": space.low, "high": space.high})
 
@@ -165,7 +165,7 @@ def make_sac_collection_agent(c, goals: torch.Tensor, obs_dim: int, action_spec,
     ``[K, d]`` the tasks; ``capacity``: transitions the replay buffer keeps (all of them)."""
     spec = per_sample_spec(action_spec)
     A, K = int(spec.shape[-1]), len(goals)
-    slot = TensorDictModule(GoalSlot(goals), in_keys=["task"], out_keys=["task_id"]).to(device)
+    slot = DirectTensorDictModule(GoalSlot(goals), in_keys=["task"], out_keys=["task_id"]).to(device)
     actor_net = _RoutedNet(TaskEnsembleMLP(K, obs_dim, 2 * A, list(c.layers)), NormalParamExtractor())
     actor = _tanh_actor(actor_net, ["observation", "task_id"], spec)
     q_net = _RoutedNet(TaskEnsembleMLP(K, obs_dim + A, 1, list(c.layers)))

@@ -29,7 +29,6 @@ import hydra
 import torch
 from omegaconf import OmegaConf
 from tensordict import TensorDict
-from tensordict.nn import TensorDictModule
 from tensordict.nn.distributions import NormalParamExtractor
 from torchrl.data import Bounded
 from torchrl.envs import TransformedEnv
@@ -43,7 +42,7 @@ from brl_torchrl.beliefs import PEARLPosterior
 from brl_torchrl.data import MultiTaskReplayBuffer
 from brl_torchrl.losses import PEARLLoss
 from brl_torchrl.loggers import check_logger_config, finish_logger, log_image, log_metrics, make_logger
-from brl_torchrl.modules import ContextEncoder, mlp, sample_latent
+from brl_torchrl.modules import ContextEncoder, DirectTensorDictModule, mlp, sample_latent
 from brl_torchrl.results import make_run_dir, register_resolvers, save_figure_atomic, write_csv_atomic
 
 from brl_recipes.schema import ConfigError, RunConfig, check_output_dir, config_dict, recipe_main, setting, \
@@ -202,15 +201,15 @@ def make_agent(cfg, info: EnvInfo, device) -> Agent:
                              next_observation=n.next_observation, prior=n.prior_in_posterior)
     if info.discrete:
         actor = ProbabilisticActor(
-            TensorDictModule(_Cat(mlp(S + D, layers, A)), ["observation", "latent"], ["logits"]),
+            DirectTensorDictModule(_Cat(mlp(S + D, layers, A)), ["observation", "latent"], ["logits"]),
             in_keys=["logits"], out_keys=["action"], distribution_class=torch.distributions.Categorical)
-        q = TensorDictModule(_Cat(mlp(S + D, layers, A)), ["observation", "latent"], ["action_value"])
+        q = DirectTensorDictModule(_Cat(mlp(S + D, layers, A)), ["observation", "latent"], ["action_value"])
         sac = DiscreteSACLoss(actor, q, num_actions=A, action_space="categorical", fixed_alpha=fixed,
                               alpha_init=cfg.algo.alpha, loss_function="l2", target_entropy=target_entropy)
     else:
         space = info.action_spec.space
         actor = ProbabilisticActor(
-            TensorDictModule(_Cat(torch.nn.Sequential(mlp(S + D, layers, 2 * A), NormalParamExtractor())),
+            DirectTensorDictModule(_Cat(torch.nn.Sequential(mlp(S + D, layers, 2 * A), NormalParamExtractor())),
                              ["observation", "latent"], ["loc", "scale"]),
             in_keys=["loc", "scale"], out_keys=["action"], spec=info.action_spec, distribution_class=TanhNormal,
             distribution_kwargs={"low": space.low, "high": space.high})

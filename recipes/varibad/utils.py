@@ -30,6 +30,7 @@ from brl_recipes.varibad.tasks import (ENVS, EnvInfo, check_env_config, env_info
 from brl_torchrl.transforms import RL2Inputs
 from brl_torchrl.losses import KL_TARGETS, VariBADLoss
 from brl_torchrl.modules import (
+    DirectTensorDictModule,
     MultiHeadBernoulliRewardDecoder,
     RewardRegressionDecoder,
     StateTransitionDecoder,
@@ -455,9 +456,9 @@ def _heads(cfg, in_dim, info: EnvInfo, in_key):
         return reference_init_(built, cfg.network.activation, out) if cfg.network.init == "normc" else built
 
     if info.discrete:
-        actor_net = TensorDictModule(net(info.action_dim, "logits"), in_keys=[in_key], out_keys=["logits"])
+        actor_net = DirectTensorDictModule(net(info.action_dim, "logits"), in_keys=[in_key], out_keys=["logits"])
     else:
-        actor_net = TensorDictModule(nn.Sequential(net(info.action_dim, "mean"),
+        actor_net = DirectTensorDictModule(nn.Sequential(net(info.action_dim, "mean"),
                                                    StateIndependentScale(info.action_dim)),
                                      in_keys=[in_key], out_keys=["loc", "scale"])
     critic = ValueOperator(net(1, None), in_keys=[in_key])
@@ -535,18 +536,18 @@ def make_agent(cfg, prior, device, info: EnvInfo | None = None) -> Agent:
         modules["vae"] = vae_loss
     if not recurrent:
         keys, concat, in_dim = _policy_inputs(cfg, info, cfg.vae.latent_dim)
-        hyper = TensorDictModule(concat, in_keys=keys, out_keys=["hyper_state"])
+        hyper = DirectTensorDictModule(concat, in_keys=keys, out_keys=["hyper_state"])
         actor_head, critic_head = _heads(cfg, in_dim, info, "hyper_state")
         actor = _actor(info, hyper, actor_head).to(device)
         critic = TensorDictSequential(hyper, critic_head).to(device)
     else:
         r = cfg.rl2
-        embed_in = TensorDictModule(
+        embed_in = DirectTensorDictModule(
             _RL2Embedding(obs_dim, A, r.state_embedding, r.reward_embedding, r.action_embedding),
             in_keys=["observation", "prev_action", "prev_reward", "prev_inner_done"], out_keys=["rl2_embedding"])
         gru = GRUModule(input_size=embed_in.module.out_dim, hidden_size=r.hidden_size, in_key="rl2_embedding",
                         out_key="rl2_features", default_recurrent_mode=False)
-        hyper = TensorDictModule(Concat(), in_keys=["rl2_features", "observation"], out_keys=["hyper_state"])
+        hyper = DirectTensorDictModule(Concat(), in_keys=["rl2_features", "observation"], out_keys=["hyper_state"])
         actor_head, critic_head = _heads(cfg, r.hidden_size + obs_dim, info, "hyper_state")
         actor = _actor(info, embed_in, gru, hyper, actor_head).to(device)
         critic = TensorDictSequential(embed_in, gru, hyper, critic_head).to(device)
