@@ -22,6 +22,7 @@ import copy
 import math
 import os
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 
 import gymnasium as gym
@@ -48,6 +49,16 @@ def _asset(name: str) -> Path:
     if not path.is_file():
         raise FileNotFoundError(f"MuJoCo model {name!r} not found at {path} (gymnasium[mujoco] installs it)")
     return path
+
+
+def _sum_last(x):
+    """``x[..., :1] + x[..., 1:2] + …``: a sum over the last dim (kept) added left to right, the same order in
+    torch and in numpy (``torch.sum`` and ``numpy.sum`` each pick their own order for a few elements, so
+    their float32 results differ in the last bit), for the rewards the env steps in numpy."""
+    total = x[..., 0:1]
+    for j in range(1, x.shape[-1]):
+        total = total + x[..., j:j + 1]
+    return total
 
 
 class MetaTask:
@@ -150,6 +161,11 @@ class MetaTask:
         / ``next_info``: :meth:`info` of ``s`` and ``s′`` for the families that need it."""
         raise NotImplementedError
 
+    #: :meth:`reward`'s maths in numpy on float32 arrays ``(task, s, a, s′)`` (no info), for the families whose
+    #: reward is elementwise arithmetic and small sums; the env steps with it only where it gives the torch
+    #: reward's float32 values exactly (see :class:`_NumpyReward`). ``None``: the torch reward.
+    reward_numpy = None
+
     def terminated(self, next_obs: torch.Tensor, next_info: torch.Tensor | None = None) -> torch.Tensor:
         """``[..., 1]`` bool: the inner episode ends early in ``s′`` (none of the cheetah tasks do)."""
         return torch.zeros(*next_obs.shape[:-1], 1, dtype=torch.bool, device=next_obs.device)
@@ -190,7 +206,13 @@ class _HalfCheetah(MetaTask):
         return (next_obs[..., 17:18] - obs[..., 17:18]) / self.dt
 
     def control_cost(self, action):
-        return self.ctrl_cost * action.square().sum(-1, keepdim=True)
+        return self.ctrl_cost * _sum_last(action.square())
+
+    def _velocity_np(self, obs, next_obs):
+        return (next_obs[:, 17:18] - obs[:, 17:18]) / self.dt
+
+    def _control_np(self, action):
+        return self.ctrl_cost * _sum_last(np.square(action))
 
 
 class HalfCheetahVel(_HalfCheetah):
@@ -220,6 +242,9 @@ class HalfCheetahVel(_HalfCheetah):
     def reward(self, task, obs, action, next_obs, info=None, next_info=None):
         return -(self.velocity(obs, next_obs) - task).abs() - self.control_cost(action)
 
+    def reward_numpy(self, task, obs, action, next_obs):
+        return -np.abs(self._velocity_np(obs, next_obs) - task) - self._control_np(action)
+
 
 class _Direction:
     """A task ``[±1]``, each sign with probability 1/2 (forward / backward)."""
@@ -245,6 +270,9 @@ class HalfCheetahDir(_Direction, _HalfCheetah):
 
     def reward(self, task, obs, action, next_obs, info=None, next_info=None):
         return task * self.velocity(obs, next_obs) - self.control_cost(action)
+
+    def reward_numpy(self, task, obs, action, next_obs):
+        return task * self._velocity_np(obs, next_obs) - self._control_np(action)
 
 
 class _Ant(MetaTask):
@@ -296,18 +324,25 @@ class AntSemicircle(_Ant):
         return torch.cat([qpos, qvel], -1)
 
     def reward(self, task, obs, action, next_obs, info=None, next_info=None):
-        ctrl = 0.1 * action.square().sum(-1, keepdim=True)
+        ctrl = 0.1 * _sum_last(action.square())
         offset = next_obs[..., :2] - task
         if self.sparse:
             inside = torch.linalg.vector_norm(offset, dim=-1, keepdim=True) <= self.goal_radius
             return inside.to(ctrl.dtype) - ctrl
-        return -offset.abs().sum(-1, keepdim=True) - ctrl
+        return -_sum_last(offset.abs()) - ctrl
+
+    def reward_numpy(self, task, obs, action, next_obs):
+        ctrl = 0.1 * _sum_last(np.square(action))
+        return -_sum_last(np.abs(next_obs[:, :2] - task)) - ctrl
 
 
 class AntSemicircleSparse(AntSemicircle):
     __doc__ = AntSemicircle.__doc__
     name = "ant_semicircle_sparse"
     sparse = True
+    # the goal test compares a norm with the radius: one ulp of difference between numpy's and torch's norm
+    # at the boundary would flip the reward by 1, so the sparse reward is always torch's
+    reward_numpy = None
 
 
 class _AntLocomotion(_Ant):
@@ -653,6 +688,32 @@ class _GatherReadout:
         return np.ascontiguousarray(out[:, :self.obs_dim]), np.ascontiguousarray(out[:, self.obs_dim:])
 
 
+class _NumpyReward:
+    """A family's reward in numpy (its ``reward_numpy``) for the env's step, accepted only if it gives the
+    family's torch reward exactly (float32, bit for bit) on random transitions of several batch sizes and of
+    magnitudes 1e-3 to 1e4, so that :meth:`MujocoMetaEnv.reward_function` still equals what ``step()``
+    returns. On 16 sub-envs it costs a few microseconds against about 100 for the dozen small torch ops."""
+
+    @staticmethod
+    def of(task: MetaTask, num_envs: int, nu: int) -> Callable | None:
+        fn = task.reward_numpy
+        if fn is None or task.info_dim:
+            return None
+        rng, gen = np.random.default_rng(0), torch.Generator().manual_seed(0)
+        for n in sorted({1, 3, 16, 64, num_envs}):
+            scale = np.repeat([1e-3, 1.0, 10.0, 100.0, 1e4], -(-n // 5))[:n, None]
+            obs, next_obs = (rng.normal(0.0, 1.0, (n, task.obs_dim)).astype(np.float32) * scale.astype(np.float32)
+                             for _ in range(2))
+            action = rng.uniform(-1.0, 1.0, (n, nu)).astype(np.float32) * np.float32(scale.min(1, keepdims=True))
+            tasks = task.sample_tasks(n, gen).float()
+            ours = fn(tasks.numpy(), obs, action, next_obs)
+            exact = task.reward(tasks, torch.from_numpy(obs), torch.from_numpy(action),
+                                torch.from_numpy(next_obs)).numpy()
+            if ours.dtype != np.float32 or not np.array_equal(ours, exact):
+                return None
+        return fn
+
+
 class MujocoMetaEnv(EnvBase):
     """``N`` MuJoCo sub-envs of one task family, each on its own task, stepped together by
     ``mujoco.rollout`` on ``num_threads`` threads; a TorchRL env with trial semantics.
@@ -725,6 +786,7 @@ class MujocoMetaEnv(EnvBase):
         # the per-step bookkeeping is numpy (a small numpy op costs a fraction of a torch op); the reward is
         # the family's torch maths on tensors sharing these arrays' memory
         self._readout = _GatherReadout.of(self.task, self._physics)
+        self._np_reward = _NumpyReward.of(self.task, num_envs, model.nu)
         self._can_terminate = type(self.task).terminated is not MetaTask.terminated
         self._state = np.repeat(self._physics.blank[None], N, 0)
         self._obs = np.zeros((N, self.task.obs_dim), np.float32)
@@ -875,8 +937,11 @@ class MujocoMetaEnv(EnvBase):
         state[:] = self._rollout_state[:, -1]
         next_obs, next_info = self._describe(state, self._control[:, -1])
         tensor = torch.from_numpy
-        reward = self.task.reward(self._tasks, tensor(self._obs), action, tensor(next_obs), tensor(self._info),
-                                  tensor(next_info))
+        if self._np_reward is not None:
+            reward = tensor(self._np_reward(self._tasks.numpy(), self._obs, a, next_obs))
+        else:
+            reward = self.task.reward(self._tasks, tensor(self._obs), action, tensor(next_obs), tensor(self._info),
+                                      tensor(next_info))
         if self._can_terminate:
             term = self.task.terminated(tensor(next_obs), tensor(next_info)).reshape(N).numpy()
         else:

@@ -338,6 +338,28 @@ def test_a_clipped_observation_is_not_taken_for_a_gather(make_env):
     assert torch.equal(out["next", "observation"], obs)
 
 
+def test_the_step_uses_the_numpy_reward_only_where_it_is_the_torch_reward_exactly(make_env):
+    # cheetah-vel / -dir and the dense Ant semicircle step their reward in numpy (checked equal to the torch
+    # reward, which reward_function returns, in test_reward_function_equals_step_on_random_transitions); the
+    # families with an info or a norm-threshold reward keep torch's
+    uses = {family: make_env(family, 2, seed=0)._np_reward is not None for family in FAMILIES}
+    assert {f for f, yes in uses.items() if yes} == {"cheetah_vel", "cheetah_dir", "ant_semicircle"}
+
+    class SummedCheetah(HalfCheetahVel):
+        # the 6 float32 terms added right to left, not in the torch maths' order: refused
+        def reward_numpy(self, task, obs, action, next_obs):
+            ctrl = self.ctrl_cost * np.square(action)[:, ::-1].sum(-1, keepdims=True)
+            return -np.abs(self._velocity_np(obs, next_obs) - task) - ctrl
+
+    env = make_env(SummedCheetah(), 16, expose_task=True, seed=0)
+    assert env._np_reward is None
+    td = env.reset()
+    td["action"] = env.action_spec.rand()
+    td = env.step(td)
+    r = env.reward_function(td["task"], td["observation"], td["action"], td["next", "final_observation"])
+    assert torch.equal(r, td["next", "reward"])
+
+
 def test_bad_input_is_refused(make_env):
     with pytest.raises(ValueError, match="unknown MuJoCo meta-task 'cheetah_fly'; available: cheetah_vel"):
         MujocoMetaEnv("cheetah_fly")
