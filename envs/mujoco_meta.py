@@ -51,14 +51,20 @@ def _asset(name: str) -> Path:
     return path
 
 
-def _sum_last(x):
-    """``x[..., :1] + x[..., 1:2] + …``: a sum over the last dim (kept) added left to right, the same order in
-    torch and in numpy (``torch.sum`` and ``numpy.sum`` each pick their own order for a few elements, so
-    their float32 results differ in the last bit), for the rewards the env steps in numpy."""
+def _sum_last(x: torch.Tensor) -> torch.Tensor:
+    """``x[..., :1] + x[..., 1:2] + …``: a sum over the last dim (kept) added left to right in float32, the
+    order :func:`_sum_last_np` adds in (``torch.sum`` and ``numpy.sum`` each pick their own order for a few
+    elements, so their float32 results differ in the last bit), for the rewards the env steps in numpy."""
     total = x[..., 0:1]
     for j in range(1, x.shape[-1]):
         total = total + x[..., j:j + 1]
     return total
+
+
+def _sum_last_np(x: np.ndarray) -> np.ndarray:
+    """:func:`_sum_last` in numpy: a cumulative sum is a left-to-right float32 fold (torch's CPU cumsum
+    accumulates in float64, hence the explicit fold on the torch side)."""
+    return np.cumsum(x, axis=-1)[..., -1:]
 
 
 class MetaTask:
@@ -212,7 +218,7 @@ class _HalfCheetah(MetaTask):
         return (next_obs[:, 17:18] - obs[:, 17:18]) / self.dt
 
     def _control_np(self, action):
-        return self.ctrl_cost * _sum_last(np.square(action))
+        return self.ctrl_cost * _sum_last_np(np.square(action))
 
 
 class HalfCheetahVel(_HalfCheetah):
@@ -332,8 +338,8 @@ class AntSemicircle(_Ant):
         return -_sum_last(offset.abs()) - ctrl
 
     def reward_numpy(self, task, obs, action, next_obs):
-        ctrl = 0.1 * _sum_last(np.square(action))
-        return -_sum_last(np.abs(next_obs[:, :2] - task)) - ctrl
+        ctrl = 0.1 * _sum_last_np(np.square(action))
+        return -_sum_last_np(np.abs(next_obs[:, :2] - task)) - ctrl
 
 
 class AntSemicircleSparse(AntSemicircle):
@@ -966,6 +972,14 @@ class MujocoMetaEnv(EnvBase):
         if self.task.info_dim:
             out["reward_info"], out["final_reward_info"] = info.copy(), next_info
         return self._output(out)
+
+    def _step_proc_data(self, next_tensordict_out: TensorDictBase) -> TensorDictBase:
+        # EnvBase's post-processing of a step reshapes the reward to its spec and fills in missing done keys:
+        # _step already writes the reward [N, 1] and every done key of the spec, with the spec's shapes (a
+        # test checks the parent changes nothing), so it is skipped unless type checks are asked for
+        if self.run_type_checks:
+            return super()._step_proc_data(next_tensordict_out)
+        return next_tensordict_out
 
     def close(self, *, raise_if_closed: bool = True):
         runner = getattr(self, "_runner", None)

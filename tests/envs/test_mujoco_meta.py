@@ -360,6 +360,28 @@ def test_the_step_uses_the_numpy_reward_only_where_it_is_the_torch_reward_exactl
     assert torch.equal(r, td["next", "reward"])
 
 
+@pytest.mark.parametrize("family", ["cheetah_vel", "ant_dir"])
+def test_the_step_output_needs_none_of_envbases_post_processing(make_env, family):
+    # the env skips EnvBase._step_proc_data (reward reshape, missing done keys): on its outputs, across inner
+    # episode ends and a trial end, the parent's post-processing changes nothing
+    from torchrl.envs import EnvBase
+
+    env = make_env(family, 3, horizon=4, episodes_per_trial=2, seed=0)
+    td = env.reset()
+    for _ in range(9):
+        td["action"] = env.action_spec.rand()
+        out = env._step(td)
+        again = EnvBase._step_proc_data(env, out.clone())
+        assert set(again.keys(True, True)) == set(out.keys(True, True))
+        assert (again == out).all()
+        assert out["reward"].shape == env.full_reward_spec["reward"].shape
+        assert all(out[key].shape == env.full_done_spec[key].shape for key in env.done_keys)
+        td = env.step_mdp(env.step(td))
+    env.run_type_checks = True  # asked for, the parent's checks run
+    td["action"] = env.action_spec.rand()
+    env.step(td)
+
+
 def test_bad_input_is_refused(make_env):
     with pytest.raises(ValueError, match="unknown MuJoCo meta-task 'cheetah_fly'; available: cheetah_vel"):
         MujocoMetaEnv("cheetah_fly")
