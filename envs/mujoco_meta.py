@@ -698,7 +698,7 @@ class _NumpyReward:
     """A family's reward in numpy (its ``reward_numpy``) for the env's step, accepted only if it gives the
     family's torch reward exactly (float32, bit for bit) on random transitions of several batch sizes and of
     magnitudes 1e-3 to 1e4, so that :meth:`MujocoMetaEnv.reward_function` still equals what ``step()``
-    returns. On 16 sub-envs it costs a few microseconds against about 100 for the dozen small torch ops."""
+    returns. On 16 sub-envs it took about 35 µs on the 2-core development machine, the torch maths 80–125."""
 
     @staticmethod
     def of(task: MetaTask, num_envs: int, nu: int) -> Callable | None:
@@ -710,7 +710,7 @@ class _NumpyReward:
             scale = np.repeat([1e-3, 1.0, 10.0, 100.0, 1e4], -(-n // 5))[:n, None]
             obs, next_obs = (rng.normal(0.0, 1.0, (n, task.obs_dim)).astype(np.float32) * scale.astype(np.float32)
                              for _ in range(2))
-            action = rng.uniform(-1.0, 1.0, (n, nu)).astype(np.float32) * np.float32(scale.min(1, keepdims=True))
+            action = rng.uniform(-1.0, 1.0, (n, nu)).astype(np.float32) * scale.astype(np.float32)
             tasks = task.sample_tasks(n, gen).float()
             ours = fn(tasks.numpy(), obs, action, next_obs)
             exact = task.reward(tasks, torch.from_numpy(obs), torch.from_numpy(action),
@@ -789,8 +789,9 @@ class MujocoMetaEnv(EnvBase):
         self._gen = torch.Generator()
         self._rng = np.random.default_rng(0)
         N = num_envs
-        # the per-step bookkeeping is numpy (a small numpy op costs a fraction of a torch op); the reward is
-        # the family's torch maths on tensors sharing these arrays' memory
+        # the per-step bookkeeping is numpy (a small numpy op costs a fraction of a torch op); the reward is the
+        # family's numpy twin where that equals its torch maths bit for bit, else the torch maths on tensors
+        # sharing these arrays' memory
         self._readout = _GatherReadout.of(self.task, self._physics)
         self._np_reward = _NumpyReward.of(self.task, num_envs, model.nu)
         self._can_terminate = type(self.task).terminated is not MetaTask.terminated
