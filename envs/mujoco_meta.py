@@ -722,7 +722,9 @@ class _NumpyReward:
 
 class MujocoMetaEnv(EnvBase):
     """``N`` MuJoCo sub-envs of one task family, each on its own task, stepped together by
-    ``mujoco.rollout`` on ``num_threads`` threads; a TorchRL env with trial semantics.
+    ``mujoco.rollout`` on ``num_threads`` threads; a TorchRL env with trial semantics. TorchRL's partial
+    steps (a ``"_step"`` mask, as ``ConditionalSkip`` or a rollout going on past some sub-envs' ends writes
+    it) leave the masked-out sub-envs as they are; their ``next`` entries are copies of their current ones.
 
     Args:
         task: a :class:`MetaTask` or its name (``"cheetah_vel"``, ``"cheetah_dir"``).
@@ -933,6 +935,13 @@ class MujocoMetaEnv(EnvBase):
         if a.shape != (N, nu) or not np.isfinite(a).all():
             raise ValueError(f"MujocoMetaEnv: actions must be finite [{N}, {nu}], got shape {tuple(a.shape)}")
         self._control[:] = a[:, None, :]
+        # TorchRL's partial steps (ConditionalSkip; rollouts going on after some sub-envs are done): the
+        # sub-envs outside the "_step" mask stay as they are (all of them are stepped by the one rollout call,
+        # and the skipped ones' results dropped)
+        active = tensordict.get("_step", None)
+        if active is not None:
+            active = active.reshape(N).cpu().numpy()
+            active = None if active.all() else active
         # shapes, dtypes and C order are this env's own (fixed at construction), so the wrapper's checks
         # are skipped; the output buffer is reused, so the state reached is copied out of it
         self._runner.rollout(self._models, self._datas, self._state, self._control, control_spec=_CTRL,
@@ -941,7 +950,10 @@ class MujocoMetaEnv(EnvBase):
         # the bookkeeping arrays are updated in place (an attribute set on an nn.Module costs more than the
         # copy); the outputs below are copies, never views of them
         state = self._state
-        state[:] = self._rollout_state[:, -1]
+        if active is None:
+            state[:] = self._rollout_state[:, -1]
+        else:
+            state[active] = self._rollout_state[active, -1]
         next_obs, next_info = self._describe(state, self._control[:, -1])
         tensor = torch.from_numpy
         if self._np_reward is not None:
@@ -954,8 +966,14 @@ class MujocoMetaEnv(EnvBase):
         else:
             term = np.zeros(N, bool)
         t = self._t
-        t += 1
+        if active is None:
+            t += 1
+        else:
+            t += active
+            term &= active
         inner_end = term | (t >= self.horizon)
+        if active is not None:
+            inner_end &= active
         last = self._episode == self.episodes_per_trial - 1
         trial_end = inner_end & last
         restart = inner_end & ~last
@@ -972,7 +990,18 @@ class MujocoMetaEnv(EnvBase):
                "terminated": (trial_end & term)[:, None], "truncated": (trial_end & ~term)[:, None]}
         if self.task.info_dim:
             out["reward_info"], out["final_reward_info"] = info.copy(), next_info
+        if active is not None:
+            self._skipped(out, tensordict, ~active)
         return self._output(out)
+
+    def _skipped(self, out: dict, tensordict: TensorDictBase, skip: np.ndarray) -> None:
+        """A skipped sub-env's ``next`` entries, as ``EnvBase`` writes them for a skipped step: copies of the
+        tensordict's current entries where it has them, zeros (the reward) where it does not."""
+        rows = np.flatnonzero(skip)
+        for key, val in out.items():
+            val = val if isinstance(val, np.ndarray) else val.numpy()
+            current = tensordict.get(key, None)
+            val[rows] = 0 if current is None else current[torch.from_numpy(rows)].cpu().numpy()
 
     def _step_proc_data(self, next_tensordict_out: TensorDictBase) -> TensorDictBase:
         # EnvBase's post-processing of a step reshapes the reward to its spec and fills in missing done keys:

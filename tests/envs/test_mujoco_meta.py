@@ -382,6 +382,55 @@ def test_the_step_output_needs_none_of_envbases_post_processing(make_env, family
     env.step(td)
 
 
+def test_partial_steps_leave_the_skipped_sub_envs_as_they_are(make_env):
+    # TorchRL's "_step" mask (ConditionalSkip, rollouts that go on after some sub-envs are done): a skipped
+    # sub-env does not move, its "next" entries are copies of its current ones (reward 0), as EnvBase writes
+    # for a skipped step, and the stepped sub-envs step exactly as they would without the mask
+    kwargs = dict(horizon=4, episodes_per_trial=2, expose_task=True, seed=0)
+    a, b = make_env("cheetah_vel", 3, **kwargs), make_env("cheetah_vel", 3, **kwargs)
+    ta, tb = a.reset(), b.reset()
+    gen = torch.Generator().manual_seed(0)
+    for i in range(10):
+        action = torch.rand(3, 6, generator=gen) * 2 - 1
+        ta["action"], tb["action"] = action, action.clone()
+        skip = i in (2, 3, 7)  # sub-env 0 skipped three times, never where b restarts it (same fresh starts)
+        if skip:
+            state, t, episode = a._state[0].copy(), a._t[0].copy(), a._episode[0].copy()
+            ta["_step"] = torch.tensor([False, True, True])
+            tb["action"][0] = 0.0
+        out = a.step(ta)
+        ref = b.step(tb)
+        out.pop("_step", None)  # the mask is the caller's, for one step (TorchRL's rollout drops it too)
+        nxt = out["next"]
+        if skip:
+            assert np.array_equal(a._state[0], state) and a._t[0] == t and a._episode[0] == episode
+            for key in ("observation", "final_observation", "inner_done", "episode", "done", "terminated",
+                        "truncated", "task"):
+                assert torch.equal(nxt[key][0], ta[key][0]), key
+            assert nxt["reward"][0].item() == 0.0
+            # b's sub-env 0 took a step a did not: the two envs now differ there, so b repeats it from a's state
+            b._state[0], b._t[0], b._episode[0], b._obs[0] = a._state[0], a._t[0], a._episode[0], a._obs[0]
+        rows = slice(1, None) if skip else slice(None)
+        for key in nxt.keys(True, True):
+            assert torch.equal(nxt[key][rows], ref["next", key][rows]), (i, key)
+        ta, tb = a.step_mdp(out), b.step_mdp(ref)
+        tb["observation"][0] = ta["observation"][0]
+
+
+def test_conditional_skip_on_the_env(make_env):
+    # TorchRL's ConditionalSkip transform, skipping sub-env 1 at every step: it never moves
+    from torchrl.envs import ConditionalSkip, TransformedEnv
+
+    base = make_env("cheetah_vel", 2, seed=0)
+    env = TransformedEnv(base, ConditionalSkip(lambda td: torch.tensor([False, True])))
+    td = env.reset()
+    start = base._state[1].copy()
+    rollout = env.rollout(5, tensordict=td, auto_reset=False)
+    assert np.array_equal(base._state[1], start) and base._t.tolist() == [5, 0]
+    assert torch.equal(rollout["next", "observation"][1], td["observation"][1].expand(5, -1))
+    assert not torch.equal(rollout["next", "observation"][0, 0], rollout["next", "observation"][0, -1])
+
+
 def test_bad_input_is_refused(make_env):
     with pytest.raises(ValueError, match="unknown MuJoCo meta-task 'cheetah_fly'; available: cheetah_vel"):
         MujocoMetaEnv("cheetah_fly")
