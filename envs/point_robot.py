@@ -30,7 +30,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from .tabular_env import _positive_int
+from .tabular_env import _positive_int, partial_step_mask, skip_rows
 
 __all__ = ["PointRobotEnv", "POINT_ROBOT_VARIANTS", "point_robot_reward", "semicircle_goals"]
 
@@ -282,11 +282,16 @@ class PointRobotEnv(EnvBase):
             raise ValueError(f"PointRobotEnv: actions must be finite [N, 2] moves, got shape {tuple(action.shape)}"
                              + ("" if action.shape[-1] != 2 else " with non-finite entries"))
         s_next = self._state + STEP_SCALE * action.reshape(N, 2).to(self._state.dtype).clamp(-1.0, 1.0)
+        active = partial_step_mask(tensordict, N, self.device)
+        if active is not None:  # a skipped sub-env stays where it is
+            s_next = torch.where(active.unsqueeze(-1), s_next, self._state)
         reward = point_robot_reward(self._goal, s_next, reward=self.reward_kind, sparse_inside=self.sparse_inside,
                                     goal_radius=self.goal_radius)
         dense = point_robot_reward(self._goal, s_next, reward="dense")
-        t = self._t + 1
+        t = self._t + (1 if active is None else active.long())
         inner_end = t >= self.horizon
+        if active is not None:
+            inner_end = inner_end & active
         last = self._episode == self.episodes_per_trial - 1
         trial_end = inner_end & last
         restart = inner_end & ~last
@@ -301,4 +306,6 @@ class PointRobotEnv(EnvBase):
                "truncated": trial_end.unsqueeze(-1)}
         if self.expose_task:
             out["task"] = self._goal.clone()
+        if active is not None:
+            skip_rows(out, tensordict, active)
         return TensorDict(out, batch_size=self.batch_size, device=self.device)

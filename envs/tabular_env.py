@@ -24,6 +24,23 @@ OBSERVATION_MODES = ("index", "one_hot", "coords")
 STARTS = ("prior", "uniform")
 
 
+def partial_step_mask(tensordict: TensorDictBase, n: int, device) -> torch.Tensor | None:
+    """TorchRL's partial-step mask (``"_step"``: the sub-envs to step; ``ConditionalSkip`` and rollouts going on
+    past some sub-envs' ends write it) as a bool ``[n]`` tensor, or ``None`` when every sub-env steps."""
+    mask = tensordict.get("_step", None)
+    return None if mask is None else mask.reshape(n).to(device=device, dtype=torch.bool)
+
+
+def skip_rows(out: dict, tensordict: TensorDictBase, active: torch.Tensor) -> dict:
+    """``out`` with the sub-envs outside ``active`` given what ``EnvBase`` writes for a skipped step: copies of
+    the tensordict's current entries where it has them, zeros (the reward) where it does not."""
+    for key, val in out.items():
+        current = tensordict.get(key, None)
+        fill = torch.zeros_like(val) if current is None else current.to(val.device, val.dtype).reshape(val.shape)
+        out[key] = torch.where(active.reshape(-1, *(1,) * (val.ndim - 1)), val, fill)
+    return out
+
+
 def _positive_int(name, value, allow_none=False):
     if value is None and allow_none:
         return None
@@ -301,6 +318,7 @@ class TabularBAMDPEnv(EnvBase):
             bad = action.reshape(-1)[((action < 0) | (action >= A)).reshape(-1)]
             raise ValueError(f"TabularBAMDPEnv: action must lie in [0, {A}) (the action spec), got "
                              f"{bad[:8].tolist()}")
+        active = partial_step_mask(tensordict, N, self.device)
         s = self._state
         sa = s * A + action.reshape(N)
         row = self._task_index * (self.num_states * A) + sa
@@ -311,6 +329,8 @@ class TabularBAMDPEnv(EnvBase):
             k = (u > self._cdf[row]).sum(-1).clamp_max(K - 1)
         flat = row * K + k
         s_next = self._succ.reshape(-1)[sa * K + k]
+        if active is not None:  # a skipped sub-env stays where it is (its draws above are discarded)
+            s_next = torch.where(active, s_next, s)
         reward = self._rew.reshape(-1)[flat]
         noise = self.prior.reward_noise
         if noise == "bernoulli":
@@ -318,9 +338,11 @@ class TabularBAMDPEnv(EnvBase):
         elif noise == "gaussian":
             eps = torch.randn(N, generator=self._gen, device=self.device)
             reward = reward + self._std.reshape(-1)[flat] * eps
-        t = self._t + 1
+        t = self._t + (1 if active is None else active.long())
         inner_term = self._terminal[s_next]
         inner_end = inner_term if self.horizon is None else inner_term | (t >= self.horizon)
+        if active is not None:
+            inner_term, inner_end = inner_term & active, inner_end & active
         last = self._episode == self.episodes_per_trial - 1
         trial_end = inner_end & last
         restart = inner_end & ~last
@@ -341,4 +363,6 @@ class TabularBAMDPEnv(EnvBase):
         }
         if self.expose_task:
             out["task"] = self.current_tasks()
+        if active is not None:
+            skip_rows(out, tensordict, active)
         return TensorDict(out, batch_size=self.batch_size, device=self.device)
