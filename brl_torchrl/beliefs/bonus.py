@@ -9,7 +9,7 @@ from torchrl.envs.transforms.utils import _get_reset
 
 from brl_torchrl.encoding import discrete_size, to_index
 
-from brl_torchrl.transforms.utils import data_index, reset_where, segment_cumsum, trial_starts
+from brl_torchrl.transforms.utils import data_index, reset_where, segment_cumsum, stepped_rows_only, trial_starts
 from .dirichlet import DirichletBelief
 
 __all__ = ["BONUS_KINDS", "exploration_bonus", "ExplorationBonus"]
@@ -156,6 +156,7 @@ class ExplorationBonus(Transform):
             tensordict_reset.set(self.counts_key, new)
         return tensordict_reset
 
+    @stepped_rows_only
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         s = to_index(tensordict.get(self.observation_key), self._obs_spec).reshape(-1)
         a = to_index(tensordict.get(self.action_key), self._act_spec).reshape(-1)

@@ -13,7 +13,8 @@ from brl_torchrl.encoding import discrete_size, from_index, to_index
 from brl_torchrl.posteriors import REWARD_MODELS, DirichletPosterior, TransitionTying, check_reward_prior
 
 from brl_torchrl.transforms.utils import (EnvCheckedTransform, add_state_specs, data_index, next_key,
-                                          reset_where, segment_cumsum, stack_time, trial_starts)
+                                          reset_where, segment_cumsum, stack_time, stepped_rows_only,
+                                          trial_starts)
 
 __all__ = ["TransitionTying", "DirichletBelief", "REWARD_MODELS", "BELIEF_OUTPUTS", "DenseBeliefWarning",
            "DENSE_WARNING_BYTES"]
@@ -305,6 +306,7 @@ class DirichletBelief(EnvCheckedTransform):
         self._write_outputs(tensordict_reset, values[self.counts_key], values.get(self.reward_stats_key))
         return tensordict_reset
 
+    @stepped_rows_only
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         s = self.state_index(tensordict.get(self.observation_key)).reshape(-1)
         a = self.action_index(tensordict.get(self.action_key)).reshape(-1)

@@ -9,7 +9,7 @@ from torchrl.envs.transforms.utils import _get_reset
 from brl_torchrl.priors import GoalPrior
 
 from brl_torchrl.transforms.utils import (EnvCheckedTransform, add_state_specs, next_key, reset_where,
-                                          stack_time, trial_starts)
+                                          stack_time, stepped_rows_only, trial_starts)
 
 __all__ = ["GoalPosterior", "GOAL_OBSERVATION_MODES", "goal_prior_probs"]
 
@@ -206,6 +206,7 @@ class GoalPosterior(EnvCheckedTransform):
         tensordict_reset.set(self.posterior_key, new)
         return tensordict_reset
 
+    @stepped_rows_only
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         post = tensordict.get(self.posterior_key)
         batch = post.shape[:-1]

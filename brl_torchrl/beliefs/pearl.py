@@ -8,7 +8,7 @@ from torchrl.envs.transforms.utils import _get_reset
 
 from brl_torchrl.encoding import check_encoder_specs, default_next_observation_key
 from brl_torchrl.modules.pearl import ContextEncoder, sample_latent
-from brl_torchrl.transforms.utils import CarriedStateTransform, reset_where
+from brl_torchrl.transforms.utils import CarriedStateTransform, reset_where, stepped_rows_only
 
 __all__ = ["PEARLPosterior"]
 
@@ -112,6 +112,7 @@ class PEARLPosterior(CarriedStateTransform):
             tensordict_reset.set(key, value)
         return tensordict_reset
 
+    @stepped_rows_only
     @torch.no_grad()
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         enc = self.encoder

@@ -10,7 +10,8 @@ from torchrl.envs.transforms.utils import _get_reset
 
 from brl_torchrl.encoding import check_encoder_specs, default_next_observation_key
 from brl_torchrl.modules.varibad import TrajectoryEncoder
-from brl_torchrl.transforms.utils import CarriedStateTransform, next_key, reset_where, stack_time, trial_starts
+from brl_torchrl.transforms.utils import (CarriedStateTransform, next_key, reset_where, stack_time,
+                                          stepped_rows_only, trial_starts)
 
 __all__ = ["VAEBelief", "in_torchrl_worker"]
 
@@ -171,6 +172,7 @@ class VAEBelief(CarriedStateTransform):
         self._write(tensordict_reset, h0)
         return tensordict_reset
 
+    @stepped_rows_only
     @torch.no_grad()
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         h = self.encoder.step(

@@ -10,7 +10,7 @@ from torchrl.envs.transforms.utils import _get_reset
 
 from brl_torchrl.encoding import action_size
 
-from .utils import add_state_specs, reset_where, trial_starts
+from .utils import add_state_specs, reset_where, stepped_rows_only, trial_starts
 
 __all__ = ["RL2Inputs"]
 
@@ -87,6 +87,7 @@ class RL2Inputs(Transform):
             tensordict_reset.set(key, new)
         return tensordict_reset
 
+    @stepped_rows_only
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         n, _ = self._sizes()
         action = tensordict.get(self.action_key)

@@ -3,12 +3,46 @@ the env when attached, declare the keys they carry between steps in the env's st
 ``StepCounter`` does), and reset them per sub-env."""
 from __future__ import annotations
 
+import functools
+
 import torch
 from torchrl.data import Composite
 from torchrl.envs.transforms import Transform
 
 __all__ = ["EnvCheckedTransform", "add_state_specs", "reset_where", "trial_starts", "segment_cumsum",
-           "data_index", "next_key", "stack_time"]
+           "data_index", "next_key", "stack_time", "stepped_rows_only"]
+
+
+def stepped_rows_only(step):
+    """Decorator for a stateful transform's ``_step(tensordict, next_tensordict)``: under TorchRL's partial-step
+    mask (``"_step"`` in ``tensordict``: the sub-envs that step, as ``ConditionalSkip`` writes it) the transform
+    runs on the stepping sub-envs only, and the others keep what the env gave them (copies of their current
+    entries), the current values of the keys the transform carries, and zeros for any other key it writes:
+    a skipped step changes no belief, count, bonus or RL² input. ``TransformedEnv`` itself runs every
+    transform on all sub-envs of a batch-locked env, so without this a skipped sub-env's belief would be
+    updated with a transition that never happened."""
+
+    @functools.wraps(step)
+    def wrapper(self, tensordict, next_tensordict):
+        mask = tensordict.get("_step", None)
+        if mask is None:
+            return step(self, tensordict, next_tensordict)
+        mask = mask.reshape(tensordict.batch_size).to(next_tensordict.device)
+        if bool(mask.all()):
+            return step(self, tensordict, next_tensordict)
+        stepped = step(self, tensordict[mask], next_tensordict[mask])
+        env_keys = set(next_tensordict.keys(True, True))
+        for key in stepped.keys(True, True):
+            value = stepped.get(key)
+            base = next_tensordict.get(key) if key in env_keys else tensordict.get(key, None)
+            if base is None:  # neither the env's output nor a carried value: zeros, as EnvBase fills a skip
+                base = value.new_zeros((*next_tensordict.batch_size, *value.shape[1:]))
+            full = base.clone()
+            full[mask] = value.to(full.dtype)
+            next_tensordict.set(key, full)
+        return next_tensordict
+
+    return wrapper
 
 
 def add_state_specs(input_spec: Composite, specs: Composite) -> Composite:

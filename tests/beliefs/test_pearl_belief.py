@@ -98,3 +98,22 @@ def test_bad_inputs():
                           ({"observation_key": "pixels"}, "'pixels' observation")):
         with pytest.raises(ValueError, match=f"PEARLPosterior: the env has no {field}"):
             TransformedEnv(PointRobotEnv(num_envs=2, variant="pearl"), PEARLPosterior(fits, **kwargs))
+
+
+def test_a_skipped_sub_env_keeps_its_context():
+    """TorchRL's partial steps (``ConditionalSkip`` skipping sub-env 1 at every step): its context statistics,
+    episode count and latent stay as they were at the reset; sub-env 0's context grows."""
+    from torchrl.envs import Compose, ConditionalSkip
+
+    enc = ContextEncoder(obs_dim=2, action_dim=2, layers=[16])
+    base = PointRobotEnv(num_envs=2, variant="pearl", episodes_per_trial=3, horizon=3, seed=0)
+    skip = ConditionalSkip(lambda td: torch.tensor([False, True]))
+    env = TransformedEnv(base, Compose(PEARLPosterior(enc), skip))
+    td = env.reset()
+    at_reset = td.clone()
+    keys = ["latent", "pearl_precision", "pearl_weighted_mean", "pearl_episodes"]
+    rollout = env.rollout(7, tensordict=td, auto_reset=False)
+    for key in keys:
+        seen = rollout["next", key][1]
+        assert torch.equal(seen, at_reset[key][1].expand_as(seen)), key
+    assert rollout["next", "pearl_episodes"][0, -1] == 2  # sub-env 0 stepped on: two inner episodes ended

@@ -243,3 +243,38 @@ def test_rollout_with_partial_resets(name):
         assert torch.equal(out[key][0], init[key][0]), key
         assert torch.equal(out[key][1], before[key][1]), key
     check_trial_resets(rollout_with(env, 20), CARRIED[name])
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_a_skipped_sub_env_keeps_the_transforms_state(name):
+    """TorchRL's partial steps (here ``ConditionalSkip`` skipping sub-env 1 at every step): the transform runs
+    on the stepping sub-envs only — the skipped one keeps its reset statistics and outputs, the other gets
+    exactly what it gets without the skip."""
+    from torchrl.envs import ConditionalSkip
+
+    def build(skip):
+        base = TabularBAMDPEnv(varibad_gridworld(), 2, episodes_per_trial=2, horizon=3,
+                               observation_mode="one_hot", tasks="prior", seed=0)
+        skipper = ConditionalSkip(lambda td: torch.tensor([False, True]))
+        parts = [make_transform(name)] + ([skipper] if skip else [])
+        return TransformedEnv(base, Compose(*parts))
+
+    env, ref = build(True), build(False)
+    td, tdr = env.reset(), ref.reset()
+    at_reset = td.clone()
+    torch.manual_seed(0)
+    actions = [env.action_spec.rand() for _ in range(7)]
+    for action in actions:  # crosses an inner episode end and the trial's end
+        td["action"], tdr["action"] = action, action.clone()
+        td, tdr = env.step(td), ref.step(tdr)
+        td.pop("_step", None)
+        for key in KEYS[name]:
+            now = td["next", key]
+            if key in at_reset.keys():
+                assert torch.equal(now[1], at_reset[key][1]), key
+            else:  # a reward-like key, not carried: zero for the skipped step
+                assert not now[1].any(), key
+            # (allclose: the encoder's matrix products on 1 row and on 2 may round differently)
+            assert torch.allclose(now[0], tdr["next", key][0], rtol=1e-5, atol=1e-6), key
+        assert not td["next", "reward"][1].any()
+        td, tdr = env.step_mdp(td), ref.step_mdp(tdr)
