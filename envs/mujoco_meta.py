@@ -33,6 +33,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from .partial_steps import partial_step_mask, skip_rows
 from .tabular_env import _positive_int
 
 __all__ = ["MetaTask", "HalfCheetahVel", "HalfCheetahDir", "META_TASKS", "MujocoMetaEnv", "MujocoMetaGymEnv",
@@ -938,10 +939,9 @@ class MujocoMetaEnv(EnvBase):
         # TorchRL's partial steps (ConditionalSkip; rollouts going on after some sub-envs are done): the
         # sub-envs outside the "_step" mask stay as they are (all of them are stepped by the one rollout call,
         # and the skipped ones' results dropped)
-        active = tensordict.get("_step", None)
+        active = partial_step_mask(tensordict, N, "cpu")
         if active is not None:
-            active = active.reshape(N).cpu().numpy()
-            active = None if active.all() else active
+            active = None if bool(active.all()) else active.numpy()
         # shapes, dtypes and C order are this env's own (fixed at construction), so the wrapper's checks
         # are skipped; the output buffer is reused, so the state reached is copied out of it
         self._runner.rollout(self._models, self._datas, self._state, self._control, control_spec=_CTRL,
@@ -970,7 +970,6 @@ class MujocoMetaEnv(EnvBase):
             t += 1
         else:
             t += active
-            term &= active
         inner_end = term | (t >= self.horizon)
         if active is not None:
             inner_end &= active
@@ -991,17 +990,9 @@ class MujocoMetaEnv(EnvBase):
         if self.task.info_dim:
             out["reward_info"], out["final_reward_info"] = info.copy(), next_info
         if active is not None:
-            self._skipped(out, tensordict, ~active)
+            out = skip_rows({key: torch.as_tensor(val) for key, val in out.items()}, tensordict,
+                            torch.from_numpy(active))
         return self._output(out)
-
-    def _skipped(self, out: dict, tensordict: TensorDictBase, skip: np.ndarray) -> None:
-        """A skipped sub-env's ``next`` entries, as ``EnvBase`` writes them for a skipped step: copies of the
-        tensordict's current entries where it has them, zeros (the reward) where it does not."""
-        rows = np.flatnonzero(skip)
-        for key, val in out.items():
-            val = val if isinstance(val, np.ndarray) else val.numpy()
-            current = tensordict.get(key, None)
-            val[rows] = 0 if current is None else current[torch.from_numpy(rows)].cpu().numpy()
 
     def _step_proc_data(self, next_tensordict_out: TensorDictBase) -> TensorDictBase:
         # EnvBase's post-processing of a step reshapes the reward to its spec and fills in missing done keys:

@@ -30,7 +30,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from .tabular_env import _positive_int, partial_step_mask, skip_rows
+from .partial_steps import partial_step_mask, skip_rows
+from .tabular_env import _positive_int
 
 __all__ = ["PointRobotEnv", "POINT_ROBOT_VARIANTS", "point_robot_reward", "semicircle_goals"]
 

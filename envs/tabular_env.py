@@ -16,29 +16,13 @@ from torchrl.envs import EnvBase
 
 from brl_torchrl.planning import SparseTabularMDP
 
+from .partial_steps import partial_step_mask, skip_rows
 from .priors import TabularPrior
 
 __all__ = ["TabularBAMDPEnv", "OBSERVATION_MODES"]
 
 OBSERVATION_MODES = ("index", "one_hot", "coords")
 STARTS = ("prior", "uniform")
-
-
-def partial_step_mask(tensordict: TensorDictBase, n: int, device) -> torch.Tensor | None:
-    """TorchRL's partial-step mask (``"_step"``: the sub-envs to step; ``ConditionalSkip`` and rollouts going on
-    past some sub-envs' ends write it) as a bool ``[n]`` tensor, or ``None`` when every sub-env steps."""
-    mask = tensordict.get("_step", None)
-    return None if mask is None else mask.reshape(n).to(device=device, dtype=torch.bool)
-
-
-def skip_rows(out: dict, tensordict: TensorDictBase, active: torch.Tensor) -> dict:
-    """``out`` with the sub-envs outside ``active`` given what ``EnvBase`` writes for a skipped step: copies of
-    the tensordict's current entries where it has them, zeros (the reward) where it does not."""
-    for key, val in out.items():
-        current = tensordict.get(key, None)
-        fill = torch.zeros_like(val) if current is None else current.to(val.device, val.dtype).reshape(val.shape)
-        out[key] = torch.where(active.reshape(-1, *(1,) * (val.ndim - 1)), val, fill)
-    return out
 
 
 def _positive_int(name, value, allow_none=False):
@@ -342,7 +326,7 @@ class TabularBAMDPEnv(EnvBase):
         inner_term = self._terminal[s_next]
         inner_end = inner_term if self.horizon is None else inner_term | (t >= self.horizon)
         if active is not None:
-            inner_term, inner_end = inner_term & active, inner_end & active
+            inner_end = inner_end & active
         last = self._episode == self.episodes_per_trial - 1
         trial_end = inner_end & last
         restart = inner_end & ~last
