@@ -65,6 +65,11 @@ def _hooked(module: nn.Module) -> bool:
                 or nn.modules.module._global_forward_pre_hooks)
 
 
+def _float(x: torch.Tensor) -> torch.Tensor:
+    """``x.float()`` without the call when ``x`` is float32 already (``float()`` then returns ``x`` itself)."""
+    return x if x.dtype is torch.float32 else x.float()
+
+
 def _apply(module: nn.Module, x: torch.Tensor) -> torch.Tensor:
     """``module(x)``; for a ``Linear`` or a ``Sequential`` of ``Linear`` / ``ReLU`` layers without hooks (the
     embeddings, heads and ``mlp`` stacks built here) by the layers' functional ops, which give the same values
@@ -161,7 +166,7 @@ class TrajectoryEncoder(nn.Module):
         # Index actions have the batch's dims only; one-hot / vector actions have one more.
         if self.discrete_actions and action.ndim == batch_ndim and not action.is_floating_point():
             return nn.functional.one_hot(action.long(), self.action_dim).float()
-        return action.float()
+        return _float(action)
 
     def embed(self, action: torch.Tensor, reward: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
         """Transition embeddings ``e_t`` (``[*, E]``) from actions, rewards ``[*, 1]`` and next states."""
@@ -169,10 +174,10 @@ class TrajectoryEncoder(nn.Module):
         if self.embed_action is not None:
             parts.append(_apply(self.embed_action, self._action_input(action, reward.ndim - 1)))
         if self.embed_reward is not None:
-            parts.append(_apply(self.embed_reward, reward.float()))
+            parts.append(_apply(self.embed_reward, _float(reward)))
         if self.embed_state is not None:
             s = next_obs if self.state_features is None else self.state_features(next_obs)
-            parts.append(_apply(self.embed_state, s.float()))
+            parts.append(_apply(self.embed_state, _float(s)))
         return torch.cat(parts, -1)
 
     def posterior(self, hidden: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -186,16 +191,19 @@ class TrajectoryEncoder(nn.Module):
         On the encoder's own one-layer GRU this is ``torch.gru_cell`` on the GRU's weights: the values of
         ``nn.GRU`` on a one-step sequence without its per-call cost (which on a CPU is as large as the cell's
         own maths for a few sub-envs); any other GRU is called as a module."""
-        batch = hidden.shape[:-1]
-        e = self.embed(action, reward, next_obs).reshape(-1, self.gru.input_size)
-        h = hidden.reshape(-1, self.hidden_size)
+        flat = hidden.ndim == 2  # one batch dim: no reshapes (each is a dispatch, as costly as a small op)
+        e = self.embed(action, reward, next_obs)
+        h = hidden
+        if not flat:
+            e, h = e.reshape(-1, self.gru.input_size), hidden.reshape(-1, self.hidden_size)
         gru = self.gru
         if (type(gru) is nn.GRU and gru.num_layers == 1 and gru.bias and not gru.bidirectional
                 and not _hooked(gru)):
             h = torch.gru_cell(e, h, gru.weight_ih_l0, gru.weight_hh_l0, gru.bias_ih_l0, gru.bias_hh_l0)
         else:
             _, h = gru(e.unsqueeze(1), h.unsqueeze(0).contiguous())
-        return h.reshape(*batch, self.hidden_size)
+            h = h[0]
+        return h if flat else h.reshape(*hidden.shape[:-1], self.hidden_size)
 
     def forward(self, action, reward, next_obs, hidden: torch.Tensor | None = None, *,
                 tbptt: int | None = None) -> torch.Tensor:

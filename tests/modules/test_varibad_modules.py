@@ -1,4 +1,6 @@
 """variBAD networks built on TorchRL's modules: ``torchrl.modules.MLP`` and ``GRUModule``."""
+import math
+
 import pytest
 import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
@@ -241,12 +243,12 @@ def _module_step(enc, h, action, reward, next_obs):
     dict(obs_dim=2, action_dim=5, hidden_size=16, layers_after_gru=(12, 7)),  # gridworld, layers after the GRU
     dict(obs_dim=2, action_dim=5, hidden_size=16, action_embedding=4, state_features=GridCellOneHot(5)),
 ])
-def test_encoder_step_equals_the_module_calls_bit_for_bit_values_and_gradients(kwargs):
+@pytest.mark.parametrize("B", [(3, 4), (12,), ()], ids=["2 batch dims", "1 batch dim", "unbatched"])
+def test_encoder_step_equals_the_module_calls_bit_for_bit_values_and_gradients(kwargs, B):
     """The step runs ``torch.gru_cell`` and functional layers on the modules' weights; the values and the
     gradients are those of calling the modules (``nn.GRU`` on a one-step sequence)."""
     torch.manual_seed(0)
     enc = TrajectoryEncoder(**kwargs)
-    B = (3, 4)
     continuous = not enc.discrete_actions
     action = torch.randn(*B, enc.action_dim) if continuous else torch.randint(0, enc.action_dim, B)
     reward = torch.randn(*B, 1)
@@ -282,5 +284,9 @@ def test_encoder_step_keeps_hooks_and_other_grus():
     assert seen == ["state", "gru", "mean"]
     two = TrajectoryEncoder(obs_dim=2, action_dim=5, hidden_size=8)
     two.gru = nn.GRU(two.gru.input_size, 8, num_layers=1, bias=False, batch_first=True)
-    h = two.step(two.initial_hidden((3,)), torch.tensor([0, 1, 2]), torch.zeros(3, 1), torch.ones(3, 2))
-    assert h.shape == (3, 8) and torch.isfinite(h).all()
+    for B in ((3,), (2, 3)):
+        action = torch.arange(math.prod(B)).reshape(B) % 5
+        h = two.step(two.initial_hidden(B), action, torch.zeros(*B, 1), torch.ones(*B, 2))
+        e = two.embed(action, torch.zeros(*B, 1), torch.ones(*B, 2)).reshape(-1, 1, two.gru.input_size)
+        want = two.gru(e, torch.zeros(1, e.shape[0], 8))[1].reshape(*B, 8)
+        assert h.shape == (*B, 8) and torch.equal(h, want)
