@@ -755,6 +755,9 @@ class MujocoMetaEnv(EnvBase):
         >>> env.close()
     """
 
+    #: TorchRL's partial-step mask ("_step") is honoured: a skipped sub-env does not move
+    honours_partial_steps = True
+
     batch_locked = True
 
     def __init__(self, task: str | MetaTask = "cheetah_vel", num_envs: int = 1, *, horizon: int | None = None,

@@ -124,6 +124,9 @@ class PointRobotEnv(EnvBase):
         (torch.Size([4, 300]), True, 12)
     """
 
+    #: TorchRL's partial-step mask ("_step") is honoured: a skipped sub-env does not move
+    honours_partial_steps = True
+
     batch_locked = True
 
     def __init__(self, num_envs: int = 1, *, variant: str = "varibad", reward: str = "sparse",

@@ -68,6 +68,9 @@ class TabularBAMDPEnv(EnvBase):
         torch.Size([8, 5, 1])
     """
 
+    #: TorchRL's partial-step mask ("_step") is honoured: a skipped sub-env does not move
+    honours_partial_steps = True
+
     batch_locked = True
 
     def __init__(

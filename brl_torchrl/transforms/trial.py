@@ -5,13 +5,25 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Categorical, Unbounded
-from torchrl.envs import EnvBase
+from torchrl.envs import EnvBase, TransformedEnv
+from torchrl.envs.batched_envs import BatchedEnvBase
 
-__all__ = ["TrialEnv"]
+__all__ = ["TrialEnv", "honours_partial_steps"]
 
 
 def _final_key(key: str) -> str:
     return "final_" + key
+
+
+def honours_partial_steps(env: EnvBase) -> bool:
+    """Whether ``env._step`` follows TorchRL's partial-step mask (``"_step"``: the sub-envs to step), leaving the
+    others where they are: TorchRL's ``SerialEnv`` / ``ParallelEnv``, an env whose class says so with
+    ``honours_partial_steps = True`` (the ``brl_envs`` envs, :class:`TrialEnv`), and a ``TransformedEnv`` of
+    one of these. TorchRL passes the mask to a batch-locked env's ``_step`` and trusts it to honour it; an env
+    that does not (a ``GymEnv`` of a gymnasium vector env, for instance) steps every sub-env."""
+    if isinstance(env, TransformedEnv):
+        return honours_partial_steps(env.base_env)
+    return isinstance(env, BatchedEnvBase) or getattr(env, "honours_partial_steps", False) is True
 
 
 class TrialEnv(EnvBase):
@@ -31,6 +43,12 @@ class TrialEnv(EnvBase):
     ``episodes_per_trial=None`` gives a trial that never ends by episode count: a posterior that
     persists for the whole run (the env's episodes are still reset in-step; ``done`` stays False).
 
+    TorchRL's partial steps (the ``"_step"`` mask of ``ConditionalSkip`` and of a rollout going on past some
+    sub-envs' ends) are honoured when the wrapped env honours them (:func:`honours_partial_steps`): a skipped
+    sub-env's ``next`` entries, ``final_*``, ``inner_done`` and ``episode`` included, are copies of its current
+    ones and its trial does not move. A partial step that the wrapped env would not honour raises
+    ``RuntimeError`` before anything steps.
+
     Args:
         env: the env to wrap; its done keys must be at the root (``done``, ``terminated``,
             ``truncated``).
@@ -44,6 +62,9 @@ class TrialEnv(EnvBase):
         >>> td["next", "episode"].max() <= 2
         tensor(True)
     """
+
+    #: TorchRL's partial steps (``"_step"``) are honoured when the wrapped env honours them
+    honours_partial_steps = True
 
     def __init__(self, env: EnvBase, episodes_per_trial: int | None = None):
         if not isinstance(env, EnvBase):
@@ -98,15 +119,37 @@ class TrialEnv(EnvBase):
         out.set("episode", self._episode.clone())
         return out
 
+    def _active(self, tensordict: TensorDictBase) -> torch.Tensor | None:
+        """The partial-step mask ``[*B]`` (the sub-envs that step), or ``None`` when every sub-env steps; a
+        mask that the wrapped env would not honour is refused before anything steps."""
+        mask = tensordict.get("_step", None)
+        if mask is None:
+            return None
+        mask = mask.reshape(self.batch_size).to(device=self.device, dtype=torch.bool)
+        if bool(mask.all()):
+            return None
+        if not honours_partial_steps(self.base_env):
+            raise RuntimeError(
+                f"TrialEnv: a partial step (TorchRL's '_step' mask, written by ConditionalSkip or by a rollout "
+                f"that goes on past some sub-envs' ends) reached the wrapped {type(self.base_env).__name__}, "
+                f"which does not honour TorchRL's partial-step mask: it would step the sub-envs meant to be "
+                f"skipped. Wrap an env that honours it (SerialEnv / ParallelEnv, the brl_envs envs, or an env "
+                f"class with honours_partial_steps = True whose _step follows the mask), or avoid partial steps "
+                f"(rollout(..., break_when_any_done=True), no ConditionalSkip).")
+        return mask
+
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        active = self._active(tensordict)
         out = self.base_env._step(tensordict)
         batch = self.batch_size
         done = out.get("done").reshape(*batch, -1).any(-1)
+        # a skipped sub-env's done is a copy of its current one: it neither restarts nor ends its trial here
+        step_done = done if active is None else done & active.to(done.device)
         if self.episodes_per_trial is None:
-            restart, trial_end = done, torch.zeros_like(done)
+            restart, trial_end = step_done, torch.zeros_like(done)
         else:
             last = (self._episode == self.episodes_per_trial - 1).to(done.device)
-            restart, trial_end = done & ~last, done & last
+            restart, trial_end = step_done & ~last, step_done & last
         for key in self.observation_keys_final:
             if key in out.keys():
                 out.set(_final_key(key), out.get(key).clone())
@@ -119,12 +162,19 @@ class TrialEnv(EnvBase):
                     value = out.get(key)
                     out.set(key, torch.where(self._mask(restart, value), fresh.get(key).to(value.device),
                                              value))
+        keep = trial_end if active is None else trial_end | ~active.to(done.device)
         for key in self.base_env.done_keys:
             value = out.get(key)
-            out.set(key, value & self._mask(trial_end, value))
+            out.set(key, value & self._mask(keep, value))
         self._episode = self._episode + restart.long().to(self._episode.device)
-        out.set("inner_done", done.reshape(*batch, 1).to(torch.bool))
+        out.set("inner_done", step_done.reshape(*batch, 1).to(torch.bool))
         out.set("episode", self._episode.clone())
+        if active is not None:  # a skipped sub-env's own keys are copies of its current ones, as EnvBase writes
+            for key in ["inner_done", "episode", *(_final_key(k) for k in self.observation_keys_final)]:
+                value, current = out.get(key, None), tensordict.get(key, None)
+                if value is not None and current is not None:
+                    current = current.to(value.device, value.dtype).reshape(value.shape)
+                    out.set(key, torch.where(self._mask(active, value), value, current))
         return out
 
     def close(self, *, raise_if_closed: bool = True):
