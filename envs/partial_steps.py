@@ -6,12 +6,9 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 
+from brl_torchrl.transforms.utils import partial_step_mask
 
-def partial_step_mask(tensordict: TensorDictBase, n: int, device) -> torch.Tensor | None:
-    """TorchRL's partial-step mask (``"_step"``: the sub-envs to step; ``ConditionalSkip`` and rollouts going on
-    past some sub-envs' ends write it) as a bool ``[n]`` tensor, or ``None`` when every sub-env steps."""
-    mask = tensordict.get("_step", None)
-    return None if mask is None else mask.reshape(n).to(device=device, dtype=torch.bool)
+__all__ = ["partial_step_mask", "skip_rows"]
 
 
 def skip_rows(out: dict, tensordict: TensorDictBase, active: torch.Tensor) -> dict:

@@ -8,6 +8,8 @@ from torchrl.data import Categorical, Unbounded
 from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.batched_envs import BatchedEnvBase
 
+from .utils import partial_step_mask
+
 __all__ = ["TrialEnv", "honours_partial_steps"]
 
 
@@ -122,11 +124,8 @@ class TrialEnv(EnvBase):
     def _active(self, tensordict: TensorDictBase) -> torch.Tensor | None:
         """The partial-step mask ``[*B]`` (the sub-envs that step), or ``None`` when every sub-env steps; a
         mask that the wrapped env would not honour is refused before anything steps."""
-        mask = tensordict.get("_step", None)
-        if mask is None:
-            return None
-        mask = mask.reshape(self.batch_size).to(device=self.device, dtype=torch.bool)
-        if bool(mask.all()):
+        mask = partial_step_mask(tensordict, self.batch_size, self.device)
+        if mask is None or bool(mask.all()):
             return None
         if not honours_partial_steps(self.base_env):
             raise RuntimeError(
@@ -144,7 +143,9 @@ class TrialEnv(EnvBase):
         batch = self.batch_size
         done = out.get("done").reshape(*batch, -1).any(-1)
         # a skipped sub-env's done is a copy of its current one: it neither restarts nor ends its trial here
-        step_done = done if active is None else done & active.to(done.device)
+        if active is not None:
+            active = active.to(done.device)
+        step_done = done if active is None else done & active
         if self.episodes_per_trial is None:
             restart, trial_end = step_done, torch.zeros_like(done)
         else:
@@ -162,7 +163,7 @@ class TrialEnv(EnvBase):
                     value = out.get(key)
                     out.set(key, torch.where(self._mask(restart, value), fresh.get(key).to(value.device),
                                              value))
-        keep = trial_end if active is None else trial_end | ~active.to(done.device)
+        keep = trial_end if active is None else trial_end | ~active
         for key in self.base_env.done_keys:
             value = out.get(key)
             out.set(key, value & self._mask(keep, value))

@@ -10,7 +10,15 @@ from torchrl.data import Composite
 from torchrl.envs.transforms import Transform
 
 __all__ = ["EnvCheckedTransform", "add_state_specs", "reset_where", "trial_starts", "segment_cumsum",
-           "data_index", "next_key", "stack_time", "stepped_rows_only"]
+           "data_index", "next_key", "stack_time", "stepped_rows_only", "partial_step_mask"]
+
+
+def partial_step_mask(tensordict, batch_shape, device) -> torch.Tensor | None:
+    """TorchRL's partial-step mask (``"_step"``: the sub-envs to step; ``ConditionalSkip`` and rollouts going on
+    past some sub-envs' ends write it) as a bool tensor of ``batch_shape`` on ``device``, or ``None`` when the
+    tensordict has none. No host sync: a mask with every sub-env stepping is returned as it is."""
+    mask = tensordict.get("_step", None)
+    return None if mask is None else mask.reshape(batch_shape).to(device=device, dtype=torch.bool)
 
 
 def stepped_rows_only(step):
@@ -24,11 +32,8 @@ def stepped_rows_only(step):
 
     @functools.wraps(step)
     def wrapper(self, tensordict, next_tensordict):
-        mask = tensordict.get("_step", None)
-        if mask is None:
-            return step(self, tensordict, next_tensordict)
-        mask = mask.reshape(tensordict.batch_size).to(next_tensordict.device)
-        if bool(mask.all()):
+        mask = partial_step_mask(tensordict, tensordict.batch_size, next_tensordict.device)
+        if mask is None or bool(mask.all()):
             return step(self, tensordict, next_tensordict)
         stepped = step(self, tensordict[mask], next_tensordict[mask])
         env_keys = set(next_tensordict.keys(True, True))
