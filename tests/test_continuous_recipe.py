@@ -7,6 +7,7 @@ import math
 import pytest
 import torch
 from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from brl_recipes.cli import load_config
 from brl_recipes.varibad.utils import Concat, RewardScaler, RunningNorm, make_agent, make_env
@@ -53,6 +54,30 @@ def test_continuous_varibad_policy_reads_the_encoders_belief_through_a_tanh_gaus
     assert not torch.allclose(td["next", "belief_mean"][:, 0], td["next", "belief_mean"][:, -1])
 
 
+def test_the_reference_gaussian_policy_draws_unbounded_actions_that_the_point_robot_clips():
+    """``network.distribution=normal``: an unsquashed Gaussian (the variBAD reference's), whose log-probabilities
+    are those of the actions drawn; the point robot moves by 0.1 x clip(a, -1, 1)."""
+    cfg = load_config("varibad", SMALL_POINT + ["network.distribution=normal"])
+    agent = make_agent(cfg, None, "cpu")
+    with torch.no_grad():  # a wide Gaussian, so that draws leave [-1, 1]
+        dict(agent.actor.named_parameters())[next(k for k, _ in agent.actor.named_parameters()
+                                                  if k.endswith("log_std"))].fill_(1.0)
+    env = make_env(cfg, 3, 2, 0, "cpu", agent)
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        td = env.rollout(20, agent.policy, break_when_any_done=False)
+    a = td["action"]
+    assert bool((a.abs() > 1.0).any())  # not squashed into the bounds
+    loc, scale = td["loc"], td["scale"]
+    expected = torch.distributions.Normal(loc, scale).log_prob(a).sum(-1)
+    torch.testing.assert_close(td["action_log_prob"], expected)
+    # the env's move is the clipped action's, within an inner episode (steps 0..8 of episode 1)
+    move = td["next", "observation"][:, :9] - td["observation"][:, :9]
+    torch.testing.assert_close(move, 0.1 * a[:, :9].clamp(-1.0, 1.0))
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        out = agent.policy(td[:, 0].clone())
+    torch.testing.assert_close(out["action"], out["loc"])  # the deterministic action is the mean
+
+
 def test_a_cheetah_vel_run_writes_its_curves_and_behaviour_pictures(tmp_path):
     out = run(load_config("varibad", QUICK + SMALL_CHEETAH + ["collector.total_frames=80",
                                                               f"output_dir={tmp_path}"]))
@@ -65,6 +90,8 @@ def test_a_cheetah_vel_run_writes_its_curves_and_behaviour_pictures(tmp_path):
 def test_other_mujoco_families_train_with_their_pictures(tmp_path, env):
     agent = "rl2" if env == "walker_rand_params" else "oracle"
     over = [o for o in SMALL_CHEETAH if not o.startswith("env=")] + ["loss.minibatches=2"]
+    if env == "cheetah_dir":  # and the reference's unbounded Gaussian: MuJoCo clamps the controls it gets
+        over.append("network.distribution=normal")
     cfg = load_config("varibad", QUICK + over + [f"env={env}", f"agent={agent}", "collector.total_frames=20",
                                                  f"output_dir={tmp_path}"])
     out = run(cfg)

@@ -33,6 +33,8 @@ network:
   latent_embedding: 0     #   of the state, and of the belief (mean, logvar) or task
   normalize_inputs: false # policy inputs normalised by running moments
   init: default           # default (PyTorch's) | normc (the reference's: normc hidden layers, logits x 0.01)
+  distribution: tanh_normal # continuous actions: tanh_normal (squashed into the bounds) | normal (unbounded
+                          #   Gaussian, the reference's: the point robot clips, MuJoCo clamps its controls)
 optim:
   lr: 7.0e-4
   eps: 1.0e-8

@@ -15,7 +15,7 @@ from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers.samplers import RandomSampler
 from torchrl.envs import Compose, InitTracker, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import GRUModule, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.modules import GRUModule, IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
@@ -44,6 +44,7 @@ AGENTS = ("varibad", "rl2", "oracle", "belief_oracle", "average")
 REWARD_DECODERS = ("multihead", "regression")
 DECODER_INPUTS = ("state", "action", "next_state")
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
+DISTRIBUTIONS = ("tanh_normal", "normal")  # the continuous-action policies' distribution (network.distribution)
 EXPLORATION = ("deterministic", "random")
 
 
@@ -81,6 +82,10 @@ class NetworkConfig:
     # default: PyTorch's nn.Linear initialisation; normc: the reference's (hidden layers normc × the
     # activation's gain, zero biases; logits orthogonal × 0.01, a Gaussian mean normc × 1; critic output default)
     init: str = setting("default", choices=("default", "normc"))
+    # continuous actions: tanh_normal (a tanh-squashed Gaussian within the action bounds) | normal (a Gaussian
+    # whose samples reach the env as drawn: the point robot clips them, MuJoCo clamps its controls and
+    # charges the control cost on the action drawn; the reference's DiagGaussian)
+    distribution: str = setting("tanh_normal", choices=DISTRIBUTIONS)
 
 
 @dataclass
@@ -189,6 +194,9 @@ def check_config(cfg) -> dict:
         raise ConfigError(f"loss.minibatches={out['loss']['minibatches']}: for agent=rl2 it must divide "
                           f"env.num_envs={out['env']['num_envs']} (whole trials per minibatch)")
     check_env_config(out["env"], out["agent"], out["vae"])
+    if out["env"]["name"] == "gridworld" and out["network"]["distribution"] != "tanh_normal":
+        raise ConfigError(f"network.distribution={out['network']['distribution']!r}: the distribution of "
+                          f"continuous actions; the gridworld's actions are discrete (a categorical policy)")
     col = out["collector"]
     if col["backend"] == "local" and col["workers"] != 1:
         raise ConfigError(f"collector.workers={col['workers']}: backend=local collects in this process; set "
@@ -465,12 +473,18 @@ def _heads(cfg, in_dim, info: EnvInfo, in_key):
     return actor_net, critic
 
 
-def _actor(info: EnvInfo, *modules):
-    """A categorical policy over the logits computed by ``modules`` (discrete actions), or a tanh-squashed
-    Gaussian within the action bounds (continuous actions, as TorchRL's MuJoCo PPO)."""
+def _actor(info: EnvInfo, distribution: str, *modules):
+    """A categorical policy over the logits computed by ``modules`` (discrete actions); for continuous
+    actions a tanh-squashed Gaussian within the action bounds (``distribution="tanh_normal"``, as TorchRL's
+    MuJoCo PPO) or a Gaussian whose samples are not bounded (``"normal"``, the variBAD reference's: the env
+    clips or clamps them, and PPO's log-probabilities are those of the actions drawn)."""
     if info.discrete:
         return ProbabilisticActor(TensorDictSequential(*modules), in_keys=["logits"], out_keys=["action"],
                                   distribution_class=torch.distributions.Categorical, return_log_prob=True)
+    if distribution == "normal":
+        return ProbabilisticActor(TensorDictSequential(*modules), in_keys=["loc", "scale"], out_keys=["action"],
+                                  spec=info.action_spec, distribution_class=IndependentNormal,
+                                  distribution_kwargs={"tanh_loc": False}, return_log_prob=True)
     space = info.action_spec.space
     return ProbabilisticActor(TensorDictSequential(*modules), in_keys=["loc", "scale"], out_keys=["action"],
                               spec=info.action_spec, distribution_class=TanhNormal,
@@ -538,7 +552,7 @@ def make_agent(cfg, prior, device, info: EnvInfo | None = None) -> Agent:
         keys, concat, in_dim = _policy_inputs(cfg, info, cfg.vae.latent_dim)
         hyper = DirectTensorDictModule(concat, in_keys=keys, out_keys=["hyper_state"])
         actor_head, critic_head = _heads(cfg, in_dim, info, "hyper_state")
-        actor = _actor(info, hyper, actor_head).to(device)
+        actor = _actor(info, cfg.network.distribution, hyper, actor_head).to(device)
         critic = TensorDictSequential(hyper, critic_head).to(device)
     else:
         r = cfg.rl2
@@ -549,7 +563,7 @@ def make_agent(cfg, prior, device, info: EnvInfo | None = None) -> Agent:
                         out_key="rl2_features", default_recurrent_mode=False)
         hyper = DirectTensorDictModule(Concat(), in_keys=["rl2_features", "observation"], out_keys=["hyper_state"])
         actor_head, critic_head = _heads(cfg, r.hidden_size + obs_dim, info, "hyper_state")
-        actor = _actor(info, embed_in, gru, hyper, actor_head).to(device)
+        actor = _actor(info, cfg.network.distribution, embed_in, gru, hyper, actor_head).to(device)
         critic = TensorDictSequential(embed_in, gru, hyper, critic_head).to(device)
     p = cfg.loss
     ppo = ClipPPOLoss(actor, critic, clip_epsilon=p.clip_epsilon, entropy_coeff=p.entropy_coef,
