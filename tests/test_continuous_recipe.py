@@ -78,6 +78,18 @@ def test_the_reference_gaussian_policy_draws_unbounded_actions_that_the_point_ro
     torch.testing.assert_close(out["action"], out["loc"])  # the deterministic action is the mean
 
 
+@pytest.mark.parametrize("activation", ["relu", "tanh"])
+def test_the_policys_input_embeddings_use_the_configured_activation(activation):
+    """``network.embedding_activation``: the state and belief embeddings' nonlinearity (the reference: tanh)."""
+    cfg = load_config("varibad", SMALL_POINT + [f"network.embedding_activation={activation}"])
+    concat = make_agent(cfg, None, "cpu").inputs.module
+    kinds = [type(emb[1]) for emb in concat.embeddings]
+    assert kinds == [{"relu": torch.nn.ReLU, "tanh": torch.nn.Tanh}[activation]] * 2
+    out = concat(torch.randn(5, 2), torch.randn(5, 5), torch.randn(5, 5))
+    assert out.shape == (5, 16)
+    assert bool((out >= 0).all()) if activation == "relu" else bool((out.abs() < 1).all() and (out < 0).any())
+
+
 def test_a_cheetah_vel_run_writes_its_curves_and_behaviour_pictures(tmp_path):
     out = run(load_config("varibad", QUICK + SMALL_CHEETAH + ["collector.total_frames=80",
                                                               f"output_dir={tmp_path}"]))

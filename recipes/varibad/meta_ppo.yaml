@@ -29,9 +29,10 @@ time_limit_minutes: null  # stop training (and evaluate) after this wall time
 network:
   layers: [32, 32]        # actor and critic hidden layers
   activation: tanh
-  state_embedding: 0      # policy input embeddings (Linear+ReLU; 0: raw input)
+  state_embedding: 0      # policy input embeddings (Linear + embedding_activation; 0: raw input)
   latent_embedding: 0     #   of the state, and of the belief (mean, logvar) or task
   normalize_inputs: false # policy inputs normalised by running moments
+  embedding_activation: relu # of the two embeddings (the reference: the policy's activation, tanh)
   init: default           # default (PyTorch's) | normc (the reference's: normc hidden layers, logits x 0.01)
   distribution: tanh_normal # continuous actions: tanh_normal (squashed into the bounds) | normal (unbounded
                           #   Gaussian, the reference's: the point robot clips, MuJoCo clamps its controls)

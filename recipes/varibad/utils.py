@@ -76,9 +76,10 @@ class CollectorConfig:
 class NetworkConfig:
     layers: list[int] = setting([32, 32], ge=1)  # actor and critic hidden layers
     activation: str = setting("tanh", choices=tuple(ACTIVATIONS))
-    state_embedding: int = setting(0, ge=0)  # policy input: state through Linear+ReLU of this size (0: raw)
+    state_embedding: int = setting(0, ge=0)  # policy input: state through Linear + activation (0: raw)
     latent_embedding: int = setting(0, ge=0)  # policy input: (mean, logvar) / task likewise (0: raw)
     normalize_inputs: bool = setting(False)  # policy inputs normalised by running moments (not for rl2)
+    embedding_activation: str = setting("relu", choices=tuple(ACTIVATIONS))  # the embeddings' (reference: tanh)
     # default: PyTorch's nn.Linear initialisation; normc: the reference's (hidden layers normc × the
     # activation's gain, zero biases; logits orthogonal × 0.01, a Gaussian mean normc × 1; critic output default)
     init: str = setting("default", choices=("default", "normc"))
@@ -380,15 +381,17 @@ class RunningNorm(nn.Module):
 class Concat(nn.Module):
     """The policy's input: its parts concatenated, those in ``one_hot`` (index → classes) one-hot encoded,
     groups of parts optionally embedded (``groups``: ``[(part indices, size, embedding)]``, an embedding
-    ``Linear + ReLU`` of that size, 0: fed raw) — variBAD's state and latent embeddings —, and, with
+    ``Linear`` of that size and ``activation``, ReLU unless given; 0: fed raw) — variBAD's state and latent
+    embeddings —, and, with
     ``normalize`` (the sizes of the parts), each real-valued part normalised by its running moments
     (:class:`RunningNorm`, variBAD's ``norm_state/latent_for_policy``)."""
 
-    def __init__(self, one_hot: dict[int, int] | None = None, groups=None, normalize: list[int] | None = None):
+    def __init__(self, one_hot: dict[int, int] | None = None, groups=None, normalize: list[int] | None = None,
+                 activation: type[nn.Module] = nn.ReLU):
         super().__init__()
         self.one_hot = dict(one_hot or {})
         self.groups = [list(idx) for idx, _, _ in groups or []]
-        self.embeddings = nn.ModuleList(nn.Sequential(nn.Linear(size, emb), nn.ReLU()) if emb else nn.Identity()
+        self.embeddings = nn.ModuleList(nn.Sequential(nn.Linear(size, emb), activation()) if emb else nn.Identity()
                                         for _, size, emb in groups or [])
         self.norms = nn.ModuleList(nn.Identity() if i in self.one_hot else RunningNorm(size)
                                    for i, size in enumerate(normalize or []))
@@ -510,7 +513,8 @@ def _policy_inputs(cfg, info: EnvInfo, latent_dim: int | None):
         groups.append((list(range(1, len(sizes))), sum(sizes[1:]), latent))
     out_dim = sum(emb or size for _, size, emb in groups)
     normalize = sizes if cfg.network.normalize_inputs else None
-    return keys, Concat(one_hot, groups if (state or latent) else None, normalize), out_dim
+    activation = ACTIVATIONS[cfg.network.embedding_activation]
+    return keys, Concat(one_hot, groups if (state or latent) else None, normalize, activation), out_dim
 
 
 def make_agent(cfg, prior, device, info: EnvInfo | None = None) -> Agent:
