@@ -76,7 +76,7 @@ class CollectorConfig:
 class NetworkConfig:
     layers: list[int] = setting([32, 32], ge=1)  # actor and critic hidden layers
     activation: str = setting("tanh", choices=tuple(ACTIVATIONS))
-    state_embedding: int = setting(0, ge=0)  # policy input: state through Linear + activation (0: raw)
+    state_embedding: int = setting(0, ge=0)  # policy input: state via Linear + embedding_activation (0: raw)
     latent_embedding: int = setting(0, ge=0)  # policy input: (mean, logvar) / task likewise (0: raw)
     normalize_inputs: bool = setting(False)  # policy inputs normalised by running moments (not for rl2)
     embedding_activation: str = setting("relu", choices=tuple(ACTIVATIONS))  # the embeddings' (reference: tanh)
@@ -381,10 +381,9 @@ class RunningNorm(nn.Module):
 class Concat(nn.Module):
     """The policy's input: its parts concatenated, those in ``one_hot`` (index → classes) one-hot encoded,
     groups of parts optionally embedded (``groups``: ``[(part indices, size, embedding)]``, an embedding
-    ``Linear`` of that size and ``activation``, ReLU unless given; 0: fed raw) — variBAD's state and latent
-    embeddings —, and, with
-    ``normalize`` (the sizes of the parts), each real-valued part normalised by its running moments
-    (:class:`RunningNorm`, variBAD's ``norm_state/latent_for_policy``)."""
+    ``Linear`` of that size followed by ``activation``, ReLU unless given; 0: fed raw) — variBAD's state
+    and latent embeddings —, and, with ``normalize`` (the sizes of the parts), each real-valued part
+    normalised by its running moments (:class:`RunningNorm`, variBAD's ``norm_state/latent_for_policy``)."""
 
     def __init__(self, one_hot: dict[int, int] | None = None, groups=None, normalize: list[int] | None = None,
                  activation: type[nn.Module] = nn.ReLU):

@@ -6,8 +6,9 @@
 # its value-loss clipping at PPO's clip parameter; differences: whole trials per batch (16 x 300 frames;
 # the reference takes 200 steps per process), a tanh-squashed Gaussian policy (network.distribution=normal
 # gives the reference's unsquashed one), the policy's input embeddings Linear + ReLU (the reference's use
-# the policy's tanh: network.embedding_activation=tanh), and the ELBO subsampled (50 posteriors x 100 decoded steps per trial instead of all
-# 301 x 300: 18x less decoder work, which dominates an iteration on a CPU).
+# the policy's tanh: network.embedding_activation=tanh), and the ELBO subsampled (50 posteriors x 100
+# decoded steps per trial instead of all 301 x 300: 18x less decoder work, which dominates an iteration
+# on a CPU).
 env:
   name: point_robot
   label: point_robot_sparse
