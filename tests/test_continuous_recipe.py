@@ -60,8 +60,7 @@ def test_the_reference_gaussian_policy_draws_unbounded_actions_that_the_point_ro
     cfg = load_config("varibad", SMALL_POINT + ["network.distribution=normal"])
     agent = make_agent(cfg, None, "cpu")
     with torch.no_grad():  # a wide Gaussian, so that draws leave [-1, 1]
-        dict(agent.actor.named_parameters())[next(k for k, _ in agent.actor.named_parameters()
-                                                  if k.endswith("log_std"))].fill_(1.0)
+        next(p for k, p in agent.actor.named_parameters() if k.endswith("log_std")).fill_(1.0)
     env = make_env(cfg, 3, 2, 0, "cpu", agent)
     with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
         td = env.rollout(20, agent.policy, break_when_any_done=False)

@@ -483,15 +483,12 @@ def _actor(info: EnvInfo, distribution: str, *modules):
     if info.discrete:
         return ProbabilisticActor(TensorDictSequential(*modules), in_keys=["logits"], out_keys=["action"],
                                   distribution_class=torch.distributions.Categorical, return_log_prob=True)
-    if distribution == "normal":
-        return ProbabilisticActor(TensorDictSequential(*modules), in_keys=["loc", "scale"], out_keys=["action"],
-                                  spec=info.action_spec, distribution_class=IndependentNormal,
-                                  distribution_kwargs={"tanh_loc": False}, return_log_prob=True)
     space = info.action_spec.space
+    cls, bounds = (IndependentNormal, {}) if distribution == "normal" else \
+        (TanhNormal, {"low": space.low, "high": space.high})
     return ProbabilisticActor(TensorDictSequential(*modules), in_keys=["loc", "scale"], out_keys=["action"],
-                              spec=info.action_spec, distribution_class=TanhNormal,
-                              distribution_kwargs={"low": space.low, "high": space.high, "tanh_loc": False},
-                              return_log_prob=True)
+                              spec=info.action_spec, distribution_class=cls,
+                              distribution_kwargs={**bounds, "tanh_loc": False}, return_log_prob=True)
 
 
 def _policy_inputs(cfg, info: EnvInfo, latent_dim: int | None):
