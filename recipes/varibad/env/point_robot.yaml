@@ -8,7 +8,8 @@
 # gives the reference's unsquashed one), the policy's input embeddings Linear + ReLU (the reference's use
 # the policy's tanh: network.embedding_activation=tanh), and the ELBO subsampled (50 posteriors x 100
 # decoded steps per trial instead of all 301 x 300: 18x less decoder work, which dominates an iteration
-# on a CPU).
+# on a CPU). The reference's Gaussian and tanh embeddings together were measured at 3e6 frames on 3 seeds
+# and were not better (mean episode 1: 44.1 against the defaults' 48.0; docs/continuous.md).
 env:
   name: point_robot
   label: point_robot_sparse
