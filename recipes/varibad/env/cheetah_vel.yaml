@@ -5,7 +5,8 @@
 # differences: a VAE buffer of 2000 trials instead of 10 000 (its memory and checkpoints on a small
 # machine), whole trials per batch (16 x 400 frames, as the reference), a tanh-squashed Gaussian policy
 # (network.distribution=normal: the reference's unsquashed one), PyTorch's layer initialisation and an
-# unclipped value loss (the reference: network.init=normc loss.clip_value=0.1; not measured on this family),
+# unclipped value loss (the reference: network.init=normc loss.clip_value=0.1; a 2-seed probe of variBAD
+# gained 34-69 in episode 1, docs/continuous.md; RL² not yet measured with them),
 # the policy's input embeddings Linear + ReLU (the reference's: network.embedding_activation=tanh).
 # The ELBO is subsampled as the reference does (50 posteriors x 50 decodes, summed as drawn).
 # The other MuJoCo families (env=cheetah_dir, ant_goal, ...) start from these settings.
