@@ -89,6 +89,24 @@ def test_the_policys_input_embeddings_use_the_configured_activation(activation):
     assert bool((out >= 0).all()) if activation == "relu" else bool((out.abs() < 1).all() and (out < 0).any())
 
 
+@pytest.mark.parametrize("env", ["cheetah_vel", "cheetah_dir", "walker_rand_params"])
+@pytest.mark.parametrize("agent", ["varibad", "average"])
+def test_the_mujoco_families_take_the_references_normc_init_and_clipped_value_loss(env, agent):
+    """The reference's cheetah-vel configurations (variBAD, RL², average) initialise the policy with normc
+    and clip the value loss at PPO's clip parameter 0.1: the built agent's hidden layers have rows of norm
+    5/3 (tanh's gain) and TorchRL's ClipPPOLoss gets ``clip_value=0.1``."""
+    cfg = load_config("varibad", [f"env={env}", f"agent={agent}"])
+    assert cfg.network.init == "normc" and cfg.loss.clip_value == 0.1 == cfg.loss.clip_epsilon
+    torch.manual_seed(0)
+    built = make_agent(cfg, None, "cpu")
+    assert built.ppo.clip_value == pytest.approx(0.1)
+    hidden = [m for m in built.ppo.actor_network.modules() if isinstance(m, torch.nn.Linear)
+              and m.out_features == cfg.network.layers[0]]
+    assert hidden
+    for lin in hidden:
+        torch.testing.assert_close(lin.weight.norm(dim=1), torch.full((lin.out_features,), 5 / 3))
+
+
 def test_a_cheetah_vel_run_writes_its_curves_and_behaviour_pictures(tmp_path):
     out = run(load_config("varibad", QUICK + SMALL_CHEETAH + ["collector.total_frames=80",
                                                               f"output_dir={tmp_path}"]))

@@ -4,10 +4,10 @@
 # settings follow the reference implementation's cheetah-vel configuration (its frame budget: 1e8);
 # differences: a VAE buffer of 2000 trials instead of 10 000 (its memory and checkpoints on a small
 # machine), whole trials per batch (16 x 400 frames, as the reference), a tanh-squashed Gaussian policy
-# (network.distribution=normal: the reference's unsquashed one), PyTorch's layer initialisation and an
-# unclipped value loss (the reference: network.init=normc loss.clip_value=0.1; a 2-seed probe of variBAD
-# gained 34-69 in episode 1, docs/continuous.md; RL² not yet measured with them),
-# the policy's input embeddings Linear + ReLU (the reference's: network.embedding_activation=tanh).
+# (network.distribution=normal: the reference's unsquashed one) and the policy's input embeddings
+# Linear + ReLU (the reference's: network.embedding_activation=tanh). The policy's normc initialisation
+# and the value loss clipped at PPO's clip parameter are the reference's (its variBAD, RL² and average
+# configurations all have them; since 2026-12-24 here, after 3 seeds: docs/continuous.md).
 # The ELBO is subsampled as the reference does (50 posteriors x 50 decodes, summed as drawn).
 # The other MuJoCo families (env=cheetah_dir, ant_goal, ...) start from these settings.
 env:
@@ -23,9 +23,11 @@ network:
   state_embedding: 64
   latent_embedding: 64
   normalize_inputs: true
+  init: normc
 loss:
   minibatches: 8
   clip_epsilon: 0.1
+  clip_value: 0.1
   entropy_coef: 0.01
   gamma: 0.97
   gae_lambda: 0.9
