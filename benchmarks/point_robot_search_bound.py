@@ -15,8 +15,8 @@ rule for the expectation over the uniform angle). Two policies:
   circle anticlockwise, each step as far along the arc as the box of moves allows, until a reward
   ``r > 0`` shows the goal at distance ``1 − r``; the goal is then the point of the unit circle at that
   distance ahead of the sweep (of the two intersections; if the reward there is not 1, the other). Go
-  there and stay; in episodes 2 and 3 go
-  straight to it (the oracle's moves). ``θ₀`` is chosen on a grid (``--starts``).
+  there and stay; in episodes 2 and 3 go straight to it (the oracle's moves). ``θ₀`` is chosen on a grid
+  (``--starts``).
 
 A policy that earns the search's returns exists, so the Bayes-optimal episode 1 is at least the
 search's, and no episode exceeds the oracle's. Learned agents are compared with both in

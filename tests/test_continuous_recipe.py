@@ -90,7 +90,7 @@ def test_the_policys_input_embeddings_use_the_configured_activation(activation):
 
 
 @pytest.mark.parametrize("env", ["cheetah_vel", "cheetah_dir", "walker_rand_params"])
-@pytest.mark.parametrize("agent", ["varibad", "average"])
+@pytest.mark.parametrize("agent", ["varibad", "rl2", "average"])
 def test_the_mujoco_families_take_the_references_normc_init_and_clipped_value_loss(env, agent):
     """The reference's cheetah-vel configurations (variBAD, RL², average) initialise the policy with normc
     and clip the value loss at PPO's clip parameter 0.1: the built agent's hidden layers have rows of norm

@@ -7,7 +7,8 @@
 # (network.distribution=normal: the reference's unsquashed one) and the policy's input embeddings
 # Linear + ReLU (the reference's: network.embedding_activation=tanh). The policy's normc initialisation
 # and the value loss clipped at PPO's clip parameter are the reference's (its variBAD, RL² and average
-# configurations all have them; since 2026-12-24 here, after 3 seeds: docs/continuous.md).
+# configurations all have them); they are the defaults here since 2026-12-24, measured on 3 seeds of
+# variBAD and 2 of RL² (docs/continuous.md).
 # The ELBO is subsampled as the reference does (50 posteriors x 50 decodes, summed as drawn).
 # The other MuJoCo families (env=cheetah_dir, ant_goal, ...) start from these settings.
 env:
