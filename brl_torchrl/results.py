@@ -90,11 +90,23 @@ def save_figure_atomic(fig, path: Path | str, **savefig_kwargs) -> Path:
     return write_bytes_atomic(path, buf.getvalue())
 
 
+def _for_agent(agent, choices, default):
+    """``${for_agent:${agent},{rl2: 32},16}``: the value ``choices`` gives ``agent``, else ``default``."""
+    if not hasattr(choices, "get"):
+        raise ValueError(f"for_agent: the choices must be a mapping {{agent: value}}, got {choices!r}")
+    return choices.get(str(agent), default)
+
+
 def register_resolvers() -> None:
     """Register ``${generate_exp_name:recipe,name}`` (TorchRL's unique ``generate_exp_name``) for the
-    recipes' ``hydra.run.dir`` / ``hydra.sweep.subdir``; idempotent."""
+    recipes' ``hydra.run.dir`` / ``hydra.sweep.subdir``, and ``${for_agent:${agent},{name: value},default}``
+    (a setting of an env family that one agent takes differently: an explicit override still replaces it);
+    idempotent."""
     from omegaconf import OmegaConf
     from torchrl.record.loggers import generate_exp_name
+
+    if not OmegaConf.has_resolver("for_agent"):
+        OmegaConf.register_new_resolver("for_agent", _for_agent)
 
     if not OmegaConf.has_resolver("generate_exp_name"):
         OmegaConf.register_new_resolver("generate_exp_name", lambda recipe, name="": generate_exp_name(

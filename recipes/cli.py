@@ -35,6 +35,9 @@ def load_config(name: str, overrides: list[str] | None = None):
     """Compose a recipe's Hydra config with ``key=value`` overrides."""
     from hydra import compose, initialize_config_dir
 
+    from brl_torchrl.results import register_resolvers
+
+    register_resolvers()  # the configs' ${generate_exp_name:...} and ${for_agent:...}
     recipes = list_recipes()
     if name not in recipes:
         raise ValueError(f"unknown recipe {name!r}; available: {', '.join(recipes)}")

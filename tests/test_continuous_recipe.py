@@ -240,3 +240,37 @@ def test_the_training_trial_return_counts_finished_trials_only():
     batch = TensorDict({("next", "reward"): r, ("next", "done"): done}, [2, 4])
     # row 0: one trial of 4 (return 4); row 1: a trial ended early (return 4), then an unfinished one
     assert mean_trial_return(batch) == pytest.approx(4.0)
+
+
+@pytest.mark.parametrize("env, minibatches", [("point_robot", 8), ("cheetah_vel", 4), ("walker_rand_params", 4)])
+def test_rl2_takes_the_references_rl2_configuration_on_the_continuous_families(env, minibatches):
+    """The reference's RL² configurations (pointrobot, cheetah_vel) differ from its variBAD ones: the policy
+    reads only ReLU of two 128-unit linear heads on the GRU's state (one Linear to 256, then ReLU), not the
+    state, through one hidden layer of 128; 16 processes × 2 trials per update (here 32 sub-envs × 1 trial),
+    split into 8 (point robot) or 4 (cheetah-vel) minibatches. variBAD keeps the family's own settings."""
+    cfg = load_config("varibad", [f"env={env}", "agent=rl2"])
+    assert list(cfg.network.layers) == [128] and cfg.env.num_envs == 32 and cfg.loss.minibatches == minibatches
+    assert cfg.rl2.hidden_size == 128 and cfg.rl2.feature_layer == 256 and cfg.rl2.state_to_policy is False
+    built = make_agent(cfg, None, "cpu")
+    linears = [m for m in built.ppo.actor_network.modules() if isinstance(m, torch.nn.Linear)]
+    # the embeddings of state, reward and action, the feature layer 128 -> 256, one hidden layer, the mean
+    A = built.info.action_dim
+    assert [(m.in_features, m.out_features) for m in linears[-3:]] == [(128, 256), (256, 128), (128, A)]
+    td = TensorDict({"observation": torch.randn(3, built.info.obs_dim), "rl2_features": torch.randn(3, 128)}, [3])
+    hyper = built.actor.module[0].module[2]  # embed, GRU, policy input, head
+    out = hyper(td.clone())["hyper_state"]
+    assert out.shape == (3, 256) and bool((out >= 0).all())  # ReLU features, no state appended
+    base = load_config("varibad", [f"env={env}", "agent=varibad"])
+    assert list(base.network.layers) != [128] and base.env.num_envs == 16 and base.loss.minibatches == 8
+    # an override on the command line wins for RL² too
+    over = load_config("varibad", [f"env={env}", "agent=rl2", "env.num_envs=8", "network.layers=[64,64]"])
+    assert over.env.num_envs == 8 and list(over.network.layers) == [64, 64]
+
+
+def test_rl2_can_still_feed_the_state_and_the_raw_gru_state_to_its_policy():
+    cfg = load_config("varibad", SMALL_POINT + ["agent=rl2", "rl2.state_to_policy=true", "rl2.feature_layer=0"])
+    built = make_agent(cfg, None, "cpu")
+    hyper = built.actor.module[0].module[2]
+    h, obs = torch.randn(3, 16), torch.randn(3, 2)
+    out = hyper(TensorDict({"observation": obs, "rl2_features": h}, [3]))["hyper_state"]
+    torch.testing.assert_close(out, torch.cat([h, obs], -1))

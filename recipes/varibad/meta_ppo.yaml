@@ -81,6 +81,8 @@ rl2:
   state_embedding: 8
   reward_embedding: 8
   action_embedding: 0
+  feature_layer: 0            # the policy reads relu(Linear(h, F)) of the GRU's state h (0: h itself)
+  state_to_policy: true       #   and the state beside it (the reference's continuous RL²: F 256, no state)
 eval:
   interval: 50                # iterations between evaluations
   trials: 256                 # tasks per periodic evaluation

@@ -145,6 +145,10 @@ class RL2Config:
     state_embedding: int = setting(8, ge=0)
     reward_embedding: int = setting(8, ge=0)
     action_embedding: int = setting(0, ge=0)
+    # the policy's input: the GRU's state h through Linear(h, feature_layer) + ReLU (0: h itself; the
+    # reference's continuous RL²: 256, ReLU of two 128-unit heads), and the state beside it if state_to_policy
+    feature_layer: int = setting(0, ge=0)
+    state_to_policy: bool = setting(True)
 
 
 @dataclass
@@ -561,8 +565,10 @@ def make_agent(cfg, prior, device, info: EnvInfo | None = None) -> Agent:
             in_keys=["observation", "prev_action", "prev_reward", "prev_inner_done"], out_keys=["rl2_embedding"])
         gru = GRUModule(input_size=embed_in.module.out_dim, hidden_size=r.hidden_size, in_key="rl2_embedding",
                         out_key="rl2_features", default_recurrent_mode=False)
-        hyper = DirectTensorDictModule(Concat(), in_keys=["rl2_features", "observation"], out_keys=["hyper_state"])
-        actor_head, critic_head = _heads(cfg, r.hidden_size + obs_dim, info, "hyper_state")
+        features = RL2PolicyInput(r.hidden_size, obs_dim if r.state_to_policy else 0, r.feature_layer)
+        keys = ["rl2_features", "observation"] if r.state_to_policy else ["rl2_features"]
+        hyper = DirectTensorDictModule(features, in_keys=keys, out_keys=["hyper_state"])
+        actor_head, critic_head = _heads(cfg, features.out_dim, info, "hyper_state")
         actor = _actor(info, cfg.network.distribution, embed_in, gru, hyper, actor_head).to(device)
         critic = TensorDictSequential(embed_in, gru, hyper, critic_head).to(device)
     p = cfg.loss
@@ -578,6 +584,26 @@ def make_agent(cfg, prior, device, info: EnvInfo | None = None) -> Agent:
                  encoder=encoder, vae_loss=vae_loss, vae_optim=vae_optim, recurrent=recurrent, modules=modules,
                  kind=cfg.agent, prior=prior, gru=gru, info=info, reward_scale=scaler,
                  inputs=None if recurrent else hyper)
+
+
+class RL2PolicyInput(nn.Module):
+    """What RL²'s actor and critic read: ``[relu(W h + b), s]``, ``h`` the GRU's state. ``feature_layer``: the
+    size of ``W h + b`` (0: ``h`` itself, no ReLU); ``state_dim``: the state ``s`` appended (0: none). The
+    variBAD reference's RL² (Zintgraf et al. 2020, its continuous configurations) applies ReLU to two
+    128-unit linear heads of ``h``, one ``Linear(128, 256)`` here, and passes no state.
+
+    >>> RL2PolicyInput(128, 0, 256)(torch.randn(4, 128)).shape
+    torch.Size([4, 256])
+    """
+
+    def __init__(self, hidden_size: int, state_dim: int = 0, feature_layer: int = 0):
+        super().__init__()
+        self.features = (nn.Sequential(nn.Linear(hidden_size, feature_layer), nn.ReLU()) if feature_layer
+                         else nn.Identity())
+        self.out_dim = (feature_layer or hidden_size) + state_dim
+
+    def forward(self, h: torch.Tensor, *state: torch.Tensor) -> torch.Tensor:
+        return torch.cat([self.features(h), *state], -1)
 
 
 class _RL2Embedding(nn.Module):

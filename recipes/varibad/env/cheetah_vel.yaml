@@ -10,23 +10,27 @@
 # configurations all have them); they are the defaults here since 2026-12-24, measured on 3 seeds of
 # variBAD and 2 of RL² (docs/continuous.md).
 # The ELBO is subsampled as the reference does (50 posteriors x 50 decodes, summed as drawn).
+# agent=rl2 takes the reference's RL² configuration (since 2026-12-24; until then it took variBAD's policy):
+# the policy reads relu(Linear(128, 256)) of the GRU's state and not the state, through one layer of 128;
+# 32 sub-envs x 1 trial per batch (the reference: 16 processes x 2 trials), 4 minibatches.
 # The other MuJoCo families (env=cheetah_dir, ant_goal, ...) start from these settings.
 env:
   name: cheetah_vel
   label: cheetah_vel
   horizon: 200
   episodes: 2
-  num_envs: 16
+  # RL²: 32 sub-envs x 1 trial per batch, the frames and trials of the reference's 16 processes x 800 steps
+  num_envs: "${for_agent:${agent},{rl2: 32},16}"
 collector:
   total_frames: 1.0e8
 network:
-  layers: [128, 128]
+  layers: "${for_agent:${agent},{rl2: [128]},[128, 128]}"  # the reference's RL²: one layer of 128
   state_embedding: 64
   latent_embedding: 64
   normalize_inputs: true
   init: normc
 loss:
-  minibatches: 8
+  minibatches: "${for_agent:${agent},{rl2: 4},8}"  # the reference's RL²: 4 (3 200 frames each)
   clip_epsilon: 0.1
   clip_value: 0.1
   entropy_coef: 0.01
@@ -55,6 +59,8 @@ rl2:
   state_embedding: 32
   reward_embedding: 16
   action_embedding: 16
+  feature_layer: 256     # the reference's RL² policy reads relu of two 128-unit heads of the GRU's state
+  state_to_policy: false #   and not the state
 eval:
   interval: 25
   trials: 32

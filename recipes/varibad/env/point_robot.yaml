@@ -10,6 +10,9 @@
 # decoded steps per trial instead of all 301 x 300: 18x less decoder work, which dominates an iteration
 # on a CPU). The reference's Gaussian and tanh embeddings together were measured at 3e6 frames on 3 seeds
 # and were not better (mean episode 1: 44.1 against the defaults' 48.0; docs/continuous.md).
+# agent=rl2 takes the reference's RL² configuration (since 2026-12-24; until then it took variBAD's policy):
+# the policy reads relu(Linear(128, 256)) of the GRU's state and not the state, through one layer of 128;
+# 32 sub-envs x 1 trial per batch (the reference: 16 processes x 2 trials).
 env:
   name: point_robot
   label: point_robot_sparse
@@ -17,11 +20,12 @@ env:
   reward: sparse
   horizon: 100
   episodes: 3
-  num_envs: 16
+  # RL²: 32 sub-envs x 1 trial per batch, the frames and trials of the reference's 16 processes x 600 steps
+  num_envs: "${for_agent:${agent},{rl2: 32},16}"
 collector:
   total_frames: 5.0e7
 network:
-  layers: [128, 128, 128]
+  layers: "${for_agent:${agent},{rl2: [128]},[128, 128, 128]}"  # the reference's RL²: one layer of 128
   state_embedding: 64
   latent_embedding: 64
   normalize_inputs: true
@@ -52,6 +56,8 @@ rl2:
   state_embedding: 32
   reward_embedding: 16
   action_embedding: 16
+  feature_layer: 256     # the reference's RL² policy reads relu of two 128-unit heads of the GRU's state
+  state_to_policy: false #   and not the state
 eval:
   interval: 25
   trials: 64
