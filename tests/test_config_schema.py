@@ -160,3 +160,21 @@ def test_the_hydra_script_refuses_a_bad_config_and_leaves_no_run_folder(tmp_path
     assert "epsilon=-1.0: must be a" in proc.stderr
     assert "Traceback" not in proc.stderr
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_for_agent_gives_one_agent_its_own_family_setting_and_refuses_a_malformed_call():
+    """``${for_agent:${agent},{rl2: 32},16}``: 32 for RL², 16 for every other agent; choices that are not a
+    mapping are a ConfigError that says what the resolver needs."""
+    from omegaconf import OmegaConf
+
+    from brl_recipes.schema import ConfigError, config_dict
+    from brl_torchrl.results import register_resolvers
+
+    register_resolvers()
+    cfg = OmegaConf.create({"agent": "rl2", "n": "${for_agent:${agent},{rl2: 32},16}"})
+    assert config_dict(cfg)["n"] == 32
+    cfg.agent = "varibad"
+    assert config_dict(cfg)["n"] == 16
+    bad = OmegaConf.create({"agent": "rl2", "n": "${for_agent:${agent},32,16}"})
+    with pytest.raises(ConfigError, match=r"for_agent: the choices must be a mapping \{agent: value\}, got 32"):
+        config_dict(bad)
