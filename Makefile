@@ -16,8 +16,12 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	WANDB_SILENT=true $(VENV)/bin/brl run $(ARGS)
 
+# The suite runs on the machine's cores (at most 4 worker processes, pytest-xdist); `make test XDIST=`
+# runs it in this process alone. PYTEST_ARGS passes more options or paths to pytest.
+XDIST ?= -n auto --maxprocesses=4 --dist worksteal
+
 test: $(STAMP)
-	$(VENV)/bin/python -m pytest $(PYTEST_ARGS)
+	$(VENV)/bin/python -m pytest $(XDIST) $(PYTEST_ARGS)
 
 bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/bench_value_iteration.py

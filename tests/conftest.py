@@ -1,3 +1,5 @@
+import os
+
 import pytest
 import torch
 
@@ -25,9 +27,15 @@ def replay_actions():
     return ReplayActions
 
 
+def _torch_threads() -> int:
+    """The machine's cores shared among pytest-xdist's workers (all of them when the suite runs alone)."""
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    return max(1, min(2, (os.cpu_count() or 1) // workers))
+
+
 @pytest.fixture(autouse=True)
 def _threads():
-    torch.set_num_threads(2)
+    torch.set_num_threads(_torch_threads())
     yield
 
 
