@@ -69,6 +69,9 @@ class BeetleSolver:
             own θ); each is paired with every state.
         num_iterations: sweeps of point-based backups over all points.
         projection_samples: parameter draws per point for the least-squares projection.
+        points_per_batch: belief points backed up as one batch of tensor operations (it bounds a
+            sweep's memory, ``points_per_batch · projection_samples`` draws at a time); the result does
+            not depend on it.
 
     Examples:
         >>> from brl_envs.domains import chain
@@ -82,7 +85,8 @@ class BeetleSolver:
 
     def __init__(self, posterior: DirichletPosterior, rewards: torch.Tensor, *, discount: float = 0.95,
                  max_degree: int = 10, num_points: int = 200, points_horizon: int = 10,
-                 num_iterations: int = 60, projection_samples: int = 256, seed: int | None = None):
+                 num_iterations: int = 60, projection_samples: int = 256, points_per_batch: int = 64,
+                 seed: int | None = None):
         if not isinstance(posterior, DirichletPosterior):
             raise TypeError(f"posterior must be a DirichletPosterior (a DirichletBelief's .posterior), "
                             f"got {type(posterior).__name__}")
@@ -90,7 +94,7 @@ class BeetleSolver:
             raise ValueError(f"discount must lie in (0, 1), got {discount}")
         for name, v in (("max_degree", max_degree), ("num_points", num_points),
                         ("points_horizon", points_horizon), ("num_iterations", num_iterations),
-                        ("projection_samples", projection_samples)):
+                        ("projection_samples", projection_samples), ("points_per_batch", points_per_batch)):
             if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
         self.posterior = posterior
@@ -116,6 +120,7 @@ class BeetleSolver:
         self.index = {tuple(row.tolist()): i for i, row in enumerate(self.basis.long())}
         self.num_points, self.points_horizon = num_points, points_horizon
         self.num_iterations, self.projection_samples = num_iterations, projection_samples
+        self.points_per_batch = points_per_batch
         self.generator = torch.Generator()
         if seed is not None:
             self.generator.manual_seed(seed)
@@ -161,43 +166,61 @@ class BeetleSolver:
         a = (self.alpha0 + counts).expand(n, *self.alpha0.shape)
         return sample_dirichlet(a, self.generator)
 
-    def _backup(self, s: int, counts: torch.Tensor) -> _Alpha:
+    def _backups(self, states: torch.Tensor, counts: torch.Tensor, cands: torch.Tensor,
+                 present: torch.Tensor) -> list[_Alpha]:
+        """Point-based backups at hyper-states ``(states [P], counts [P, G, K])`` against the α-sets
+        ``cands [S, N, M]`` (``present [S, N]``: which rows are real), as one batch of tensor
+        operations: the same parameter draws, in the same order, as backing them up one by one."""
         b, L = self.posterior, self.projection_samples
+        P, (G, K), A = states.shape[0], self.alpha0.shape, b.num_actions
         # α-functions are global functions of θ (they compete at every belief), so the projection
         # is fitted on draws from the prior's support (Dirichlet(1) on the possible outcomes) mixed
         # with draws from the point's posterior, where its accuracy matters most
-        broad = self._sample_theta((1.0 - self.alpha0) * (self.alpha0 > 0), L // 2)
-        theta = torch.cat([broad, self._sample_theta(counts, L - L // 2)])  # [L, G, K]
-        logs = torch.log(theta.clamp_min(1e-300)).reshape(L, -1)
-        mono = torch.exp(logs @ self.basis.T)  # [L, M]
-        best, best_val = None, -float("inf")
-        moments = dirichlet_moments(self.alpha0 + counts, self.basis)
-        for a in range(b.num_actions):
-            g = int(b.group[s, a])
-            target = torch.zeros(L, dtype=torch.float64)
-            for k in range(b.num_outcomes):
-                if not bool(b.valid[s, a, k]) or self.alpha0[g, k] <= 0:
-                    continue
-                s2 = int(b.successors[s, a, k])
-                n2 = counts.clone()
-                n2[g, k] += 1
-                moments2 = dirichlet_moments(self.alpha0 + n2, self.basis)
-                cand = torch.stack([x.coeffs for x in self.gamma_sets[s2]])
-                nxt = cand[int((cand @ moments2).argmax())]
-                target += theta[:, g, k] * (self.rewards[s, a, k] + self.discount * (mono @ nxt))
-            # least-squares projection of Σ_k θ_gk (r + γ α*) onto the basis, at the point's posterior
-            sol = self._project(mono, target)
-            val = float(sol @ moments)
-            if val > best_val:
-                best, best_val = _Alpha(sol, a), val
-        return best
+        broad = ((1.0 - self.alpha0) * (self.alpha0 > 0)).expand(P, L // 2, G, K)
+        own = counts.unsqueeze(1).expand(P, L - L // 2, G, K)
+        theta = sample_dirichlet(self.alpha0 + torch.cat([broad, own], 1), self.generator)  # [P, L, G, K]
+        mono = torch.exp(torch.log(theta.clamp_min(1e-300)).reshape(P, L, -1) @ self.basis.T)  # [P, L, M]
+        moments = dirichlet_moments(self.alpha0 + counts, self.basis)  # [P, M]
+        # every (action, outcome) of each point: the next hyper-state's counts and its best α-function
+        groups = b.group[states]  # [P, A]
+        live = b.valid[states] & (self.alpha0[groups] > 0)  # [P, A, K]
+        bumped = counts[:, None, None] + torch.nn.functional.one_hot(groups, G).to(counts)[:, :, None, :, None] \
+            * torch.eye(K, dtype=counts.dtype)[:, None, :]  # [P, A, K, G, K]: counts + e_{g(a), k}
+        moments2 = dirichlet_moments(self.alpha0 + bumped, self.basis)  # [P, A, K, M]
+        nxt_states = b.successors[states].remainder(b.num_states)  # [P, A, K] (impossible ones masked)
+        scores = torch.einsum("pakm,snm->pakns", moments2, cands)  # every next state's α-set at once
+        scores = scores.gather(-1, nxt_states[..., None, None].expand(P, A, K, cands.shape[1], 1)).squeeze(-1)
+        scores = scores.masked_fill(~present[nxt_states], -float("inf"))  # [P, A, K, N]
+        nxt = cands[nxt_states, scores.argmax(-1)]  # [P, A, K, M]: α* of the next hyper-state
+        future = torch.einsum("plm,pakm->palk", mono, nxt)  # α*_{s'}(θ) at each draw
+        theta_ak = torch.gather(theta, 2, groups[:, None, :, None].expand(P, L, A, K)).permute(0, 2, 1, 3)
+        rewards = self.rewards[states]  # [P, A, K]
+        terms = theta_ak * (rewards[:, :, None] + self.discount * future)  # [P, A, L, K]
+        target = torch.where(live[:, :, None], terms, torch.zeros_like(terms)).sum(-1)  # impossible k: none
+        # least-squares projection of Σ_k θ_gk (r + γ α*) onto the basis, at each point's posterior
+        sol = self._project(mono, target.transpose(1, 2))  # [P, M, A]
+        best = torch.einsum("pma,pm->pa", sol, moments).argmax(-1)  # the first best action, as a loop's ">"
+        coeffs = sol.gather(2, best[:, None, None].expand(P, sol.shape[1], 1)).squeeze(2)  # [P, M]
+        return [_Alpha(c, a) for c, a in zip(coeffs.unbind(0), best.tolist(), strict=True)]
+
+    def _padded_sets(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The α-sets' coefficients padded to one size, ``[S, N, M]``, and which rows are real."""
+        n = max(len(lst) for lst in self.gamma_sets)
+        cands = torch.zeros(len(self.gamma_sets), n, self.basis.shape[0], dtype=torch.float64)
+        present = torch.zeros(len(self.gamma_sets), n, dtype=torch.bool)
+        for s, lst in enumerate(self.gamma_sets):
+            cands[s, :len(lst)] = torch.stack([x.coeffs for x in lst])
+            present[s, :len(lst)] = True
+        return cands, present
 
     def _project(self, mono: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         """Ridge-regularised least squares ``argmin_c ‖mono c − target‖² + λ‖c‖²`` (λ tiny: keeps
         the fit well-posed when the posterior is concentrated and monomials are nearly collinear)."""
-        M = mono.shape[1]
-        gram = mono.T @ mono + 1e-8 * torch.eye(M, dtype=mono.dtype) * mono.pow(2).sum() / M
-        return torch.linalg.solve(gram, mono.T @ target)
+        M = mono.shape[-1]
+        mono_t = mono.transpose(-1, -2)
+        scale = mono.pow(2).sum((-1, -2))[..., None, None]
+        gram = mono_t @ mono + 1e-8 * torch.eye(M, dtype=mono.dtype) * scale / M
+        return torch.linalg.solve(gram, mono_t @ target)
 
     def collect_points(self) -> list[tuple[int, torch.Tensor]]:
         """Belief points from a random policy on MDPs drawn from the prior."""
@@ -226,10 +249,16 @@ class BeetleSolver:
         if points is None:
             beliefs = [c for _, c in self.collect_points()]
             points = [(s, c) for c in beliefs for s in range(self.posterior.num_states)]
+        states = torch.tensor([s for s, _ in points], dtype=torch.long)
+        counts = torch.stack([c.to(torch.float64).reshape(self.alpha0.shape) for _, c in points])
         for _ in range(self.num_iterations):
             new_sets = [[] for _ in self.gamma_sets]
-            for s, counts in points:
-                new_sets[s].append(self._backup(s, counts))
+            cands, present = self._padded_sets()  # every backup of a sweep uses the previous sweep's sets
+            for lo in range(0, len(points), self.points_per_batch):  # one batch of backups per chunk
+                hi = lo + self.points_per_batch
+                backups = self._backups(states[lo:hi], counts[lo:hi], cands, present)
+                for s, alpha in zip(states[lo:hi].tolist(), backups, strict=True):
+                    new_sets[s].append(alpha)
             for s, lst in enumerate(new_sets):
                 if lst:
                     self.gamma_sets[s] = lst

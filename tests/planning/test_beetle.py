@@ -46,6 +46,20 @@ def test_sampled_belief_points_reach_the_exact_value_on_the_tied_chain():
     assert solver.value(0, torch.zeros(1, 2))[0] == pytest.approx(exact, rel=1e-3)
 
 
+def test_a_sweep_does_not_depend_on_how_many_points_are_backed_up_together():
+    """A batch of backups draws the same parameters, in the same order, as one point at a time."""
+    _, belief, rewards = _tied()
+    solved = [BeetleSolver(belief.posterior, rewards, discount=0.95, max_degree=6, num_points=8,
+                           num_iterations=3, points_per_batch=n, seed=0).solve() for n in (1, 7, 64)]
+    counts = [torch.zeros(1, 2), torch.tensor([[3.0, 1.0]]), torch.tensor([[0.0, 5.0]])]
+    for s in range(5):
+        for c in counts:
+            (v1, a1), (v7, a7), (v64, a64) = (x.value(s, c) for x in solved)
+            assert a1 == a7 == a64 and v7 == pytest.approx(v1, rel=1e-9) and v64 == pytest.approx(v1, rel=1e-9)
+    with pytest.raises(ValueError, match="points_per_batch must be a positive integer"):
+        BeetleSolver(belief.posterior, rewards, points_per_batch=0)
+
+
 def test_beetle_policy_acts_in_a_batched_env_and_validates():
     prior, belief, rewards = _tied()
     env = TransformedEnv(TabularBAMDPEnv(prior, 4, seed=0), belief)
