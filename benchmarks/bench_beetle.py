@@ -12,15 +12,17 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
 import time
 
 import torch
 
-from brl_envs.domains import chain
-from brl_torchrl.planning import BeetleSolver
-from brl_torchrl.posteriors import DirichletPosterior
+sys.path.insert(0, os.path.dirname(__file__))
+from bench_value_iteration import machine  # noqa: E402
+
+from brl_envs.domains import chain  # noqa: E402
+from brl_torchrl.planning import BeetleSolver  # noqa: E402
+from brl_torchrl.posteriors import DirichletPosterior  # noqa: E402
 
 SETTINGS = {
     "tied": {},  # the solver's defaults, as the preset's chain-tied row
@@ -35,8 +37,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     print(f"command: {' '.join([os.path.basename(sys.executable), *sys.argv])}")
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"torch {torch.__version__}, {torch.get_num_threads()} threads")
+    print(f"machine: {machine()}")
     print(f"{'prior':<6}{'points/batch':>14}{'monomials':>11}{'backups':>9}{'solve (s)':>11}"
           f"{'backups/s':>11}{'V(0, 0)':>14}")
     for name, kwargs in SETTINGS.items():
