@@ -1,0 +1,155 @@
+"""How rare the Bayes-optimal first episode is on variBAD's gridworld: every first-episode path that earns
+the Bayes-optimal 4.000, with the episode-2 return and the discounted trial value it leads to.
+
+    .venv/bin/python benchmarks/varibad_episode1_paths.py [--gamma 0.95] [--horizon 15]
+
+On the 5 × 5 gridworld the start's neighbours are not candidate goals, so a first episode earns the
+Bayes-optimal 4.000 exactly when every step from the second reaches a candidate not seen before (14 of the
+21). All such paths are enumerated. For each, the 7 candidates left over are searched in episode 2 by the
+exact Bayes-optimal plan for that leftover set (``goal_search_bayes_optimal`` on a prior over those 7
+cells, the remaining episodes), and the whole trial is scored two ways:
+
+* the undiscounted return of episode 2 (``goal_plan_returns`` on the full plan: the oracle once the goal
+  is found), the quantity of the quality bar;
+* PPO's objective, the trial's return discounted per step, ``(1/21) Σ_g Σ_t γ^t r_t(g)``.
+
+The table groups the paths by their episode-2 return. The best path's values are checked against the
+branch and bound over whole trials (``goal_search_bayes_optimal``, undiscounted and with ``discount=γ``);
+the script stops with an error if they differ.
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+import platform
+import time
+import types
+
+import numpy as np
+import torch
+
+from brl_envs.domains import varibad_gridworld
+from brl_torchrl.planning import goal_distances, goal_plan_returns, goal_search_bayes_optimal
+
+
+def first_episode_paths(succ: np.ndarray, candidates: set[int], start: int, horizon: int) -> list[tuple]:
+    """The cell sequences of the paths that leave the start for a non-candidate neighbour, then reach a
+    candidate not visited before at every one of the remaining ``horizon - 1`` steps."""
+    out = []
+
+    def extend(cell, path, seen):
+        if len(path) == horizon:
+            out.append(tuple(path))
+            return
+        for nxt in dict.fromkeys(int(c) for c in succ[cell]):  # distinct successors, in action order
+            if not path:
+                if nxt != cell and nxt not in candidates:
+                    extend(nxt, [nxt], seen)
+            elif nxt in candidates and nxt not in seen:
+                seen.add(nxt)
+                extend(nxt, path + [nxt], seen)
+                seen.discard(nxt)
+
+    extend(start, [], set())
+    return out
+
+
+def actions_of(succ: np.ndarray, start: int, cells) -> list[int]:
+    """The actions that walk ``cells`` from ``start`` (the first action that reaches each next cell)."""
+    acts, cell = [], start
+    for nxt in cells:
+        acts.append(int(np.nonzero(succ[cell] == nxt)[0][0]))
+        cell = nxt
+    return acts
+
+
+def discounted_value(prior, first_visit: dict[int, tuple[int, int]], dist, episodes: int, horizon: int,
+                     gamma: float) -> float:
+    """``(1/C) Σ_g Σ_t γ^t r_t(g)`` for goals first reached at ``first_visit[g] = (episode, step)`` (``None``:
+    never), the oracle's shortest path in every later episode."""
+    disc = gamma ** np.arange(episodes * horizon, dtype=np.float64).reshape(episodes, horizon)
+    steps = np.arange(1, horizon + 1)
+    total = 0.0
+    for g, visit in first_visit.items():
+        r = np.full((episodes, horizon), prior.step_reward)
+        if visit is None:
+            total += float((disc * r).sum())
+            continue
+        (e0, k0), d = visit, max(1, int(dist[g]))
+        r[e0] = np.where(steps >= k0, prior.goal_reward, prior.step_reward)
+        r[e0 + 1:] = np.where(steps >= d, prior.goal_reward, prior.step_reward)
+        total += float((disc * r).sum())
+    return total / len(first_visit)
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--gamma", type=float, default=0.95, help="the discount of PPO's objective")
+    parser.add_argument("--horizon", type=int, default=15)
+    parser.add_argument("--episodes", type=int, default=4)
+    args = parser.parse_args()
+    H, E, gamma = args.horizon, args.episodes, args.gamma
+    t0 = time.perf_counter()
+    prior = varibad_gridworld()
+    succ = prior.successors[..., 0].numpy()
+    goals = [int(g) for g in torch.as_tensor(prior.goal_cells)]
+    start = int(torch.as_tensor(prior.initial).argmax())
+    dist = goal_distances(prior)[start].numpy()
+    paths = first_episode_paths(succ, set(goals), start, H)
+
+    searched = {}  # leftover set -> the Bayes-optimal search of episodes 2.. for it
+
+    def later_episodes(left):
+        if left not in searched:
+            sub = types.SimpleNamespace(successors=prior.successors, goal_cells=torch.tensor(sorted(left)),
+                                        goal_reward=prior.goal_reward, step_reward=prior.step_reward,
+                                        initial=prior.initial)
+            searched[left] = goal_search_bayes_optimal(sub, horizon=H, episodes=E - 1, discount=gamma)
+        return searched[left]
+
+    rows = []
+    for path in paths:
+        left = frozenset(goals) - set(path)
+        rest = later_episodes(left)
+        plan = torch.cat([torch.tensor([actions_of(succ, start, path)]), rest.plan])
+        ret = goal_plan_returns(prior, plan)
+        first = {g: (0, path.index(g) + 1) for g in goals if g in path}
+        first.update({int(g): (int(e) + 1, int(k)) if e >= 0 else None
+                      for g, (e, k) in zip(sorted(left), rest.first_visit.tolist(), strict=True)})
+        rows.append((round(float(ret[0]), 3), round(float(ret[1]), 3),
+                     discounted_value(prior, first, dist, E, H, gamma)))
+    exact = goal_search_bayes_optimal(prior, horizon=H, episodes=E)
+    exact_disc = goal_search_bayes_optimal(prior, horizon=H, episodes=E, discount=gamma)
+    ep1 = {r[0] for r in rows}
+    if ep1 != {round(float(exact.episode_returns[0]), 3)}:
+        raise SystemExit(f"episode-1 returns {sorted(ep1)} differ from the Bayes-optimal "
+                         f"{float(exact.episode_returns[0]):.3f}")
+    best2, bestJ = max(r[1] for r in rows), max(r[2] for r in rows)
+    if abs(best2 - float(exact.episode_returns[1])) > 1e-3 or abs(bestJ - exact_disc.value) > 1e-6:
+        raise SystemExit(f"the enumeration's best (episode 2 {best2:.3f}, discounted {bestJ:.6f}) differs from "
+                         f"the branch and bound's ({float(exact.episode_returns[1]):.3f}, {exact_disc.value:.6f})")
+    options = " ".join(f"--{k} {v}" for k, v in vars(args).items())
+    print(f"# benchmarks/varibad_episode1_paths.py {options}")
+    print(f"# {platform.processor() or platform.machine()}, torch {torch.__version__}, "
+          f"{time.perf_counter() - t0:.1f} s")
+    print(f"{len(paths)} first-episode paths earn the Bayes-optimal {float(exact.episode_returns[0]):.3f}; "
+          f"{len(searched)} distinct sets of 7 candidates are left over")
+    print(f"Bayes-optimal trial: episode 2 {float(exact.episode_returns[1]):.3f}; "
+          f"discounted value (gamma {gamma}) {exact_disc.value:.4f}")
+    print()
+    print("| episode 2 | paths | share | at least this good | discounted trial value |")
+    print("|---|---|---|---|---|")
+    groups = collections.defaultdict(list)
+    for _, r2, J in rows:
+        groups[r2].append(J)
+    cum = 0
+    for r2 in sorted(groups, reverse=True):
+        n = len(groups[r2])
+        cum += n
+        print(f"| {r2:.3f} | {n} | {n / len(rows):.1%} | {cum / len(rows):.1%} | "
+              f"{min(groups[r2]):.4f}–{max(groups[r2]):.4f} |")
+    print(f"\nmean over the paths: episode 2 {np.mean([r[1] for r in rows]):.3f}")
+
+
+if __name__ == "__main__":
+    main()
