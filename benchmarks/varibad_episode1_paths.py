@@ -7,7 +7,8 @@ On the 5 × 5 gridworld the start's neighbours are not candidate goals, so a fir
 Bayes-optimal 4.000 exactly when every step from the second reaches a candidate not seen before (14 of the
 21). All such paths are enumerated. For each, the 7 candidates left over are searched in episode 2 by the
 exact Bayes-optimal plan for that leftover set (``goal_search_bayes_optimal`` on a prior over those 7
-cells, the remaining episodes), and the whole trial is scored two ways:
+cells, the remaining episodes, for the discounted objective; ``--gamma 1`` plans for the undiscounted
+return), and the whole trial is scored two ways:
 
 * the undiscounted return of episode 2 (``goal_plan_returns`` on the full plan: the oracle once the goal
   is found), the quantity of the quality bar;
