@@ -22,15 +22,19 @@ from __future__ import annotations
 
 import argparse
 import collections
-import platform
+import os
+import sys
 import time
 import types
 
 import numpy as np
 import torch
 
-from brl_envs.domains import varibad_gridworld
-from brl_torchrl.planning import goal_distances, goal_plan_returns, goal_search_bayes_optimal
+sys.path.insert(0, os.path.dirname(__file__))
+from bench_value_iteration import machine  # noqa: E402
+
+from brl_envs.domains import varibad_gridworld  # noqa: E402
+from brl_torchrl.planning import goal_distances, goal_plan_returns, goal_search_bayes_optimal  # noqa: E402
 
 
 def first_episode_paths(succ: np.ndarray, candidates: set[int], start: int, horizon: int) -> list[tuple]:
@@ -131,10 +135,9 @@ def main():
                          f"the branch and bound's ({float(exact.episode_returns[1]):.3f}, {exact_disc.value:.6f})")
     options = " ".join(f"--{k} {v}" for k, v in vars(args).items())
     print(f"# benchmarks/varibad_episode1_paths.py {options}")
-    print(f"# {platform.processor() or platform.machine()}, torch {torch.__version__}, "
-          f"{time.perf_counter() - t0:.1f} s")
+    print(f"# {machine()}, {time.perf_counter() - t0:.1f} s")
     print(f"{len(paths)} first-episode paths earn the Bayes-optimal {float(exact.episode_returns[0]):.3f}; "
-          f"{len(searched)} distinct sets of 7 candidates are left over")
+          f"{len(searched)} distinct sets of {len(goals) - (H - 1)} candidates are left over")
     print(f"Bayes-optimal trial: episode 2 {float(exact.episode_returns[1]):.3f}; "
           f"discounted value (gamma {gamma}) {exact_disc.value:.4f}")
     print()
