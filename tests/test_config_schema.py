@@ -80,6 +80,14 @@ CASES = [
     ("varibad", ["loss.entropy_coef_episodes=[0.05,-1]"],
      "loss.entropy_coef_episodes.1=-1.0: must be a number >= 0"),
     ("varibad", ["loss.entropy_coef_episodes=[]"], "loss.entropy_coef_episodes=[]: must be a non-empty list"),
+    ("varibad", ["loss.entropy_coef_episodes_end=[0.01]"],
+     "loss.entropy_coef_episodes_end=[0.01]: the end of a schedule that starts at "
+     "loss.entropy_coef_episodes=None"),
+    ("varibad", ["loss.entropy_coef_episodes=[0.1,0.01]", "loss.entropy_coef_episodes_end=[0.01]"],
+     "loss.entropy_coef_episodes_end=[0.01]: the end of a schedule that starts at "
+     "loss.entropy_coef_episodes=[0.1, 0.01]; it needs one coefficient per entry there"),
+    ("varibad", ["loss.entropy_coef_episodes=[0.1,0.01]", "loss.entropy_coef_episodes_end=[0.01,-2]"],
+     "loss.entropy_coef_episodes_end.1=-2.0: must be a number >= 0"),
     ("rl2", ["loss.minibatches=5"], "loss.minibatches=5: for agent=rl2 it must divide env.num_envs=32"),
     ("rl2", ["+rl2.hiden_size=3"], "unknown key 'rl2.hiden_size' (did you mean 'rl2.hidden_size'?)"),
     # classical: nested agent parameters included

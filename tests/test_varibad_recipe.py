@@ -128,6 +128,28 @@ def test_annealed_lr_falls_linearly_with_the_larger_of_frames_and_time_used(tmp_
     assert out["losses"]["train/lr"] == pytest.approx(7e-4 / 3)
 
 
+def test_entropy_schedule_moves_each_episodes_coefficient_linearly_over_the_run(tmp_path):
+    """``loss.entropy_coef_episodes_end``: coefficient e is c0[e] + f (c1[e] − c0[e]), f the fraction of the
+    run done (the larger of frames and time, as for the annealed lr); the last update of a 3-iteration run
+    has f = 2/3."""
+    from brl_recipes.varibad.tasks import env_info
+    from brl_recipes.varibad.utils import make_agent, make_prior
+    from brl_recipes.varibad.varibad import Progress, set_entropy_schedule
+
+    schedule = ["loss.entropy_coef_episodes=[0.1,0.01]", "loss.entropy_coef_episodes_end=[0.01,0.04]"]
+    cfg = load_config("varibad", QUICK + schedule + ["time_limit_minutes=30"])
+    agent = make_agent(cfg, make_prior(cfg), "cpu", env_info(cfg))
+    assert set_entropy_schedule(agent.ppo, cfg, Progress(iteration=1, wall=900.0), 10) == pytest.approx(
+        [0.055, 0.025])
+    assert set_entropy_schedule(agent.ppo, cfg, Progress(iteration=10, wall=2000.0), 10) == pytest.approx(
+        [0.01, 0.04])
+    assert agent.ppo.episode_entropy_coeffs.tolist() == pytest.approx([0.01, 0.04])
+    out = run(load_config("varibad", QUICK + schedule + ["collector.total_frames=1536", "eval.interval=1000",
+                                                         f"output_dir={tmp_path}"]))
+    assert out["losses"]["train/entropy_coef_episode_1"] == pytest.approx(0.1 - 0.09 * 2 / 3)
+    assert out["losses"]["train/entropy_coef_episode_2"] == pytest.approx(0.01 + 0.03 * 2 / 3)
+
+
 def test_normc_init_is_the_references_policy_initialisation():
     """``network.init=normc``: hidden layers of actor and critic have rows of norm 5/3 (tanh's gain) and
     zero biases, the logits layer is orthogonal with gain 0.01 (a near-uniform first policy), the critic's

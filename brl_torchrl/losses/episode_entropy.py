@@ -58,6 +58,15 @@ class EpisodeEntropyPPOLoss(ClipPPOLoss):
         self.episode_key = episode_key
         self._episode: torch.Tensor | None = None
 
+    def set_entropy_coeffs(self, entropy_coeffs: Sequence[float]) -> None:
+        """Replace the per-episode coefficients in place (a schedule), as many as at construction, each ≥ 0."""
+        coeffs = [float(c) for c in entropy_coeffs]
+        n = self.episode_entropy_coeffs.numel()
+        if len(coeffs) != n or any(not c >= 0 for c in coeffs):
+            raise ValueError(f"entropy_coeffs={list(entropy_coeffs)!r}: {n} coefficients, each >= 0")
+        self.episode_entropy_coeffs.copy_(torch.tensor(coeffs))
+        self.entropy_coeff.fill_(coeffs[0])
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         episode = tensordict.get(self.episode_key, None)
         if episode is None:

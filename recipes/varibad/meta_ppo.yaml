@@ -48,6 +48,8 @@ loss:
   entropy_coef: 0.01
   entropy_coef_episodes: null # one entropy coefficient per inner episode, e.g. [0.05, 0.01]: episode 1 0.05, the
                             #   later ones 0.01 (the list's last value); null: entropy_coef for every episode
+  entropy_coef_episodes_end: null # e.g. [0.01, 0.01]: each coefficient above moves linearly to this one over
+                                  #   the run (frames or time limit, as optim.anneal_lr); null: constant
   critic_coef: 0.5
   loss_critic_type: smooth_l1
   clip_value: null          # the critic's prediction moves at most this far from the collected one per update (reference: 0.05, off here)

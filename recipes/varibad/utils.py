@@ -108,6 +108,9 @@ class LossConfig:
     # an entropy coefficient per inner episode (episodes past the list take its last value), in place of
     # entropy_coef (null: entropy_coef for every episode)
     entropy_coef_episodes: list[float] | None = setting(None, ge=0.0, nonempty=True)
+    # where entropy_coef_episodes ends: each coefficient moves linearly to its entry here over the run (the
+    # fraction done as for optim.anneal_lr: frames or time limit, whichever is nearer); null: constant
+    entropy_coef_episodes_end: list[float] | None = setting(None, ge=0.0, nonempty=True)
     critic_coef: float = setting(0.5, ge=0.0)
     loss_critic_type: str = setting("smooth_l1", choices=("l1", "l2", "smooth_l1"))
     clip_value: float | None = setting(None, gt=0.0)  # critic change per update clipped (null: off)
@@ -202,6 +205,10 @@ def check_config(cfg) -> dict:
         raise ConfigError(f"loss.minibatches={out['loss']['minibatches']}: for agent=rl2 it must divide "
                           f"env.num_envs={out['env']['num_envs']} (whole trials per minibatch)")
     check_env_config(out["env"], out["agent"], out["vae"])
+    start, end = out["loss"]["entropy_coef_episodes"], out["loss"]["entropy_coef_episodes_end"]
+    if end is not None and (start is None or len(start) != len(end)):
+        raise ConfigError(f"loss.entropy_coef_episodes_end={end}: the end of a schedule that starts at "
+                          f"loss.entropy_coef_episodes={start}; it needs one coefficient per entry there")
     if out["env"]["name"] == "gridworld" and out["network"]["distribution"] != "tanh_normal":
         raise ConfigError(f"network.distribution={out['network']['distribution']!r}: the distribution of "
                           f"continuous actions; the gridworld's actions are discrete (a categorical policy)")

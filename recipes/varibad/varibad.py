@@ -353,17 +353,31 @@ def vae_update(agent, buffer, cfg, iteration: int) -> dict:
     return {f"vae/{k}": v / cfg.vae.updates for k, v in sums.items()}
 
 
-def set_annealed_lr(optim, cfg, progress: Progress, iterations: int) -> float:
-    """``optim.lr · (1 − f)`` into every parameter group of ``optim``, ``f`` the fraction of the run
-    done before this update: the larger of ``iteration / iterations`` and ``wall / time limit``
-    (from the checkpointed progress, so a resumed run continues the same schedule)."""
+def run_fraction(cfg, progress: Progress, iterations: int) -> float:
+    """The fraction of the run done before this update, in [0, 1]: the larger of ``iteration / iterations``
+    and ``wall / time limit`` (from the checkpointed progress, so a resumed run continues a schedule)."""
     done = progress.iteration / max(iterations, 1)
     if cfg.time_limit_minutes is not None:
         done = max(done, progress.wall / (60.0 * float(cfg.time_limit_minutes)))
-    lr = float(cfg.optim.lr) * max(0.0, 1.0 - done)
+    return min(max(done, 0.0), 1.0)
+
+
+def set_annealed_lr(optim, cfg, progress: Progress, iterations: int) -> float:
+    """``optim.lr · (1 − f)`` into every parameter group of ``optim``, ``f`` the :func:`run_fraction`."""
+    lr = float(cfg.optim.lr) * (1.0 - run_fraction(cfg, progress, iterations))
     for group in optim.param_groups:
         group["lr"] = lr
     return lr
+
+
+def set_entropy_schedule(ppo, cfg, progress: Progress, iterations: int) -> list[float]:
+    """``c₀ + f · (c₁ − c₀)`` as the per-episode entropy coefficients of ``ppo``, ``c₀`` / ``c₁`` the
+    config's ``loss.entropy_coef_episodes`` / ``_end`` and ``f`` the :func:`run_fraction`."""
+    f = run_fraction(cfg, progress, iterations)
+    coeffs = [c0 + f * (c1 - c0) for c0, c1 in zip(cfg.loss.entropy_coef_episodes,
+                                                    cfg.loss.entropy_coef_episodes_end, strict=True)]
+    ppo.set_entropy_coeffs(coeffs)
+    return coeffs
 
 
 def train_iteration(setup: Setup, progress: Progress, batches, collector=None) -> tuple[dict, float]:
@@ -379,9 +393,14 @@ def train_iteration(setup: Setup, progress: Progress, batches, collector=None) -
         setup.buffer.extend(trials_of(batch))  # the VAE learns from the raw rewards
     ppo_batch = agent.reward_scale(batch) if agent.reward_scale is not None else batch
     lr = set_annealed_lr(agent.ppo_optim, cfg, progress, setup.iterations) if cfg.optim.anneal_lr else None
+    entropy = None
+    if cfg.loss.get("entropy_coef_episodes_end") is not None:
+        entropy = set_entropy_schedule(agent.ppo, cfg, progress, setup.iterations)
     losses = ppo_update(agent, ppo_batch, cfg, progress.iteration, setup.ppo_buffer)
     if lr is not None:
         losses["train/lr"] = lr
+    if entropy is not None:
+        losses.update({f"train/entropy_coef_episode_{e + 1}": c for e, c in enumerate(entropy)})
     agent.update_input_statistics(batch)  # after the update: a batch is collected and trained on alike
     losses.update(vae_update(agent, setup.buffer, cfg, progress.iteration))
     if collector is not None and cfg.collector.backend != "local":

@@ -76,6 +76,22 @@ def test_bad_coefficients_are_refused(coeffs, message):
         EpisodeEntropyPPOLoss(actor, critic, entropy_coeffs=coeffs)
 
 
+def test_set_entropy_coeffs_replaces_the_coefficients_in_place():
+    """A schedule's new coefficients weight the next forward exactly as if built with them; a list of
+    another length, or a negative coefficient, is refused and leaves the old ones."""
+    actor, critic, linear = _nets()
+    loss = EpisodeEntropyPPOLoss(actor, critic, entropy_coeffs=[0.5, 0.02])
+    buffer = loss.episode_entropy_coeffs
+    loss.set_entropy_coeffs([0.2, 0.1])
+    assert loss.episode_entropy_coeffs is buffer and buffer.tolist() == pytest.approx([0.2, 0.1])
+    built = EpisodeEntropyPPOLoss(actor, critic, entropy_coeffs=[0.2, 0.1])
+    torch.testing.assert_close(loss(_batch())["loss_entropy"], built(_batch())["loss_entropy"], rtol=0, atol=0)
+    for bad, message in (([0.1], "2 coefficients"), ([0.1, -1.0], "each >= 0")):
+        with pytest.raises(ValueError, match=message):
+            loss.set_entropy_coeffs(bad)
+    assert buffer.tolist() == pytest.approx([0.2, 0.1])
+
+
 def test_samples_without_an_episode_index_are_refused():
     actor, critic, linear = _nets()
     loss = EpisodeEntropyPPOLoss(actor, critic, entropy_coeffs=[0.1, 0.01])
