@@ -1,5 +1,6 @@
 """The variBAD / RL² recipe: learning on a 3×3 variant, exact resume, clear start-up errors."""
 import pytest
+import torch
 
 from brl_envs import TabularBAMDPEnv
 from brl_envs.domains import varibad_gridworld
@@ -148,6 +149,30 @@ def test_entropy_schedule_moves_each_episodes_coefficient_linearly_over_the_run(
                                                          f"output_dir={tmp_path}"]))
     assert out["losses"]["train/entropy_coef_episode_1"] == pytest.approx(0.1 - 0.09 * 2 / 3)
     assert out["losses"]["train/entropy_coef_episode_2"] == pytest.approx(0.01 + 0.03 * 2 / 3)
+
+
+def test_noisy_first_episodes_leave_those_episodes_out_of_ppo(tmp_path):
+    """``collector.noisy_first_episodes=0.5``: the collected batch marks the first episode of the first half
+    of the sub-envs off-policy (``policy_sample`` False), PPO's buffer holds exactly the other samples, the
+    evaluation policy is the agent's own, and a short run trains."""
+    from brl_recipes.varibad.varibad import build, make_collector, ppo_update
+
+    cfg = load_config("varibad", QUICK + ["collector.noisy_first_episodes=0.5", "collector.noisy_epsilon=1.0"])
+    setup = build(cfg)
+    batch = next(iter(make_collector(setup, 1)))
+    mask, episode = batch["policy_sample"], batch["episode"].reshape(batch.shape)
+    rows = torch.arange(32)[:, None].expand(batch.shape) < 16
+    assert torch.equal(mask, ~(rows & (episode == 0)))
+    assert (~mask).sum() == 16 * cfg.env.horizon
+    # epsilon 1: every action of a noisy episode is a uniform draw, so about 1/5 of them are action 0
+    noisy_actions = batch["action"][~mask]
+    assert 0.05 < (noisy_actions == 0).float().mean() < 0.4
+    ppo_update(setup.agent, batch, cfg, 0, setup.ppo_buffer)
+    assert len(setup.ppo_buffer) == int(mask.sum())
+    assert setup.agent.policy is setup.agent.actor  # evaluation acts without the noise
+    out = run(load_config("varibad", QUICK + ["collector.noisy_first_episodes=0.25", "collector.total_frames=1024",
+                                              "eval.interval=1000", f"output_dir={tmp_path}"]))
+    assert out["losses"]["train/loss_objective"] == out["losses"]["train/loss_objective"]  # finite
 
 
 def test_normc_init_is_the_references_policy_initialisation():

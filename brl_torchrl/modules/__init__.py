@@ -14,6 +14,7 @@ from .varibad import (
 from .pearl import ContextEncoder, posterior_from_statistics, prior_kl, product_of_gaussians, sample_latent
 from .vae_belief import VAEBeliefModule
 from .direct import DirectTensorDictModule
+from .noisy_episodes import NoisyFirstEpisodes
 
 __all__ = [
     "NormalGammaQTable", "student_t_cdf", "expected_excess",
@@ -21,5 +22,5 @@ __all__ = [
     "TrajectoryEncoder", "MultiHeadBernoulliRewardDecoder", "RewardRegressionDecoder",
     "StateTransitionDecoder", "TaskDecoder", "GridCellOneHot", "grid_cell_index", "mlp", "VAEBeliefModule",
     "ContextEncoder", "product_of_gaussians", "posterior_from_statistics", "prior_kl", "sample_latent",
-    "DirectTensorDictModule",
+    "DirectTensorDictModule", "NoisyFirstEpisodes",
 ]

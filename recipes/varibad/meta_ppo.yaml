@@ -25,6 +25,8 @@ collector:
   workers: 1              # collection processes; > 1 needs backend multiprocess or distributed
   backend: local          # local (this process) | multiprocess (MultiSyncCollector) | distributed (torch.distributed)
   launcher: mp            # distributed only: mp (processes on this machine, loopback) | submitit (SLURM)
+  noisy_first_episodes: 0.0 # share of sub-envs whose first episode acts at random w.p. noisy_epsilon per step
+  noisy_epsilon: 0.5        #   (left out of PPO; the trials' later episodes are trained on): 0 = off
 time_limit_minutes: null  # stop training (and evaluate) after this wall time
 network:
   layers: [32, 32]        # actor and critic hidden layers

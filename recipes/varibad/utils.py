@@ -70,6 +70,10 @@ class CollectorConfig:
     workers: int = setting(1, ge=1)  # collection processes (backend multiprocess / distributed)
     backend: str = setting("local", choices=BACKENDS)  # local | multiprocess | distributed (torch.distributed)
     launcher: str = setting("mp", choices=LAUNCHERS)  # distributed: mp (this machine) | submitit (SLURM)
+    # the share of sub-envs whose trial's first episode takes a random action w.p. noisy_epsilon at each
+    # step (NoisyFirstEpisodes); those episodes are left out of PPO, the trials' later episodes are not
+    noisy_first_episodes: float = setting(0.0, ge=0.0, le=1.0)
+    noisy_epsilon: float = setting(0.5, ge=0.0, le=1.0)
 
 
 @dataclass
@@ -216,6 +220,10 @@ def check_config(cfg) -> dict:
     if col["backend"] == "local" and col["workers"] != 1:
         raise ConfigError(f"collector.workers={col['workers']}: backend=local collects in this process; set "
                           f"collector.backend=multiprocess (or distributed) for several workers")
+    if col["noisy_first_episodes"] > 0 and (out["agent"] == "rl2" or col["backend"] != "local"):
+        raise ConfigError(f"collector.noisy_first_episodes={col['noisy_first_episodes']}: noisy first episodes "
+                          f"need agent varibad, oracle or belief_oracle (RL²'s minibatches are whole trials) "
+                          f"and collector.backend=local; got agent={out['agent']}, backend={col['backend']}")
     if out["env"]["num_envs"] % col["workers"]:
         raise ConfigError(f"collector.workers={col['workers']}: it must divide env.num_envs="
                           f"{out['env']['num_envs']} (each worker steps num_envs / workers sub-envs)")

@@ -28,6 +28,7 @@ from pathlib import Path
 import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
+from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
@@ -37,6 +38,7 @@ from torchrl.modules import set_recurrent_mode
 from tqdm import tqdm
 
 from brl_torchrl.loggers import check_logger_config, finish_logger, log_image, log_metrics, make_logger
+from brl_torchrl.modules import NoisyFirstEpisodes
 from brl_torchrl.results import make_run_dir, register_resolvers, save_figure_atomic, write_csv_atomic
 from brl_torchrl.scaling import make_meta_collector, sync_weights
 
@@ -160,7 +162,7 @@ def make_collector(setup: Setup, iterations: int) -> Collector:
     col = setup.cfg.collector
     total = iterations * setup.frames_per_batch
     if col.backend == "local":
-        collector = Collector(setup.env, setup.agent.policy, frames_per_batch=setup.frames_per_batch,
+        collector = Collector(setup.env, collection_policy(setup), frames_per_batch=setup.frames_per_batch,
                               total_frames=total, reset_at_each_iter=True,
                               exploration_type=ExplorationType.RANDOM, auto_register_policy_transforms=False,
                               device=setup.device, trust_policy=True)
@@ -169,6 +171,17 @@ def make_collector(setup: Setup, iterations: int) -> Collector:
     set_env_rng_state(setup.env, env_rng)
     torch.set_rng_state(torch_rng)
     return collector
+
+
+def collection_policy(setup: Setup):
+    """The policy that collects training trials: the agent's, followed by ``NoisyFirstEpisodes`` when
+    ``collector.noisy_first_episodes`` > 0 (PPO then keeps only the samples it marks on-policy)."""
+    col = setup.cfg.collector
+    if not col.get("noisy_first_episodes", 0.0):
+        return setup.agent.policy
+    noise = NoisyFirstEpisodes(setup.env.action_spec[0], fraction=col.noisy_first_episodes,
+                               epsilon=col.noisy_epsilon)
+    return TensorDictSequential(setup.agent.policy, noise)
 
 
 def make_worker_collector(setup: Setup, iterations: int):
@@ -302,6 +315,8 @@ def ppo_update(agent, batch, cfg, iteration: int, buffer: ReplayBuffer | None = 
     data = batch.exclude("next", "collector")
     if not agent.recurrent:  # frames are independent samples; RL² keeps whole trials for BPTT
         data = data.reshape(-1)
+        if "policy_sample" in data.keys():  # NoisyFirstEpisodes: its noisy episodes are not PPO's samples
+            data = data[data["policy_sample"]]
     if buffer is None:
         buffer = make_ppo_buffer(cfg, batch.numel(), agent.recurrent, data.device)
     buffer.empty()
