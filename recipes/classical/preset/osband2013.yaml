@@ -1,4 +1,8 @@
 # Osband, Russo & Van Roy (2013): total regret over 10 000 steps, 20 runs, 20-step episodes or no reset.
+# PSRL in 20-step episodes is the paper's algorithm: each sample's 20-step problem solved by backward
+# induction (horizon: 20). Without resets it plans each sample's discounted (γ 0.95) stationary policy,
+# resampled every 20 steps: the 20-step plan carried on without resets costs RiverSwim 388 ± 46
+# against the paper's 106 (docs/classical.md).
 name: osband2013
 experiments:
   - name: riverswim-episodes
@@ -10,7 +14,7 @@ experiments:
     episode_length: 20
     runs: 20
     discount: 0.95
-    agents: [{name: psrl, schedule: episode}, ucrl2]
+    agents: [{name: psrl, schedule: episode, horizon: 20}, ucrl2]
     published:
       psrl: {value: 68.8, source: "Osband et al. 2013"}
       ucrl2: {value: 1260, source: "Osband et al. 2013"}
@@ -33,7 +37,7 @@ experiments:
     episode_length: 20
     runs: 20
     discount: 0.95
-    agents: [{name: psrl, schedule: episode}, ucrl2]
+    agents: [{name: psrl, schedule: episode, horizon: 20}, ucrl2]
     published:
       psrl: {value: 10400, source: "Osband et al. 2013"}
       ucrl2: {value: 59200, source: "Osband et al. 2013"}
