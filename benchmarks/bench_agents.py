@@ -10,7 +10,9 @@ the trajectory, as ``env.rollout`` does, adds the copy of every step's belief (0
 step here). Reported: wall time, wall time per run for the steps (the batch's wall time divided by
 the runs) and the mean total reward, which the torch and compiled value-iteration paths share
 exactly (the same seeds give the same actions). Reference point: a numba-compiled single-run PSRL
-does 1000 Chain steps in ~11 ms.
+does 1000 Chain steps in ~11 ms. ``--agents floor`` measures what every agent pays before planning:
+the same loop with a policy that only writes a fixed action (the env's step, the belief's count
+update, TorchRL's per-step work).
 """
 from __future__ import annotations
 
@@ -21,6 +23,7 @@ import sys
 import time
 
 import torch
+from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import TransformedEnv
 from torchrl.modules.utils import get_env_transforms_from_module
 
@@ -28,6 +31,19 @@ from brl_envs import TabularBAMDPEnv
 from brl_envs.domains import chain
 from brl_torchrl.beliefs import DirichletBelief
 from brl_torchrl.policies import BEBPolicy, ExploitPolicy, MBIEEBPolicy, PSRLPolicy, known_rewards
+
+
+class FixedAction(TensorDictModuleBase):
+    """The floor of the loop: no planning, action 0 in every sub-env (index-encoded, Chain's actions)."""
+
+    in_keys, out_keys = ["observation"], ["action"]
+
+    def __init__(self, belief, rewards, **kw):
+        super().__init__()
+
+    def forward(self, td):
+        return td.set("action", torch.zeros(td.batch_size, dtype=torch.long))
+
 
 AGENTS = {
     "psrl5": ("PSRL (resample every 5 steps)",
@@ -40,6 +56,7 @@ AGENTS = {
     "beb": ("BEB (beta 20)", lambda b, r, **kw: BEBPolicy(b, 20.0, rewards=r, seed=0, **kw)),
     "mbie_eb": ("MBIE-EB (beta 5)", lambda b, r, **kw: MBIEEBPolicy(b, 5.0, rewards=r, seed=0, **kw)),
     "exploit": ("exploit", lambda b, r, **kw: ExploitPolicy(b, rewards=r, seed=0, **kw)),
+    "floor": ("floor: a fixed action, no planning", FixedAction),
 }
 
 
@@ -48,7 +65,9 @@ def run(make, runs, steps, **kw):
     belief = DirichletBelief.from_prior(prior)
     env = TransformedEnv(TabularBAMDPEnv(prior, runs, seed=0), belief)
     policy = make(belief, known_rewards(prior, belief), **kw)
-    env = env.append_transform(get_env_transforms_from_module(policy))  # the policy's state
+    state = get_env_transforms_from_module(policy)  # the policy's state (none for the floor)
+    if state is not None:
+        env = env.append_transform(state)
     t0 = time.perf_counter()
     td, total = env.reset(), torch.zeros(runs, dtype=torch.float64)
     for _ in range(steps):
@@ -63,7 +82,7 @@ def main():
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--solvers", default="value_iteration,policy_iteration")
     parser.add_argument("--backends", default="auto")
-    parser.add_argument("--agents", default=",".join(AGENTS))
+    parser.add_argument("--agents", default=",".join(a for a in AGENTS if a != "floor"))
     args = parser.parse_args()
     print("command: python benchmarks/bench_agents.py " + " ".join(sys.argv[1:]))
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
@@ -74,11 +93,12 @@ def main():
           f"{'mean total':>12}")
     for key in args.agents.split(","):
         name, make = AGENTS[key]
-        for backend in args.backends.split(","):
-            for solver in args.solvers.split(","):
-                wall, mean = run(make, args.runs, args.steps, solver=solver, backend=backend)
-                print(f"{name:<38}{solver:>18}{backend:>8}{args.runs:>7}{args.steps:>6}{wall:>8.2f}"
-                      f"{wall / args.runs * 1e3:>11.3f}{mean:>12.2f}", flush=True)
+        plans = [(b, s) for b in args.backends.split(",") for s in args.solvers.split(",")]
+        for backend, solver in plans if key != "floor" else [("-", "-")]:
+            kw = {} if key == "floor" else {"solver": solver, "backend": backend}
+            wall, mean = run(make, args.runs, args.steps, **kw)
+            print(f"{name:<38}{solver:>18}{backend:>8}{args.runs:>7}{args.steps:>6}{wall:>8.2f}"
+                  f"{wall / args.runs * 1e3:>11.3f}{mean:>12.2f}", flush=True)
 
 
 if __name__ == "__main__":
