@@ -1,4 +1,6 @@
 import os
+import random
+import socket
 
 import pytest
 import torch
@@ -25,6 +27,30 @@ class ReplayActions(torch.nn.Module):
 def replay_actions():
     """:class:`ReplayActions`, the class (``replay_actions(actions, pre=None)`` builds one)."""
     return ReplayActions
+
+
+def _free_ports(n=3):
+    """A port p with p … p+n-1 free on 127.0.0.1 (the collector, its store and the weight-sync store)."""
+    for _ in range(100):
+        base = random.randint(20000, 40000)
+        socks = []
+        try:
+            for port in range(base, base + n):
+                socks.append(socket.socket())
+                socks[-1].bind(("127.0.0.1", port))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    pytest.skip("no free TCP ports")
+
+
+@pytest.fixture
+def free_ports():
+    """``free_ports(n=3)``: a port p with p … p+n-1 free on 127.0.0.1, for torch.distributed's rank 0."""
+    return _free_ports
 
 
 def _torch_threads() -> int:

@@ -9,8 +9,6 @@ import functools
 import importlib.util
 import ipaddress
 import os
-import random
-import socket
 import subprocess
 
 import pytest
@@ -161,25 +159,6 @@ def test_multiprocess_collection_records_the_encoders_beliefs_and_syncs_its_weig
 
 
 # ------------------------------------------------------------------------------------ torch.distributed
-def _free_ports(n=3):
-    """A port p with p … p+n-1 free on 127.0.0.1 (the collector, its store and the weight-sync store)."""
-    for _ in range(100):
-        base = random.randint(20000, 40000)
-        try:
-            socks = []
-            for port in range(base, base + n):
-                s = socket.socket()
-                socks.append(s)
-                s.bind(("127.0.0.1", port))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    pytest.skip("no free TCP ports")
-
-
 def _process_tree(root: int) -> set[int]:
     children: dict[int, list[int]] = {}
     for entry in os.listdir("/proc"):
@@ -226,7 +205,7 @@ def _loopback(host: str) -> bool:
     return ip.is_loopback
 
 
-def test_distributed_mp_collection_on_loopback():
+def test_distributed_mp_collection_on_loopback(free_ports):
     import shutil
 
     dist = torch.distributed
@@ -239,7 +218,7 @@ def test_distributed_mp_collection_on_loopback():
     _, policy = policy_side_belief(fns[0], enc, actor)
     master_addr = os.environ.get("MASTER_ADDR")
     collector = make_meta_collector(fns, policy, frames_per_batch=2 * N * T, total_frames=2 * 2 * N * T,
-                                    workers=2, backend="distributed", launcher="mp", tcp_port=_free_ports())
+                                    workers=2, backend="distributed", launcher="mp", tcp_port=free_ports())
     assert os.environ.get("MASTER_ADDR") == master_addr  # the construction's variables were restored
     try:
         batches = iter(collector)

@@ -202,32 +202,14 @@ def test_noisy_first_episodes_with_worker_processes_give_each_worker_its_share()
     assert (~mask).sum() == 8 * cfg.env.horizon
 
 
-def test_noisy_first_episodes_with_distributed_workers_give_each_worker_its_share(monkeypatch):
+def test_noisy_first_episodes_with_distributed_workers_give_each_worker_its_share(monkeypatch, free_ports):
     """``collector.backend=distributed`` (torch.distributed, ``mp`` launcher, on 127.0.0.1): the same
     share of noisy first episodes per worker as with ``multiprocess``."""
-    import random
-    import socket
-
     import brl_recipes.varibad.varibad as recipe
 
     dist = torch.distributed
     if not (dist.is_available() and dist.is_gloo_available()):
         pytest.skip("torch.distributed (gloo) is not available")
-
-    def free_ports(n=3):
-        for _ in range(100):
-            base, socks = random.randint(20000, 40000), []
-            try:
-                for port in range(base, base + n):
-                    socks.append(socket.socket())
-                    socks[-1].bind(("127.0.0.1", port))
-                return base
-            except OSError:
-                continue
-            finally:
-                for s in socks:
-                    s.close()
-        raise RuntimeError("no free ports on 127.0.0.1")
 
     make = recipe.make_meta_collector
     monkeypatch.setattr(recipe, "make_meta_collector", lambda *a, **kw: make(*a, tcp_port=free_ports(), **kw))
