@@ -277,8 +277,8 @@ def test_clip_value_reaches_torchrls_clipped_critic_loss(tmp_path):
 
 def test_vae_gradient_clipping_and_subsample_scaling_reach_the_vae_update(monkeypatch):
     """``vae.max_grad_norm`` clips the encoder's and the decoders' gradients apart (the reference's
-    encoder_max_grad_norm / decoder_max_grad_norm), every VAE update; ``vae.rescale_subsamples`` is
-    VariBADLoss's."""
+    encoder_max_grad_norm / decoder_max_grad_norm), every VAE update; ``vae.rescale_subsamples`` and
+    ``vae.kl_trials`` are VariBADLoss's."""
     import torch
 
     from brl_recipes.varibad.tasks import env_info
@@ -289,6 +289,9 @@ def test_vae_gradient_clipping_and_subsample_scaling_reach_the_vae_update(monkey
         cfg = load_config("varibad", QUICK + [f"vae.rescale_subsamples={value}"])
         agent = make_agent(cfg, make_prior(cfg), "cpu", env_info(cfg))
         assert agent.vae_loss.rescale_subsamples is (value == "true")
+    for value in ("mean", "sum"):
+        cfg = load_config("varibad", QUICK + [f"vae.kl_trials={value}"])
+        assert make_agent(cfg, make_prior(cfg), "cpu", env_info(cfg)).vae_loss.kl_trials == value
     cfg = load_config("varibad", QUICK + ["vae.max_grad_norm=0.25", "vae.updates=2"])
     agent = make_agent(cfg, make_prior(cfg), "cpu", env_info(cfg))
     env = TabularBAMDPEnv(make_prior(cfg), num_envs=cfg.vae.batch_trials, episodes_per_trial=cfg.env.episodes,

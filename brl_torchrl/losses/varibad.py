@@ -17,9 +17,10 @@ from ..modules.varibad import (
     TrajectoryEncoder,
 )
 
-__all__ = ["VariBADLoss", "gaussian_kl", "KL_TARGETS"]
+__all__ = ["VariBADLoss", "gaussian_kl", "KL_TARGETS", "KL_TRIAL_REDUCTIONS"]
 
 KL_TARGETS = ("previous", "prior")
+KL_TRIAL_REDUCTIONS = ("mean", "sum")
 
 
 def gaussian_kl(mean_q, logvar_q, mean_p, logvar_p) -> torch.Tensor:
@@ -48,7 +49,9 @@ class VariBADLoss(LossModule):
 
     with ``m_t ~ q_t`` reparameterised, ``q_{−1} = N(0, I)`` (``kl_to="previous"``, the paper's choice) or
     ``KL(q_t || N(0, I))`` for every ``t`` (``kl_to="prior"``). Terms are summed over decodes ``j`` and
-    ELBO terms ``t`` (``average_terms=True`` averages instead) and averaged over trials.
+    ELBO terms ``t`` (``average_terms=True`` averages instead) and averaged over trials; ``kl_trials="sum"``
+    sums the KL over the batch's trials instead (the variBAD reference's reduction: with its decodes
+    averaged over trials, its KL weighs ``B`` times more than with ``"mean"``, for ``B`` trials per batch).
     ``elbo_subsample`` / ``decode_subsample`` draw that many ``t`` / ``j`` per trial for long trials;
     the sums over the drawn terms are rescaled to estimate the full ones (``rescale_subsamples=True``),
     or left as drawn, with the KL summed over the drawn ``t`` only (``False``: the variBAD reference's
@@ -103,6 +106,7 @@ class VariBADLoss(LossModule):
         decode_only_past: bool = False,
         tbptt: int | None = None,
         rescale_subsamples: bool = True,
+        kl_trials: str = "mean",
     ):
         super().__init__()
         if reward_decoder is None and state_decoder is None and task_decoder is None:
@@ -129,6 +133,9 @@ class VariBADLoss(LossModule):
         if not isinstance(rescale_subsamples, bool):
             raise ValueError(f"VariBADLoss: rescale_subsamples must be a bool, got {rescale_subsamples!r}")
         self.rescale_subsamples = rescale_subsamples
+        if kl_trials not in KL_TRIAL_REDUCTIONS:
+            raise ValueError(f"VariBADLoss: kl_trials must be one of {KL_TRIAL_REDUCTIONS}, got {kl_trials!r}")
+        self.kl_trials = kl_trials
         self._set_in_keys()
 
     def _set_in_keys(self):
@@ -241,6 +248,6 @@ class VariBADLoss(LossModule):
         # as drawn: the KL of the drawn ELBO terms only (the logged "kl" stays the full sum)
         kl_terms = kl if self.rescale_subsamples or e_idx is None else pick(kl, e_idx)
         kl_trained = kl_terms.mean(-1) if self.average_terms else kl_terms.sum(-1)
-        out["loss_kl"] = self.kl_weight * kl_trained.mean()
+        out["loss_kl"] = self.kl_weight * (kl_trained.sum() if self.kl_trials == "sum" else kl_trained.mean())
         out["kl"] = kl_total.mean().detach()
         return TensorDict(out, batch_size=[])

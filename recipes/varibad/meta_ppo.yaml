@@ -74,6 +74,8 @@ vae:
   decode_task: false
   kl_weight: 0.01
   kl_to: previous             # previous posterior | prior (standard normal)
+  kl_trials: mean             # the KL averaged over a batch's trials, like the decodes | sum: summed over them (the
+                              #   reference's reduction: its KL weighs vae.batch_trials times more)
   elbo_subsample: null        # ELBO terms per trial (null: all T+1)
   decode_subsample: null      # decoded timesteps per ELBO term (null: all T)
   tbptt: null                 # truncated backpropagation through the encoder, in steps (null: whole trial)

@@ -28,7 +28,7 @@ from brl_recipes.schema import ConfigError, RunConfig, check_nonempty, check_out
 from brl_recipes.varibad.tasks import (ENVS, EnvInfo, check_env_config, env_info, make_env, make_prior,  # noqa: F401
                                        sample_env_tasks, set_env_tasks)
 from brl_torchrl.transforms import RL2Inputs
-from brl_torchrl.losses import KL_TARGETS, EpisodeEntropyPPOLoss, VariBADLoss
+from brl_torchrl.losses import KL_TARGETS, KL_TRIAL_REDUCTIONS, EpisodeEntropyPPOLoss, VariBADLoss
 from brl_torchrl.modules import (
     DirectTensorDictModule,
     MultiHeadBernoulliRewardDecoder,
@@ -139,6 +139,7 @@ class VAEConfig:
     decode_task: bool = setting(False)
     kl_weight: float = setting(0.01, ge=0.0)
     kl_to: str = setting("previous", choices=KL_TARGETS)
+    kl_trials: str = setting("mean", choices=KL_TRIAL_REDUCTIONS)  # the KL over a batch's trials (sum: reference)
     elbo_subsample: int | None = setting(None, ge=1)  # ELBO terms per trial (null: all T+1)
     decode_subsample: int | None = setting(None, ge=1)  # decoded timesteps per ELBO term (null: all T)
     tbptt: int | None = setting(None, ge=1)  # truncated backpropagation through the encoder (null: whole trial)
@@ -567,7 +568,7 @@ def make_agent(cfg, prior, device, info: EnvInfo | None = None) -> Agent:
         vae_loss = VariBADLoss(encoder, reward_decoder=rdec, state_decoder=sdec, task_decoder=tdec,
                                kl_weight=v.kl_weight, kl_to=v.kl_to, elbo_subsample=v.elbo_subsample,
                                decode_subsample=v.decode_subsample, tbptt=v.tbptt,
-                               rescale_subsamples=v.rescale_subsamples).to(device)
+                               rescale_subsamples=v.rescale_subsamples, kl_trials=v.kl_trials).to(device)
         vae_optim = torch.optim.Adam(vae_loss.parameters(), lr=v.lr)
         modules["vae"] = vae_loss
     if not recurrent:

@@ -190,6 +190,29 @@ def test_unrescaled_kl_sums_the_drawn_elbo_terms_only():
     assert out[False]["kl"].item() == pytest.approx(15.0)  # the logged KL is the full one either way
 
 
+def test_kl_summed_over_the_trials_of_the_batch_as_the_reference():
+    """Posterior head biased to mean 1, ``kl_to="prior"``: each trial's KL is 10 terms x 1.5 = 15.0 and its
+    reward error 10 posteriors x 9 decodes x 0.25 = 22.5. ``kl_trials="mean"`` (the default) averages both
+    over the B = 3 trials; ``"sum"`` (the variBAD reference's reduction) sums the KL over them, 45.0, and
+    still averages the decodes, 22.5. The logged ``kl`` is the per-trial mean either way."""
+    B, T = 3, 9
+    td = TensorDict({"observation": torch.zeros(B, T, 2), "action": torch.zeros(B, T, dtype=torch.long),
+                     ("next", "reward"): torch.full((B, T, 1), 0.5),
+                     ("next", "final_observation"): torch.zeros(B, T, 2)}, [B, T])
+    out = {}
+    for trials in ("mean", "sum"):
+        loss = _constant_regression_loss(kl_to="prior", kl_trials=trials)
+        torch.nn.init.ones_(loss.encoder.fc_mean.bias)
+        out[trials] = loss(td)
+    assert out["mean"]["loss_kl"].item() == pytest.approx(15.0)
+    assert out["sum"]["loss_kl"].item() == pytest.approx(45.0)
+    for trials in ("mean", "sum"):
+        assert out[trials]["loss_reward"].item() == pytest.approx(22.5)
+        assert out[trials]["kl"].item() == pytest.approx(15.0)
+    with pytest.raises(ValueError, match="kl_trials must be one of"):
+        _constant_regression_loss(kl_trials="max")
+
+
 def test_bad_arguments():
     enc = TrajectoryEncoder(2, 5)
     with pytest.raises(ValueError, match="at least one decoder"):
