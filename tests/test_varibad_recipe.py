@@ -183,38 +183,21 @@ def test_noisy_first_episodes_are_variBADs_default_on_the_5x5_gridworld_only(rec
     assert cfg.collector.noisy_first_episodes == share and cfg.collector.noisy_epsilon == 0.5
 
 
-def test_noisy_first_episodes_with_worker_processes_give_each_worker_its_share():
-    """``collector.backend=multiprocess``: each of the 2 workers steps 16 sub-envs and marks the first
-    episode of its first 4 (a quarter) off-policy; the batch joins the workers' rows in order."""
-    from brl_recipes.varibad.varibad import build, make_collector
-
-    cfg = load_config("varibad", QUICK + ["collector.noisy_first_episodes=0.25", "collector.noisy_epsilon=1.0",
-                                          "collector.backend=multiprocess", "collector.workers=2"])
-    setup = build(cfg)
-    collector = make_collector(setup, 1)
-    try:
-        batch = next(iter(collector))
-    finally:
-        collector.shutdown()
-    mask, episode = batch["policy_sample"].reshape(32, -1), batch["episode"].reshape(32, -1)
-    rows = (torch.arange(32) % 16 < 4)[:, None]
-    assert torch.equal(mask, ~(rows & (episode == 0)))
-    assert (~mask).sum() == 8 * cfg.env.horizon
-
-
-def test_noisy_first_episodes_with_distributed_workers_give_each_worker_its_share(monkeypatch, free_ports):
-    """``collector.backend=distributed`` (torch.distributed, ``mp`` launcher, on 127.0.0.1): the same
-    share of noisy first episodes per worker as with ``multiprocess``."""
+@pytest.mark.parametrize("backend", ["multiprocess", "distributed"])
+def test_noisy_first_episodes_with_worker_processes_give_each_worker_its_share(backend, monkeypatch, free_ports):
+    """``collector.backend=multiprocess`` or ``distributed`` (torch.distributed, ``mp`` launcher, on
+    127.0.0.1): each of the 2 workers steps 16 sub-envs and marks the first episode of its first 4 (a
+    quarter) off-policy; the batch joins the workers' rows in order."""
     import brl_recipes.varibad.varibad as recipe
 
-    dist = torch.distributed
-    if not (dist.is_available() and dist.is_gloo_available()):
-        pytest.skip("torch.distributed (gloo) is not available")
-
-    make = recipe.make_meta_collector
-    monkeypatch.setattr(recipe, "make_meta_collector", lambda *a, **kw: make(*a, tcp_port=free_ports(), **kw))
+    if backend == "distributed":
+        dist = torch.distributed
+        if not (dist.is_available() and dist.is_gloo_available()):
+            pytest.skip("torch.distributed (gloo) is not available")
+        make = recipe.make_meta_collector
+        monkeypatch.setattr(recipe, "make_meta_collector", lambda *a, **kw: make(*a, tcp_port=free_ports(), **kw))
     cfg = load_config("varibad", QUICK + ["collector.noisy_first_episodes=0.25", "collector.noisy_epsilon=1.0",
-                                          "collector.backend=distributed", "collector.workers=2"])
+                                          f"collector.backend={backend}", "collector.workers=2"])
     setup = recipe.build(cfg)
     collector = recipe.make_collector(setup, 1)
     try:
