@@ -119,6 +119,16 @@ def test_the_mujoco_families_take_the_references_normc_init_and_clipped_value_lo
         torch.testing.assert_close(lin.weight.norm(dim=1), torch.full((lin.out_features,), 5 / 3))
 
 
+@pytest.mark.parametrize("agent", ["varibad", "rl2", "average"])
+def test_the_point_robot_weighs_the_value_loss_as_the_reference(agent):
+    """The reference's PPO halves its Huber value loss before the coefficient 0.5, so its value loss weighs
+    0.25; TorchRL's ClipPPOLoss applies ``critic_coeff`` alone: the point robot's agents get 0.25."""
+    cfg = load_config("varibad", ["env=point_robot", f"agent={agent}"])
+    assert cfg.loss.critic_coef == 0.25 and cfg.loss.loss_critic_type == "smooth_l1"
+    built = make_agent(cfg, None, "cpu")
+    assert float(built.ppo.critic_coeff) == pytest.approx(0.25)
+
+
 def test_a_cheetah_vel_run_writes_its_curves_and_behaviour_pictures(tmp_path):
     out = run(load_config("varibad", QUICK + SMALL_CHEETAH + ["collector.total_frames=80",
                                                               f"output_dir={tmp_path}"]))

@@ -2,9 +2,9 @@
 # variBAD's sparse point robot: a 2-D point starts at (0, 0) and moves by 0.1 x clip(a, -1, 1); its goal
 # lies on the unit semicircle (angle U[0, pi]); reward 1 - |s' - g| within 0.2 of the goal, else 0;
 # 3 episodes of 100 steps per trial. The other settings follow the reference implementation's
-# pointrobot configuration (its frame budget: 5e7), including its normc initialisation of the policy and
-# its value-loss clipping at PPO's clip parameter; differences: whole trials per batch (16 x 300 frames;
-# the reference takes 200 steps per process), a tanh-squashed Gaussian policy (network.distribution=normal
+# pointrobot configuration (its frame budget: 5e7), including its normc initialisation of the policy, its
+# value-loss clipping at PPO's clip parameter and its value-loss weight of 0.25; differences: whole
+# trials per batch (16 x 300 frames; the reference takes 200 steps per process), a tanh-squashed Gaussian policy (network.distribution=normal
 # gives the reference's unsquashed one), the policy's input embeddings Linear + ReLU (the reference's use
 # the policy's tanh: network.embedding_activation=tanh), and the ELBO subsampled (50 posteriors x 100
 # decoded steps per trial instead of all 301 x 300: 18x less decoder work, which dominates an iteration
@@ -34,6 +34,7 @@ loss:
   minibatches: 8
   clip_epsilon: 0.1
   clip_value: 0.1
+  critic_coef: 0.25  # the reference halves its Huber value loss before its coefficient 0.5 (since 2026-12-25)
   entropy_coef: 0.001
   gamma: 0.99
   gae_lambda: 0.9
