@@ -4,8 +4,8 @@
 # 3 episodes of 100 steps per trial. The other settings follow the reference implementation's
 # pointrobot configuration (its frame budget: 5e7), including its normc initialisation of the policy, its
 # value-loss clipping at PPO's clip parameter and its value-loss weight of 0.25; differences: whole
-# trials per batch (16 x 300 frames; the reference takes 200 steps per process), a tanh-squashed Gaussian policy (network.distribution=normal
-# gives the reference's unsquashed one), the policy's input embeddings Linear + ReLU (the reference's use
+# trials per batch (16 x 300 frames; the reference takes 200 steps per process), a tanh-squashed
+# Gaussian policy (network.distribution=normal gives the reference's unsquashed one), the policy's input embeddings Linear + ReLU (the reference's use
 # the policy's tanh: network.embedding_activation=tanh), and the ELBO subsampled (50 posteriors x 100
 # decoded steps per trial instead of all 301 x 300: 18x less decoder work, which dominates an iteration
 # on a CPU). The reference's Gaussian and tanh embeddings together were measured at 3e6 frames on 3 seeds
