@@ -1,18 +1,19 @@
 # @package _global_
 # variBAD's sparse point robot: a 2-D point starts at (0, 0) and moves by 0.1 x clip(a, -1, 1); its goal
-# lies on the unit semicircle (angle U[0, pi]); reward 1 - |s' - g| within 0.2 of the goal, else 0;
-# 3 episodes of 100 steps per trial. The other settings follow the reference implementation's
-# pointrobot configuration (its frame budget: 5e7), including its normc initialisation of the policy, its
-# value-loss clipping at PPO's clip parameter and its value-loss weight of 0.25; differences: whole
-# trials per batch (16 x 300 frames; the reference takes 200 steps per process), a tanh-squashed
-# Gaussian policy (network.distribution=normal gives the reference's unsquashed one), the policy's input embeddings Linear + ReLU (the reference's use
-# the policy's tanh: network.embedding_activation=tanh), and the ELBO subsampled (50 posteriors x 100
-# decoded steps per trial instead of all 301 x 300: 18x less decoder work, which dominates an iteration
-# on a CPU). The reference's Gaussian and tanh embeddings together were measured at 3e6 frames on 3 seeds
-# and were not better (mean episode 1: 44.1 against the defaults' 48.0; docs/continuous.md).
-# agent=rl2 takes the reference's RL² configuration (since 2026-12-24; until then it took variBAD's policy):
-# the policy reads relu(Linear(128, 256)) of the GRU's state and not the state, through one layer of 128;
-# 32 sub-envs x 1 trial per batch (the reference: 16 processes x 2 trials).
+# lies on the unit semicircle (angle U[0, pi]); reward 1 - |s' - g| within 0.2 of the goal, else 0; 3
+# episodes of 100 steps per trial. The other settings follow the reference implementation's pointrobot
+# configuration (its frame budget: 5e7), including its normc initialisation of the policy, its value-loss
+# clipping at PPO's clip parameter and its value-loss weight of 0.25; differences: whole trials per batch
+# (16 x 300 frames; the reference takes 200 steps per process), a tanh-squashed Gaussian policy
+# (network.distribution=normal gives the reference's unsquashed one), the policy's input embeddings Linear
+# + ReLU (the reference's use the policy's tanh: network.embedding_activation=tanh), and the ELBO
+# subsampled (50 posteriors x 100 decoded steps per trial instead of all 301 x 300: 18x less decoder work,
+# which dominates an iteration on a CPU). The reference's Gaussian and tanh embeddings together were
+# measured at 3e6 frames on 3 seeds and were not better (mean episode 1: 44.1 against the defaults' 48.0;
+# docs/continuous.md).
+# agent=rl2 takes the reference's RL² configuration (since 2026-12-24; until then it took variBAD's
+# policy): the policy reads relu(Linear(128, 256)) of the GRU's state and not the state, through one layer
+# of 128; 32 sub-envs x 1 trial per batch (the reference: 16 processes x 2 trials).
 env:
   name: point_robot
   label: point_robot_sparse
