@@ -9,6 +9,9 @@ episode ends (as in variBAD).
 """
 from __future__ import annotations
 
+import importlib.util
+
+import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, OneHot, Unbounded
@@ -23,6 +26,27 @@ __all__ = ["TabularBAMDPEnv", "OBSERVATION_MODES"]
 
 OBSERVATION_MODES = ("index", "one_hot", "coords")
 STARTS = ("prior", "uniform")
+BACKENDS = ("auto", "torch", "numba")
+
+
+def _compiled_step(backend: str, device: torch.device):
+    """The compiled step kernel where ``backend`` wants it (``"auto"``: numba installed and the env on
+    the CPU), else ``None`` (the torch step)."""
+    if backend == "torch":
+        return None
+    found = importlib.util.find_spec("numba") is not None
+    if backend == "numba" and not found:
+        raise ValueError("TabularBAMDPEnv: backend='numba' needs the numba package (backend='auto' falls back "
+                         "to the torch step)")
+    if device is not None and torch.device(device).type != "cpu":
+        if backend == "numba":
+            raise ValueError(f"TabularBAMDPEnv: backend='numba' steps on the CPU; the env is on {device}")
+        return None
+    if not found:
+        return None
+    from ._tabular_numba import tabular_step
+
+    return tabular_step
 
 
 def _positive_int(name, value, allow_none=False):
@@ -52,6 +76,9 @@ class TabularBAMDPEnv(EnvBase):
             oracles and belief-oracles only.
         start: where every inner episode starts: ``"prior"`` (the prior's initial distribution) or
             ``"uniform"`` (uniform over the non-terminal states: BOReL's random-start data collection).
+        backend: ``"auto"`` (default: the compiled step of numba on the CPU where it is installed,
+            else the torch step), ``"torch"`` (the tensor step, any device) or ``"numba"``. Both give
+            the same trajectories for the same seed.
         device, seed: where tensors live; the seed of the env's own generators.
 
     Keys written at each step (under ``"next"``): ``observation``; ``final_observation`` (the state
@@ -85,6 +112,7 @@ class TabularBAMDPEnv(EnvBase):
         action_encoding: str = "categorical",
         expose_task: bool = False,
         start: str = "prior",
+        backend: str = "auto",
         device=None,
         seed: int | None = None,
     ):
@@ -103,6 +131,8 @@ class TabularBAMDPEnv(EnvBase):
             raise ValueError(f"start must be one of {STARTS}, got {start!r}")
         if tasks not in ("auto", "prior", "true"):
             raise ValueError(f"tasks must be 'auto', 'prior' or 'true', got {tasks!r}")
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         true_task = prior.true_task() if tasks in ("auto", "true") else None
         if tasks == "true" and true_task is None:
             raise ValueError(f"tasks='true': {prior.name} has no true MDP; use tasks='prior'")
@@ -112,6 +142,8 @@ class TabularBAMDPEnv(EnvBase):
         self.action_encoding = action_encoding
         self.expose_task = expose_task
         self.start = start
+        self.backend = backend
+        self._compiled = _compiled_step(backend, self.device)
         self.fixed_task = true_task is not None or prior.is_point_mass
         S, A, K = prior.num_states, prior.num_actions, prior.num_successors
         self.num_states, self.num_actions, self.num_successors = S, A, K
@@ -292,6 +324,41 @@ class TabularBAMDPEnv(EnvBase):
             out["task"] = self.current_tasks()
         return TensorDict(out, batch_size=self.batch_size, device=dev)
 
+    def _compiled_step(self, action: torch.Tensor) -> TensorDictBase:
+        """:meth:`_step` without a partial-step mask, by the compiled kernel, on the same draws."""
+        N, K = self.batch_size[0], self.num_successors
+        empty = np.empty(0, np.float32)
+        u = torch.rand(N, 1, generator=self._gen).numpy().reshape(N) if K > 1 else empty
+        kind = {"none": 0, "bernoulli": 1, "gaussian": 2}[self.prior.reward_noise]
+        noise = empty
+        if kind == 1:
+            noise = torch.rand(N, generator=self._gen).numpy()
+        elif kind == 2:
+            noise = torch.randn(N, generator=self._gen).numpy()
+        fixed = self._init_state is not None
+        start_u = empty if fixed else torch.rand(N, 1, generator=self._gen).numpy().reshape(N)
+        std = self._std.numpy() if self._std is not None else np.empty((0, K), np.float32)
+        s_next, state, reward, inner_end, trial_end, terminated, truncated, t, episode = (
+            torch.from_numpy(x) for x in self._compiled(
+                self._state.numpy(), action.long().numpy(), self._task_index.numpy(), self._t.numpy(),
+                self._episode.numpy(), self._cdf.numpy(), self._succ.numpy(), self._rew.numpy(), std, u, noise,
+                kind, start_u, self._init_cdf.numpy(), self._init_state if fixed else -1, self._terminal.numpy(),
+                self.horizon or 0, self.episodes_per_trial, self.num_actions))
+        self._state, self._t, self._episode = state, t, episode
+        out = {
+            "observation": self._encode(state),
+            "final_observation": self._encode(s_next),
+            "inner_done": inner_end.unsqueeze(-1),
+            "episode": episode,
+            "reward": reward.unsqueeze(-1),
+            "done": trial_end.unsqueeze(-1),
+            "terminated": terminated.unsqueeze(-1),
+            "truncated": truncated.unsqueeze(-1),
+        }
+        if self.expose_task:
+            out["task"] = self.current_tasks()
+        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get("action")
         N, A, K = self.batch_size[0], self.num_actions, self.num_successors
@@ -306,6 +373,8 @@ class TabularBAMDPEnv(EnvBase):
             raise ValueError(f"TabularBAMDPEnv: action must lie in [0, {A}) (the action spec), got "
                              f"{bad[:8].tolist()}")
         active = partial_step_mask(tensordict, N, self.device)
+        if active is None and self._compiled is not None:
+            return self._compiled_step(action.reshape(N))
         s = self._state
         sa = s * A + action.reshape(N)
         row = self._task_index * (self.num_states * A) + sa

@@ -257,3 +257,39 @@ def test_random_mdp_reward_prior_parameters_set_the_noise_scale():
     # the default (a = b = 1) draws the precision from Exp(1): heavy-tailed noise scales
     _, std1 = random_dirichlet_mdp().reward_prior.sample((2000,), gen, (10, 5))
     assert std1.max() > 10 and 0.5 < std1.median() < 1.5
+
+
+@pytest.mark.parametrize("make, kwargs", [
+    (lambda: chain(prior="tied"), {}),  # no noise, fixed start, continuing
+    (lambda: bernoulli_bandit(3), {"episodes_per_trial": 1, "horizon": 7, "tasks": "prior"}),  # Bernoulli rewards
+    (lambda: random_dirichlet_mdp(), {"episodes_per_trial": 3, "horizon": 5, "tasks": "prior"}),  # Gaussian
+    (lambda: varibad_gridworld(), {"episodes_per_trial": 4, "horizon": 15, "tasks": "prior",
+                                   "observation_mode": "coords", "start": "uniform"}),  # random restarts
+    (lambda: russell_norvig(), {"episodes_per_trial": 5, "horizon": 30}),  # terminal states
+])
+def test_compiled_step_takes_the_torch_steps_trajectories(make, kwargs):
+    """The compiled step (numba) draws the same random numbers in the same order and gives the same
+    observations, rewards, inner-episode ends and trial ends as the tensor step, bit for bit."""
+    pytest.importorskip("numba")
+    envs = [TabularBAMDPEnv(make(), 16, backend=b, seed=3, **kwargs) for b in ("torch", "numba")]
+    assert envs[0]._compiled is None and envs[1]._compiled is not None
+    gen = torch.Generator().manual_seed(0)
+    tds = [env.reset() for env in envs]
+    steps = 0
+    for _ in range(120):
+        action = torch.randint(envs[0].num_actions, (16,), generator=gen)
+        outs = []
+        for i, env in enumerate(envs):
+            out, tds[i] = env.step_and_maybe_reset(tds[i].set("action", action.clone()))
+            outs.append(out["next"])
+        for key in ("observation", "final_observation", "reward", "inner_done", "episode", "done", "terminated",
+                    "truncated"):
+            assert torch.equal(outs[0][key], outs[1][key]), key
+            assert outs[0][key].dtype == outs[1][key].dtype, key
+        steps += int(outs[0]["inner_done"].sum())
+    assert steps > 0 or "horizon" not in kwargs  # the check crossed inner-episode ends
+
+
+def test_backend_is_checked():
+    with pytest.raises(ValueError, match="backend must be one of"):
+        TabularBAMDPEnv(chain(), 2, backend="cuda")
