@@ -8,6 +8,8 @@ tensordict; planners and policies call this object on them.
 """
 from __future__ import annotations
 
+import functools
+import importlib.util
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -18,6 +20,16 @@ from brl_torchrl._structure import SuccessorSizes
 from .sampling import sample_beta, sample_dirichlet, sample_normal_gamma
 
 __all__ = ["TransitionTying", "DirichletPosterior", "REWARD_MODELS"]
+
+
+@functools.cache
+def _compiled_counts():
+    """The compiled count update (numba) where numba is installed, else ``None`` (the tensor update)."""
+    if importlib.util.find_spec("numba") is None:
+        return None
+    from ._counts_numba import add_transitions
+
+    return add_transitions
 
 REWARD_MODELS = ("none", "beta", "normal_gamma")
 
@@ -294,6 +306,16 @@ class DirichletPosterior(SuccessorSizes, torch.nn.Module):
         batch = counts.shape[:-2]
         G, K = self.num_groups, self.num_outcomes
         s, a, s_next = s.reshape(-1), a.reshape(-1), s_next.reshape(-1)
+        if counts.device.type == "cpu" and _compiled_counts() is not None:
+            out, i, why = _compiled_counts()(counts.reshape(-1, G * K).contiguous().numpy(), K,
+                                             self.outcome_index.numpy(), self.group.numpy(), s.long().numpy(),
+                                             a.long().numpy(), s_next.long().numpy())
+            if i < 0:
+                return torch.from_numpy(out).reshape(*batch, G, K)
+            if why:
+                raise IndexError(f"observed transition (s={int(s[i])}, a={int(a[i])}, s'={int(s_next[i])}) "
+                                 f"lies outside the posterior's {self.num_states} states and {self.num_actions} "
+                                 f"actions")
         k = self.outcome(s, a, s_next)
         flat = counts.reshape(-1, G * K).clone()
         flat[torch.arange(flat.shape[0], device=flat.device), self.group[s, a] * K + k] += 1

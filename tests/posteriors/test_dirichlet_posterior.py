@@ -89,3 +89,37 @@ def test_the_belief_holds_the_posterior_and_planners_take_only_posteriors():
     with pytest.raises(TypeError, match="must be a DirichletPosterior"):
         BeetleSolver(belief, post.known_rewards(prior))
     assert ExactBayesAdaptivePlanner(post, post.known_rewards(prior), discount=0.95).value(0, 3) > 0
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_compiled_count_update_equals_the_tensor_update(monkeypatch, dtype):
+    """The compiled count update (numba, CPU) adds the same observation as the tensor ops, under
+    parameter tying, and refuses an impossible or out-of-range transition with a message."""
+    pytest.importorskip("numba")
+    import brl_torchrl.posteriors.dirichlet as mod
+
+    tying, alpha = TransitionTying.from_prior(chain(prior="tied"))
+    post = DirichletPosterior(tying, prior_counts=alpha)
+    gen = torch.Generator().manual_seed(0)
+    S, A = post.num_states, post.num_actions
+    counts = torch.randint(0, 4, (64, post.num_groups, post.num_outcomes), generator=gen).to(dtype)
+    s = torch.randint(S, (64,), generator=gen)
+    a = torch.randint(A, (64,), generator=gen)
+    succ = post.successors[s, a]  # [64, K]: pick a possible outcome of each pair
+    k = torch.multinomial(post.valid[s, a].double(), 1, generator=gen).squeeze(-1)
+    s2 = succ[torch.arange(64), k]
+    assert mod._compiled_counts() is not None
+    before = counts.clone()
+    compiled = post.update_counts(counts, s, a, s2)
+    monkeypatch.setattr(mod, "_compiled_counts", lambda: None)
+    tensor = post.update_counts(counts, s, a, s2)
+    monkeypatch.undo()
+    assert compiled.dtype == dtype and torch.equal(compiled, tensor)
+    assert torch.equal(compiled.sum((-1, -2)) - counts.sum((-1, -2)), torch.ones(64, dtype=dtype))
+    assert torch.equal(counts, before)  # the input is not written
+    impossible = post.outcome_index[0, 0] < 0  # Chain: action 0 from state 0 cannot reach most states
+    bad = int(torch.nonzero(impossible)[0])
+    with pytest.raises(ValueError, match=f"observed transition \\(s=0, a=0, s'={bad}\\) is impossible"):
+        post.update_counts(counts[:1], torch.tensor([0]), torch.tensor([0]), torch.tensor([bad]))
+    with pytest.raises(IndexError, match="outside the posterior's 5 states and 2 actions"):
+        post.update_counts(counts[:1], torch.tensor([0]), torch.tensor([2]), torch.tensor([0]))
