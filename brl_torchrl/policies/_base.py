@@ -11,6 +11,9 @@ The policy therefore runs unchanged in multi-process collectors and under partia
 """
 from __future__ import annotations
 
+import functools
+import importlib.util
+
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -21,7 +24,7 @@ from brl_torchrl.beliefs.dirichlet import DirichletBelief
 from brl_torchrl.encoding import from_index, to_index
 from brl_torchrl.posteriors import DirichletPosterior
 
-__all__ = ["BeliefReader", "StatefulPolicy", "random_argmax", "positive_int"]
+__all__ = ["BeliefReader", "StatefulPolicy", "random_argmax", "greedy_at", "positive_int"]
 
 
 def positive_int(name, v):
@@ -37,6 +40,28 @@ def random_argmax(q: torch.Tensor, generator: torch.Generator | None, atol: floa
     ties = q >= floor
     noise = torch.rand(q.shape, generator=generator, dtype=torch.float32, device=q.device)
     return torch.where(ties, noise + 1, noise.new_zeros(())).argmax(-1)
+
+
+def greedy_at(q: torch.Tensor, s: torch.Tensor, generator: torch.Generator | None, *,
+              compiled: bool = True) -> torch.Tensor:
+    """``random_argmax(q[i, s[i]])`` for ``q [n, S, A]`` and states ``s [n]``: the same uniforms and
+    the same actions; float64 ``q`` on the CPU takes one compiled loop where numba is installed
+    (``compiled=False``: the tensor ops)."""
+    n = s.numel()
+    kernel = _compiled_greedy() if compiled and q.device.type == "cpu" and q.dtype == torch.float64 else None
+    if kernel is None:
+        return random_argmax(q[torch.arange(n, device=q.device), s], generator)
+    noise = torch.rand((n, q.shape[-1]), generator=generator, dtype=torch.float32)
+    return torch.from_numpy(kernel(q.contiguous().numpy(), s.long().contiguous().numpy(), noise.numpy(), 1e-9))
+
+
+@functools.cache
+def _compiled_greedy():
+    if importlib.util.find_spec("numba") is None:
+        return None
+    from ._greedy_numba import greedy_actions
+
+    return greedy_actions
 
 
 class BeliefReader:

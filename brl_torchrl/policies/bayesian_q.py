@@ -9,7 +9,7 @@ from torchrl.data import OneHot
 from brl_torchrl.modules.bayesian_q import NormalGammaQTable, expected_excess
 from brl_torchrl.posteriors import sample_gamma
 
-from .model_based import random_argmax
+from ._base import random_argmax
 
 __all__ = ["MyopicVPIPolicy", "QValueSamplingPolicy", "myopic_vpi"]
 

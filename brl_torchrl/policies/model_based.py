@@ -43,7 +43,7 @@ from brl_torchrl.planning.solvers import (
 from brl_torchrl.posteriors.sampling import sample_dirichlet
 from brl_torchrl.posteriors.sparse import SparseDirichletPrior, check_support_prior
 
-from ._base import BeliefReader, StatefulPolicy, random_argmax
+from ._base import BeliefReader, StatefulPolicy, greedy_at
 
 __all__ = [
     "BeliefPlanningPolicy",
@@ -228,8 +228,8 @@ class BeliefPlanningPolicy(StatefulPolicy):
         n = s.numel()
         state, init = self.read_state(tensordict, n)
         q, state = self.plan(r.counts(tensordict, n), r.reward_stats(tensordict, n), tensordict, state, init)
-        q_s = q[torch.arange(n, device=q.device), s]
-        r.write_action(tensordict, random_argmax(q_s, self.generator), self.action_key)
+        r.write_action(tensordict, greedy_at(q, s.to(q.device), self.generator, compiled=self.backend != "torch"),
+                       self.action_key)
         self.write_state(tensordict, state)
         return tensordict
 

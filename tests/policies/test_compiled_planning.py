@@ -23,7 +23,9 @@ def rollout(name, steps=150, runs=32, reward_model=None, **kw):
     prior = chain(prior="full", alpha=0.2)
     belief = DirichletBelief.from_prior(prior) if reward_model is None else DirichletBelief.from_prior(
         prior, reward_model=reward_model)
-    env = TransformedEnv(TabularBAMDPEnv(prior, runs, seed=0), belief)
+    # the torch path end to end: the env's tensor step too (its compiled step draws the same numbers)
+    env_backend = "torch" if kw.get("backend") == "torch" else "auto"
+    env = TransformedEnv(TabularBAMDPEnv(prior, runs, seed=0, backend=env_backend), belief)
     rewards = known_rewards(prior, belief) if reward_model is None else None
     policy = AGENTS[name](belief, rewards, **kw)
     env = env.append_transform(get_env_transforms_from_module(policy))
@@ -72,3 +74,26 @@ def test_without_numba_auto_takes_the_torch_path_and_numba_is_refused(monkeypatc
     assert torch.equal(got, ref)
     with pytest.raises(ValueError, match="needs the numba package"):
         rollout("beb", steps=2, backend="numba")
+
+
+def test_the_compiled_action_choice_breaks_ties_as_random_argmax():
+    """``greedy_at``'s compiled loop takes ``random_argmax``'s action on the same uniforms: exact ties,
+    near ties within the tolerance, infinite and NaN rows."""
+    pytest.importorskip("numba")
+    from brl_torchrl.policies._base import greedy_at, random_argmax
+
+    gen = torch.Generator().manual_seed(1)
+    q = torch.randint(0, 3, (500, 4, 3), generator=gen).to(torch.float64)  # many exact ties
+    q[:50] += 1e-12 * torch.rand(50, 4, 3, generator=gen, dtype=torch.float64)  # ties within the tolerance
+    q[50:60, :, 1] = float("inf")
+    q[60:70] = float("-inf")
+    q[70:80, :, 2] = float("nan")
+    s = torch.randint(0, 4, (500,), generator=gen)
+    picks = []
+    for compiled in (True, False):
+        g = torch.Generator().manual_seed(7)
+        picks.append(torch.stack([greedy_at(q, s, g, compiled=compiled) for _ in range(20)]))
+    g = torch.Generator().manual_seed(7)
+    ref = torch.stack([random_argmax(q[torch.arange(500), s], g) for _ in range(20)])
+    assert torch.equal(picks[0], ref) and torch.equal(picks[1], ref)
+    assert (picks[0][:, 100:] != picks[0][0, 100:]).any()  # ties were broken differently across draws
