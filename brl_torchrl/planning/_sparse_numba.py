@@ -210,12 +210,13 @@ def sparse_policy_iteration(succ, probs, rewards, gamma, terminal, values, polic
 
 
 @njit(cache=True, fastmath=FAST, inline="always")
-def _model(theta, offset, mask, group, rewards, bonus_kind, beta, visits, p, r):
+def _model(theta, offset, mask, group, rewards, bonus_kind, beta, visits, visit_offset, p, r):
     """One MDP of a Dirichlet planner: ``p[s, a, k] ∝ (offset[s, a, k] + θ[group(s, a), k]) ·
     mask[s, a, k]`` (offset: the prior's α to add to counts, or 0 for sampled parameters or model
     rows; mask: 1 on the pair's possible outcomes), ``r̄(s, a) = Σ_k p r(s, a, k)`` plus the bonus
     ``β/(1+n)`` (kind 1, BEB) or ``β/√max(n, 1)`` (kind 2, MBIE-EB) on the counts
-    ``n = visits[s, a]`` the caller gives."""
+    ``n = visits[s, a]`` the caller gives, or, where ``visits`` has no rows (``[0, A]``), on
+    ``n = visit_offset[s, a] + Σ_k θ[group(s, a), k]`` (θ the counts)."""
     S, A, K = mask.shape
     for s in range(S):
         for a in range(A):
@@ -231,17 +232,24 @@ def _model(theta, offset, mask, group, rewards, bonus_kind, beta, visits, p, r):
                 p[s, a, k] *= inv
                 rbar += p[s, a, k] * rewards[s, a, k]
             if bonus_kind:
-                n = visits[s, a]
+                if visits.shape[0]:
+                    n = visits[s, a]
+                else:
+                    n = 0.0
+                    for k in range(K):
+                        n += theta[g, k]
+                    n += visit_offset[s, a]
                 rbar += beta / (1.0 + n) if bonus_kind == 1 else beta / np.sqrt(max(n, 1.0))
             r[s, a] = rbar
 
 
 @njit(parallel=True, cache=True)
-def dirichlet_plan(theta, offset, mask, group, succ, rewards, bonus_kind, beta, visits, gamma, terminal, values,
-                   method, threshold, max_iterations, rtol):
+def dirichlet_plan(theta, offset, mask, group, succ, rewards, bonus_kind, beta, visits, visit_offset, gamma,
+                   terminal, values, method, threshold, max_iterations, rtol):
     """Build each sub-env's model from its Dirichlet statistics ``theta [n, G, K]`` (see
     :func:`_model`; ``rewards [m, S, A, K]`` and the bonus counts ``visits [m', S, A]`` with ``m``,
-    ``m'`` 1 or ``n``) and solve it, warm-started from
+    ``m'`` 1 or ``n``; ``visits [1, 0, A]``: the counts ``theta`` plus ``visit_offset [S, A]``) and
+    solve it, warm-started from
     ``values [n, S]`` (overwritten): value iteration (``method`` 0, span rule ``threshold``) or
     policy iteration (1). Returns ``(q [n, S, A], iterations [n], last span [n])``; policy
     iteration marks a singular evaluation by ``-1`` and a cap reached by ``-2``."""
@@ -260,7 +268,7 @@ def dirichlet_plan(theta, offset, mask, group, succ, rewards, bonus_kind, beta, 
         b = np.empty(S)
         for i in range(c * n // chunks, (c + 1) * n // chunks):
             _model(theta[i], offset, mask, group, rewards[0] if shared else rewards[i], bonus_kind, beta,
-                   visits[0] if visits.shape[0] == 1 else visits[i], p, r)
+                   visits[0] if visits.shape[0] == 1 else visits[i], visit_offset, p, r)
             if method == 0:
                 its[i], err[i] = _vi_one(succ, p, r, gamma, terminal, threshold, values[i], q[i],
                                          max_iterations, b)

@@ -175,12 +175,13 @@ class BeliefPlanningPolicy(StatefulPolicy):
 
     def solve_dirichlet(self, theta: torch.Tensor, stats: torch.Tensor | None, values: torch.Tensor, *,
                         add_prior: bool, bonus: str | None = None, beta: float = 0.0,
-                        visits: torch.Tensor | None = None):
+                        visits: torch.Tensor | None = None, visit_offset: torch.Tensor | None = None):
         """The compiled path of :meth:`solve` (numba, CPU): build each sub-env's model from its
         Dirichlet statistics ``theta [m, G, K]`` (the counts with ``add_prior``, else sampled
-        parameters or model rows), add the ``bonus`` on the counts ``visits [m, S, A]``, and solve
-        it in one kernel call. Returns ``(Q, V)``, or ``None`` where the backend is torch (or the
-        data is not on the CPU): the caller then takes the tensor path."""
+        parameters or model rows), add the ``bonus`` on the counts ``visits [m, S, A]`` (or, given
+        ``visit_offset [S, A]`` instead, on ``visit_offset`` plus each pair's group total of the
+        counts ``theta``), and solve it in one kernel call. Returns ``(Q, V)``, or ``None`` where the
+        backend is torch (or the data is not on the CPU): the caller then takes the tensor path."""
         if not _numba_wanted(type(self).__name__, self.backend, theta.device):
             return None
         from brl_torchrl.planning._sparse_numba import dirichlet_plan
@@ -206,10 +207,15 @@ class BeliefPlanningPolicy(StatefulPolicy):
         method = 1 if self.solver == "policy_iteration" else 0
         threshold = self.epsilon * (1 - self.discount) / self.discount
         kind = {None: 0, "beb": 1, "mbie_eb": 2}[bonus]
-        visits = np.zeros((1, *mask.shape[:2])) if visits is None else visits.to(F64).contiguous().numpy()
+        S, A = mask.shape[:2]
+        if visit_offset is not None:  # n(s, a) summed in the kernel from the counts theta
+            visits, offset = np.zeros((1, 0, A)), visit_offset.to(F64).contiguous().numpy()
+        else:
+            visits = np.zeros((1, S, A)) if visits is None else visits.to(F64).contiguous().numpy()
+            offset = np.zeros((S, A))
         q, its, err = _keep_torch_threads(
             dirichlet_plan, theta.to(F64).contiguous().numpy(), offsets[add_prior], mask, group, succ, rewards,
-            kind, float(beta), visits, float(self.discount), terminal, v.numpy(), method, threshold,
+            kind, float(beta), visits, offset, float(self.discount), terminal, v.numpy(), method, threshold,
             self.max_iterations, 1e-12)
         if method == 1:
             _pi_status(its, "warn", self.max_iterations)
@@ -297,12 +303,17 @@ class _BonusPolicy(BeliefPlanningPolicy):
 
     def plan(self, counts, stats, td, state, init):
         sparse = self.support_prior is not None
-        theta = self.support_prior.mean_probs(counts, self.posterior.possible) if sparse else counts
-        visits = self.visits(counts)
-        fused = self.solve_dirichlet(theta, stats, state[self.values_key], add_prior=not sparse, bonus=self.kind,
-                                     beta=self.beta, visits=visits)
+        if sparse:
+            theta = self.support_prior.mean_probs(counts, self.posterior.possible)
+            fused = self.solve_dirichlet(theta, stats, state[self.values_key], add_prior=False, bonus=self.kind,
+                                         beta=self.beta, visits=self.visits(counts))
+        else:  # theta is the counts: the kernel sums n(s, a) itself
+            fused = self.solve_dirichlet(counts, stats, state[self.values_key], add_prior=True, bonus=self.kind,
+                                         beta=self.beta, visit_offset=self._alpha0 if self.count_prior
+                                         else torch.zeros_like(self._alpha0))
         if fused is not None:
             return fused[0], {self.values_key: fused[1]}
+        visits = self.visits(counts)
         probs = self.posterior.model_probs(theta) if sparse else self.posterior.mean_probs(counts)
         r = self.mean_rewards(stats, counts.shape[0])
         bonus = exploration_bonus(visits, self.beta, self.kind)
@@ -364,12 +375,13 @@ class _EpisodicPolicy(BeliefPlanningPolicy):
         raise NotImplementedError
 
     def plan(self, counts, stats, td, state, init):
-        totals = counts.sum((-1, -2))
-        sa = self.posterior.group_totals(counts)
+        # the counts in total and per pair, where the schedule reads them (None otherwise)
+        totals = counts.sum((-1, -2)) if self.tracks_total else None
+        sa = self.posterior.group_totals(counts) if self.tracks_pairs else None
         due = init | self.due(totals, sa, td, state)
         rows = due.nonzero().squeeze(-1)
-        state = {k: v.clone() for k, v in state.items()}
-        if rows.numel():
+        if rows.numel():  # the state read from the tensordict is copied before it is written
+            state = {k: v.clone() for k, v in state.items()}
             q, v = self.new_plans(counts, stats, rows, state)
             state[self.q_key][rows] = q
             state[self.values_key][rows] = v
@@ -462,9 +474,10 @@ class PSRLPolicy(_EpisodicPolicy):
     def due(self, totals, sa, td, state):
         if self.schedule == "episode":
             inner = td.get("inner_done", None)
+            values = state[self.values_key]
             if inner is None:
-                return torch.zeros_like(totals, dtype=torch.bool)
-            return inner.reshape(-1).to(totals.device)
+                return torch.zeros(values.shape[0], dtype=torch.bool, device=values.device)
+            return inner.reshape(-1).to(values.device)
         if self.schedule == "steps":
             return (totals - state[self.total_key]) >= self.every
         at = state[self.sa_key]

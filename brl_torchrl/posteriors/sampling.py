@@ -33,6 +33,8 @@ def sample_dirichlet(concentration: torch.Tensor, generator: torch.Generator | N
     conc = torch.as_tensor(concentration)
     g = sample_gamma(conc, generator)
     total = g.sum(-1, keepdim=True)
+    if bool((total > 0).all()):  # no row underflowed: the fallback is not needed
+        return g / total
     fallback = torch.nn.functional.one_hot(conc.argmax(-1), conc.shape[-1]).to(g)
     return torch.where(total > 0, g / total.clamp_min(1e-300), fallback)
 
