@@ -324,3 +324,48 @@ def test_entropy_coefficients_per_episode_reach_the_ppo_loss(tmp_path):
                                                    "collector.total_frames=1024", "eval.interval=1000",
                                                    f"output_dir={tmp_path / agent_name}"]))
         assert out["losses"]["train/loss_entropy"] < 0
+
+
+@pytest.mark.parametrize("shifted", [False, True])
+def test_inner_episode_gae_is_the_references_time_limit_recursion(shifted):
+    """``loss.gae_cut_inner``: the advantage of the reference's storage, written out here step by step
+    (``gae = (δ + γλ·mask·gae)·bad_mask``, a time limit at every inner-episode end), on a hand-made
+    trial of two 3-step episodes and a value that is a known function of the observation."""
+    from tensordict import TensorDict
+    from tensordict.nn import TensorDictModule
+
+    from brl_recipes.varibad.utils import InnerEpisodeGAE
+
+    gamma, lmbda = 0.9, 0.8
+    value_net = TensorDictModule(lambda x: 2.0 * x + 1.0, in_keys=["obs"], out_keys=["state_value"])
+    obs = torch.tensor([0.3, -0.5, 1.2, 0.0, 0.7, -1.1, 0.4]).view(1, 7, 1)  # s_0 .. s_6
+    reward = torch.tensor([0.5, -0.2, 1.0, 0.3, -0.7, 0.9]).view(1, 6, 1)
+    inner = torch.tensor([0, 0, 1, 0, 0, 1], dtype=torch.bool).view(1, 6, 1)  # episode ends at t = 2, 5
+    trial_end = torch.tensor([0, 0, 0, 0, 0, 1], dtype=torch.bool).view(1, 6, 1)
+    td = TensorDict({"obs": obs[:, :6], "next": {"obs": obs[:, 1:], "reward": reward, "done": trial_end,
+                                                 "terminated": torch.zeros_like(trial_end),
+                                                 "truncated": trial_end, "inner_done": inner}}, [1, 6])
+    InnerEpisodeGAE(gamma=gamma, lmbda=lmbda, value_network=value_net, average_gae=False, shifted=shifted)(td)
+    v = (2.0 * obs + 1.0).view(-1).tolist()
+    r, end, done = reward.view(-1).tolist(), inner.view(-1).tolist(), trial_end.view(-1).tolist()
+    gae, want = 0.0, [0.0] * 6
+    for t in reversed(range(6)):  # the reference's recursion (online_storage.py, proper time limits)
+        mask, bad = 1.0 - done[t], 1.0 - end[t]
+        delta = r[t] + gamma * v[t + 1] * mask - v[t]
+        gae = (delta + gamma * lmbda * mask * gae) * bad
+        want[t] = gae
+    torch.testing.assert_close(td["advantage"].view(-1), torch.tensor(want))
+    torch.testing.assert_close(td["value_target"].view(-1), torch.tensor(want) + torch.tensor(v[:6]))
+    assert td["advantage"][0, 2].item() == 0.0 and td["advantage"][0, 5].item() == 0.0
+    assert want[1] != 0.0 and want[4] != 0.0  # the steps before an end keep their own δ
+
+
+def test_gae_cut_inner_reaches_the_agent():
+    from torchrl.objectives.value import GAE
+
+    from brl_recipes.varibad.utils import InnerEpisodeGAE, make_agent, make_prior
+
+    for flag, cls in ((False, GAE), (True, InnerEpisodeGAE)):
+        cfg = load_config("varibad", ["env=gridworld3", f"loss.gae_cut_inner={str(flag).lower()}"])
+        agent = make_agent(cfg, make_prior(cfg), "cpu")
+        assert type(agent.advantage) is cls

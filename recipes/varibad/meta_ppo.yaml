@@ -59,6 +59,7 @@ loss:
   normalize_advantage: true
   gamma: 0.95
   gae_lambda: 0.95
+  gae_cut_inner: false      # true: the reference's time limits (GAE's trace cut at every inner-episode end, that step's advantage 0)
   normalize_rewards: false  # PPO sees rewards / running std of discounted returns (the VAE the raw ones)
 vae:
   lr: 1.0e-3

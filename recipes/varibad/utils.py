@@ -121,6 +121,9 @@ class LossConfig:
     normalize_advantage: bool = setting(True)
     gamma: float = setting(0.95, ge=0.0, le=1.0)
     gae_lambda: float = setting(0.95, ge=0.0, le=1.0)
+    # the reference's time-limit handling: GAE's trace is cut at every inner-episode end, whose own step
+    # has no advantage (its value target is its value), so no trial end is bootstrapped (InnerEpisodeGAE)
+    gae_cut_inner: bool = setting(False)
     normalize_rewards: bool = setting(False)  # PPO sees rewards / running std of discounted returns
 
 
@@ -331,6 +334,32 @@ def _worker_env(cfg: dict, num_envs: int, episodes: int, seed: int, transforms) 
     for t in transforms:
         env.append_transform(t.clone())
     return env
+
+
+class InnerEpisodeGAE(GAE):
+    """GAE with the variBAD reference's time limits: every inner episode of a trial ends on its time
+    limit, and the reference's storage (``bad_masks``) zeroes the GAE trace there. The step that ends an
+    inner episode gets advantage 0 and value target ``V(s)``, and nothing after it reaches the steps
+    before it except through ``V`` of its state:
+
+        gae_t = (δ_t + γλ gae_{t+1}) · (1 − end_t),  δ_t = r_t + γ V(s_{t+1}) − V(s_t)
+
+    (``end_t``: the step ends an inner episode, ``inner_done``; the trial's last step among them, so no
+    trial end is bootstrapped). Done here with TorchRL's recursion by making each such step a
+    terminal one whose reward is ``V(s_t)``: its ``δ`` is 0 and its trace is cut.
+    """
+
+    def forward(self, tensordict, **kwargs):
+        self._inner = tensordict.get(("next", "inner_done"))
+        try:
+            return super().forward(tensordict, **kwargs)
+        finally:
+            self._inner = None
+
+    def _prepare_signals(self, reward, done, terminated, value):
+        reward, done, terminated = super()._prepare_signals(reward, done, terminated, value)
+        end = self._inner.reshape(done.shape).to(done.dtype)
+        return torch.where(end, value.to(reward.dtype), reward), done | end, terminated | end
 
 
 def merge_moments(mean, var, count, batch_mean, batch_var, n):
@@ -598,8 +627,8 @@ def make_agent(cfg, prior, device, info: EnvInfo | None = None) -> Agent:
         ppo = EpisodeEntropyPPOLoss(actor, critic, entropy_coeffs=list(p.entropy_coef_episodes), **ppo_options)
     else:
         ppo = ClipPPOLoss(actor, critic, entropy_coeff=p.entropy_coef, **ppo_options)
-    advantage = GAE(gamma=p.gamma, lmbda=p.gae_lambda, value_network=critic, average_gae=False,
-                    shifted=recurrent)
+    advantage = (InnerEpisodeGAE if p.gae_cut_inner else GAE)(
+        gamma=p.gamma, lmbda=p.gae_lambda, value_network=critic, average_gae=False, shifted=recurrent)
     ppo_optim = torch.optim.Adam(ppo.parameters(), lr=cfg.optim.lr, eps=cfg.optim.eps)
     modules["actor"], modules["critic"] = actor, critic
     scaler = RewardScaler(p.gamma) if p.normalize_rewards else None
