@@ -305,7 +305,8 @@ class TabularBAMDPEnv(EnvBase):
         n = idx.numel()
         if n and not self.fixed_task:
             self._write_tasks(self.prior.sample(n, self._cpu_gen), idx)
-        if n:
+        if n:  # new tensors: the last step returned the old ones, which a rollout keeps
+            self._state, self._t, self._episode = self._state.clone(), self._t.clone(), self._episode.clone()
             self._state[idx] = self._initial_states(n)
             self._t[idx] = 0
             self._episode[idx] = 0

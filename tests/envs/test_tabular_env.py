@@ -4,6 +4,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
 from torchrl.collectors import Collector
 from torchrl.envs.utils import RandomPolicy, check_env_specs
 
@@ -293,3 +294,21 @@ def test_compiled_step_takes_the_torch_steps_trajectories(make, kwargs):
 def test_backend_is_checked():
     with pytest.raises(ValueError, match="backend must be one of"):
         TabularBAMDPEnv(chain(), 2, backend="cuda")
+
+
+@pytest.mark.parametrize("backend", ["torch", "auto"])
+@pytest.mark.parametrize("observation_mode", ["index", "coords"])
+def test_a_reset_leaves_the_stored_outputs_of_earlier_steps_alone(backend, observation_mode):
+    """A trial's last step returns the state reached and the last episode's index; the reset that
+    follows must not write the start state or episode 0 into those stored outputs (``env.rollout``
+    keeps the step's tensors, it does not copy them)."""
+    env = TabularBAMDPEnv(varibad_gridworld(), 4, episodes_per_trial=2, horizon=4, tasks="prior", seed=0,
+                          observation_mode=observation_mode, backend=backend)
+    right = TensorDictModule(lambda obs: torch.full((4,), 2), in_keys=["observation"], out_keys=["action"])
+    td = env.rollout(20, right, break_when_any_done=False)
+    end = td["next", "done"].squeeze(-1)
+    assert end.sum() == 8  # two trials of 8 steps ended in each sub-env
+    assert torch.equal(td["next", "observation"][end], td["next", "final_observation"][end])
+    assert (td["next", "episode"][end] == 1).all()
+    start = env.prior.coords[0] if observation_mode == "coords" else torch.tensor(0)
+    assert not (td["next", "observation"][end] == start).all()  # moving right leaves the start cell
