@@ -860,8 +860,8 @@ class MujocoMetaEnv(EnvBase):
                 self.task.apply(self._models[i], self._base_model, self._tasks[i])
 
     def current_tasks(self) -> torch.Tensor:
-        """The sub-envs' tasks ``[N, task_dim]`` (privileged)."""
-        return self._tasks.to(self.device)
+        """The sub-envs' tasks ``[N, task_dim]`` (privileged; a copy)."""
+        return self._tasks.to(self.device, copy=True)
 
     def reward_function(self, task, obs, action, next_obs, info=None, next_info=None) -> torch.Tensor:
         """``[..., 1]``: the reward of ``(s, a, s′)`` under ``task``, what :meth:`step` returns; the families
@@ -1037,7 +1037,7 @@ class MujocoMetaGymEnv(gym.Env):
     def __init__(self, task: str | MetaTask = "cheetah_vel", horizon: int | None = None,
                  task_list=None):
         self.task = make_meta_task(task)
-        self.horizon = horizon or self.task.horizon
+        self.horizon = _positive_int("horizon", horizon, allow_none=True) or self.task.horizon
         self.model = self.task.model()
         self._base_model = copy.copy(self.model)
         self.data = mujoco.MjData(self.model)
@@ -1069,11 +1069,13 @@ class MujocoMetaGymEnv(gym.Env):
         unknown = set(options) - {"task", "resample"}
         if unknown:
             raise ValueError(f"reset options: unknown {sorted(unknown)}; allowed: task, resample")
+        # drawn at every reset, used or not: a seeded reset's start noise does not depend on the task's source
+        task_seed = int(self.np_random.integers(2**62))
         if options.get("task") is not None:
             task = torch.as_tensor(options["task"], dtype=torch.float32).reshape(1, -1)
             self._task = self.task.check_tasks(task)
         elif self._task is None or options.get("resample"):
-            gen = torch.Generator().manual_seed(int(self.np_random.integers(2**62)))
+            gen = torch.Generator().manual_seed(task_seed)
             if self.task_list is not None:
                 self._task = self.task_list[torch.randint(self.task_list.shape[0], (1,), generator=gen)]
             else:

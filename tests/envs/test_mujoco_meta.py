@@ -259,6 +259,28 @@ def test_seeded_runs_repeat(make_env):
     assert (a == b).all() and not torch.equal(a["task"], c["task"])
 
 
+def test_a_seeded_gym_reset_repeats_with_or_without_a_kept_task():
+    # reset(seed=s) is the same start whether the env already held a task or drew one
+    env = gym.make("brl/HalfCheetahVel-v0")
+    first, info1 = env.reset(seed=3)
+    env.step(env.action_space.sample())
+    again, info2 = env.reset(seed=3)
+    fresh, info3 = gym.make("brl/HalfCheetahVel-v0").reset(seed=3)
+    assert np.array_equal(first, again) and np.array_equal(first, fresh)
+    assert info1["task"] == info2["task"] == info3["task"]
+    kept, _ = env.reset(seed=3, options={"task": [0.5]})
+    assert np.array_equal(first, kept)  # the start noise does not depend on where the task came from
+
+
+def test_current_tasks_is_a_copy(make_env):
+    env = make_env("cheetah_vel", 2, horizon=4, expose_task=True, seed=0)
+    env.reset()
+    tasks = env.current_tasks()
+    before = tasks.clone()
+    tasks.fill_(99.0)
+    assert torch.equal(env.current_tasks(), before)
+
+
 @pytest.mark.parametrize("family", FAMILIES)
 @pytest.mark.parametrize("n", [1, 3])
 def test_a_step_output_is_not_overwritten_by_later_steps(make_env, family, n):
@@ -454,6 +476,9 @@ def test_bad_input_is_refused(make_env):
         genv.reset(options={"goal": 1.0})
     with pytest.raises(ValueError, match="a target velocity must be >= 0"):
         genv.reset(options={"task": [-0.5]})
+    for horizon in (0, -5, 2.5):
+        with pytest.raises(ValueError, match="horizon must be a positive integer"):
+            gym.make("brl/HalfCheetahVel-v0", horizon=horizon)
 
 
 @pytest.mark.parametrize(("family", "v5_id"),
