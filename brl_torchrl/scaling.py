@@ -25,7 +25,7 @@ from brl_torchrl.modules.varibad import TrajectoryEncoder
 from brl_torchrl.transforms.rl2 import RL2Inputs
 
 __all__ = ["BACKENDS", "LAUNCHERS", "policy_side_belief", "make_meta_collector", "sync_weights",
-           "find_vae_belief"]
+           "find_vae_belief", "find_main_process_transforms"]
 
 #: ``backend`` values of :func:`make_meta_collector`
 BACKENDS = ("local", "multiprocess", "distributed")
@@ -87,18 +87,27 @@ def policy_side_belief(env, encoder: TrajectoryEncoder, actor, *, hidden_key="va
     return env, policy
 
 
-def find_vae_belief(env: EnvBase) -> list:
-    """The :class:`~brl_torchrl.beliefs.VAEBelief` transforms of ``env`` (its transforms and those of
-    the envs it wraps)."""
-    from brl_torchrl.beliefs.vae import VAEBelief
+def find_main_process_transforms(env: EnvBase) -> list:
+    """The transforms of ``env`` (its own and those of the envs it wraps) that hold a module the trainer
+    updates and so must run in the main process (:class:`~brl_torchrl.transforms.utils.MainProcessOnly`:
+    :class:`~brl_torchrl.beliefs.VAEBelief`, :class:`~brl_torchrl.beliefs.PEARLPosterior`)."""
+    from brl_torchrl.transforms.utils import MainProcessOnly
 
     found = []
     while isinstance(env, TransformedEnv):
         transform = env.transform
         parts = list(transform) if isinstance(transform, Compose) else [transform]
-        found += [t for t in parts if isinstance(t, VAEBelief)]
+        found += [t for t in parts if isinstance(t, MainProcessOnly)]
         env = env.base_env
     return found
+
+
+def find_vae_belief(env: EnvBase) -> list:
+    """The :class:`~brl_torchrl.beliefs.VAEBelief` transforms of ``env`` (its transforms and those of
+    the envs it wraps)."""
+    from brl_torchrl.beliefs.vae import VAEBelief
+
+    return [t for t in find_main_process_transforms(env) if isinstance(t, VAEBelief)]
 
 
 # ---------------------------------------------------------------------------------------------- collector
@@ -114,10 +123,10 @@ def _check_int(name: str, value, minimum: int) -> int:
 
 
 def _probe(create_env_fn) -> tuple[int, list]:
-    """Build one env in this process: its number of sub-envs and its VAEBelief transforms."""
+    """Build one env in this process: its number of sub-envs and its main-process-only transforms."""
     env = create_env_fn() if not isinstance(create_env_fn, EnvBase) else create_env_fn
     try:
-        return env.batch_size.numel(), find_vae_belief(env)
+        return env.batch_size.numel(), find_main_process_transforms(env)
     finally:
         if not isinstance(create_env_fn, EnvBase):
             env.close()
@@ -212,13 +221,26 @@ def make_meta_collector(create_env_fn, policy, *, frames_per_batch: int, total_f
     if backend != "local" and any(isinstance(fn, EnvBase) for fn in fns):
         raise ValueError(f"make_meta_collector: backend={backend!r} builds the env in each worker: "
                          f"create_env_fn must be a callable returning an env, not an env")
-    sub_envs, beliefs = _probe(fns[0])
-    if beliefs and backend != "local":
+    unique = list({id(fn): fn for fn in fns}.values()) if backend != "local" else fns[:1]
+    probes = [_probe(fn) for fn in unique]
+    sub_envs = probes[0][0]
+    held = [t for _, found in probes for t in found]
+    if held and backend != "local":
+        from brl_torchrl.beliefs.vae import VAEBelief
+
+        name = type(held[0]).__name__
+        if isinstance(held[0], VAEBelief):
+            instead = ("Compute the belief policy-side: env_fn, policy = "
+                       "brl_torchrl.scaling.policy_side_belief(env_fn, encoder, actor)")
+        else:
+            instead = f"Keep {name} in this process: backend='local' with the env's sub-envs batched inside it"
         raise ValueError(
-            f"make_meta_collector: the env holds a VAEBelief transform, which backend={backend!r} would run "
+            f"make_meta_collector: the env holds a {name} transform, which backend={backend!r} would run "
             f"in worker processes with a stale copy of the encoder (TorchRL 0.14 syncs policy weights, not "
-            f"env-transform weights). Compute the belief policy-side: "
-            f"env_fn, policy = brl_torchrl.scaling.policy_side_belief(env_fn, encoder, actor)")
+            f"env-transform weights). {instead}")
+    if len({n for n, _ in probes}) > 1:
+        raise ValueError(f"make_meta_collector: the workers' envs have different numbers of sub-envs "
+                         f"{[n for n, _ in probes]}; give every worker the same number")
     if frames_per_batch % (workers * sub_envs):
         raise ValueError(
             f"make_meta_collector: frames_per_batch={frames_per_batch} must be a multiple of workers × sub-envs "

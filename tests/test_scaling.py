@@ -20,8 +20,8 @@ from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 from brl_envs import PointRobotEnv
-from brl_torchrl.beliefs import VAEBelief
-from brl_torchrl.modules import TrajectoryEncoder
+from brl_torchrl.beliefs import PEARLPosterior, VAEBelief
+from brl_torchrl.modules import ContextEncoder, TrajectoryEncoder
 from brl_torchrl.scaling import make_meta_collector, policy_side_belief, sync_weights
 
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no telemetry, should Ray ever be imported
@@ -292,10 +292,25 @@ def test_bad_arguments_are_refused():
     for backend in ("multiprocess", "distributed"):
         with pytest.raises(ValueError, match=r"stale copy of the encoder.*policy_side_belief"):
             make_meta_collector(with_transform, actor, workers=2, backend=backend, **kw)
+    # PEARL's posterior holds the encoder the critic trains: the same stale copy, refused too
+    pearl = functools.partial(_with_pearl_posterior, _point_robot(0), ContextEncoder(2, 2, layers=[8]))
+    for backend in ("multiprocess", "distributed"):
+        with pytest.raises(ValueError, match=r"holds a PEARLPosterior transform.*stale copy.*backend='local'"):
+            make_meta_collector(pearl, actor, workers=2, backend=backend, **kw)
+    # every worker's env is looked at, not only the first one's
+    with pytest.raises(ValueError, match="holds a VAEBelief transform"):
+        make_meta_collector([make_env, with_transform], policy, workers=2, backend="multiprocess", **kw)
+    with pytest.raises(ValueError, match=r"different numbers of sub-envs \[3, 2\]"):
+        two = functools.partial(PointRobotEnv, num_envs=2, horizon=H, episodes_per_trial=K)
+        make_meta_collector([make_env, two], policy, workers=2, backend="multiprocess", **kw)
     with pytest.raises(TypeError, match="TrajectoryEncoder"):
         policy_side_belief(make_env, nn.GRU(3, 4), actor)
     with pytest.raises(TypeError, match="EnvBase or a callable"):
         policy_side_belief(3, enc, actor)
+
+
+def _with_pearl_posterior(make_env, encoder):
+    return TransformedEnv(make_env(), PEARLPosterior(encoder))
 
 
 def _with_vae_belief(make_env, encoder):

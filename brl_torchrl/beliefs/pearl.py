@@ -8,12 +8,12 @@ from torchrl.envs.transforms.utils import _get_reset
 
 from brl_torchrl.encoding import check_encoder_specs, default_next_observation_key
 from brl_torchrl.modules.pearl import ContextEncoder, sample_latent
-from brl_torchrl.transforms.utils import CarriedStateTransform, reset_where, stepped_rows_only
+from brl_torchrl.transforms.utils import CarriedStateTransform, MainProcessOnly, reset_where, stepped_rows_only
 
 __all__ = ["PEARLPosterior"]
 
 
-class PEARLPosterior(CarriedStateTransform):
+class PEARLPosterior(MainProcessOnly, CarriedStateTransform):
     """Posterior sampling of PEARL's task latent ``z`` along a trial, for the policy ``π(a | s, z)``.
 
     The transform carries the posterior's sufficient statistics ``Σ_n 1/σ²_n`` and ``Σ_n μ_n/σ²_n`` of
@@ -28,7 +28,8 @@ class PEARLPosterior(CarriedStateTransform):
     ``sample=False`` the means are used instead of samples (``z = 0`` in the prior episodes). The
     statistics restart only at a trial's start (a sub-env reset), never at an inner episode end. The
     encoder module is the one the :class:`~brl_torchrl.losses.PEARLLoss` trains (its outputs here carry
-    no gradient); keep the transform on the outer env in the main process.
+    no gradient); keep the transform on the outer env in the main process (it refuses to run in a TorchRL
+    worker process, whose copy of the encoder the trainer's updates would never reach).
 
     Args:
         encoder: the :class:`~brl_torchrl.modules.ContextEncoder` (its sizes are checked against the env).
@@ -54,6 +55,8 @@ class PEARLPosterior(CarriedStateTransform):
         (True, True)
     """
 
+    _stale_output = "latent z"
+
     def __init__(self, encoder: ContextEncoder, *, prior_episodes: int = 1, sample: bool = True,
                  observation_key="observation", next_observation_key=None, action_key="action",
                  reward_key="reward", inner_done_key="inner_done", latent_key="latent",
@@ -75,6 +78,7 @@ class PEARLPosterior(CarriedStateTransform):
 
     # ------------------------------------------------------------------ specs
     def _check_env(self, parent) -> None:
+        self._check_process()
         obs_specs = parent.full_observation_spec
         check_encoder_specs(parent, self.encoder, what="PEARLPosterior", size_key=self.observation_key,
                             action_key=self.action_key, reward_key=self.reward_key, reward_from_observations=True)
@@ -98,6 +102,7 @@ class PEARLPosterior(CarriedStateTransform):
 
     @torch.no_grad()
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        self._check_process()
         batch, dev = tensordict_reset.batch_size, tensordict_reset.device
         D = self.encoder.latent_dim
         zeros = torch.zeros(*batch, D, device=dev)

@@ -1,8 +1,6 @@
 """variBAD's posterior as an env transform (Zintgraf et al., ICLR 2020)."""
 from __future__ import annotations
 
-import sys
-
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Composite, Unbounded
@@ -10,42 +8,12 @@ from torchrl.envs.transforms.utils import _get_reset
 
 from brl_torchrl.encoding import check_encoder_specs, default_next_observation_key
 from brl_torchrl.modules.varibad import TrajectoryEncoder
-from brl_torchrl.transforms.utils import (CarriedStateTransform, next_key, reset_where, stack_time,
-                                          stepped_rows_only, trial_starts)
+from brl_torchrl.transforms.utils import (CarriedStateTransform, MainProcessOnly, in_torchrl_worker, next_key,
+                                          reset_where, stack_time, stepped_rows_only, trial_starts)
 
 __all__ = ["VAEBelief", "in_torchrl_worker"]
 
-#: TorchRL functions that run an env in a worker process (ParallelEnv workers, multi-process collectors)
-_WORKER_FUNCTIONS = frozenset({"_run_worker_pipe_shared_mem", "_run_worker_pipe_direct",
-                               "_main_async_collector", "_main_async_collector_impl"})
-
-
-def in_torchrl_worker() -> str | None:
-    """The name of the TorchRL worker function running the current call (a ``ParallelEnv`` worker or
-    a multi-process collector's worker), or ``None`` in the main process."""
-    import multiprocessing
-
-    if multiprocessing.parent_process() is None:
-        return None
-    frame = sys._getframe(1)
-    while frame is not None:
-        if frame.f_code.co_name in _WORKER_FUNCTIONS and "torchrl" in frame.f_code.co_filename:
-            return frame.f_code.co_name
-        frame = frame.f_back
-    return None
-
-
-def _refuse_worker(where: str) -> None:
-    raise RuntimeError(
-        f"VAEBelief cannot run in a worker process ({where}): a worker holds its own copy of "
-        f"the encoder, which the trainer's updates never reach (TorchRL 0.14 does not sync env-transform "
-        f"weights), so the belief would silently come from a stale encoder. Put VAEBelief on the OUTER "
-        f"env in the main process (TransformedEnv(ParallelEnv(...), VAEBelief(encoder))), or compute the "
-        f"belief policy-side with brl_torchrl.modules.VAEBeliefModule."
-    )
-
-
-class VAEBelief(CarriedStateTransform):
+class VAEBelief(MainProcessOnly, CarriedStateTransform):
     """Appends variBAD's posterior ``q(m | τ:t) = N(μ_t, diag(exp(logvar_t)))`` to the observation.
 
     At each step the encoder reads ``(a_t, r_{t+1}, s_{t+1})`` (``s_{t+1}`` is ``final_observation``,
@@ -86,6 +54,9 @@ class VAEBelief(CarriedStateTransform):
         torch.Size([4, 3, 5])
     """
 
+    _stale_output = "belief"
+    _run_instead = ", or compute the belief policy-side with brl_torchrl.modules.VAEBeliefModule"
+
     def __init__(
         self,
         encoder: TrajectoryEncoder,
@@ -110,29 +81,6 @@ class VAEBelief(CarriedStateTransform):
         self._checked = False
 
     # ------------------------------------------------------------------ specs
-    def _check_process(self) -> None:
-        import os
-
-        pid = os.getpid()
-        if getattr(self, "_checked_pid", None) == pid:
-            return
-        where = in_torchrl_worker()
-        if where is not None:
-            _refuse_worker(where)
-        self._checked_pid = pid
-
-    def _check_batched_worker_compat(self) -> None:
-        """TorchRL's construction-time check of the transforms of a batched env's workers: refuse a
-        ``ParallelEnv`` (its workers would hold stale encoder copies); a ``SerialEnv`` shares the
-        encoder and is fine."""
-        from torchrl.envs import ParallelEnv
-
-        frame = sys._getframe(1)
-        while frame is not None:
-            if isinstance(frame.f_locals.get("self", None), ParallelEnv):
-                _refuse_worker("a ParallelEnv worker env")
-            frame = frame.f_back
-
     def _check_env(self, parent) -> None:
         self._check_process()
         nk = self._next_obs_key_arg or default_next_observation_key(parent, self.observation_key)

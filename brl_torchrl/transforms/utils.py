@@ -4,13 +4,15 @@ the env when attached, declare the keys they carry between steps in the env's st
 from __future__ import annotations
 
 import functools
+import sys
 
 import torch
 from torchrl.data import Composite
 from torchrl.envs.transforms import Transform
 
-__all__ = ["EnvCheckedTransform", "add_state_specs", "reset_where", "trial_starts", "segment_cumsum",
-           "data_index", "next_key", "stack_time", "stepped_rows_only", "partial_step_mask"]
+__all__ = ["EnvCheckedTransform", "MainProcessOnly", "in_torchrl_worker", "add_state_specs", "reset_where",
+           "trial_starts", "segment_cumsum", "data_index", "next_key", "stack_time", "stepped_rows_only",
+           "partial_step_mask"]
 
 
 def partial_step_mask(tensordict, batch_shape, device) -> torch.Tensor | None:
@@ -58,6 +60,68 @@ def add_state_specs(input_spec: Composite, specs: Composite) -> Composite:
     state_spec.update(specs)
     input_spec["full_state_spec"] = state_spec
     return input_spec
+
+
+#: TorchRL functions that run an env in a worker process (ParallelEnv workers, multi-process collectors)
+_WORKER_FUNCTIONS = frozenset({"_run_worker_pipe_shared_mem", "_run_worker_pipe_direct",
+                               "_main_async_collector", "_main_async_collector_impl"})
+
+
+def in_torchrl_worker() -> str | None:
+    """The name of the TorchRL worker function running the current call (a ``ParallelEnv`` worker or
+    a multi-process collector's worker), or ``None`` in the main process."""
+    import multiprocessing
+
+    if multiprocessing.parent_process() is None:
+        return None
+    frame = sys._getframe(1)
+    while frame is not None:
+        if frame.f_code.co_name in _WORKER_FUNCTIONS and "torchrl" in frame.f_code.co_filename:
+            return frame.f_code.co_name
+        frame = frame.f_back
+    return None
+
+
+class MainProcessOnly:
+    """Mixin of a transform that holds a module the trainer updates (an encoder): it refuses to run in a
+    TorchRL worker process, where its copy of the module would never see the updates (TorchRL 0.14 syncs
+    the policy's weights, not an env transform's). Refused when a ``ParallelEnv`` builds its workers and,
+    through ``_check_process``, at the first reset or attachment inside any worker. ``_stale_output`` names what
+    would come out stale; ``_run_instead`` is appended to the message (another way to run it)."""
+
+    _stale_output = "output"
+    _run_instead = ""
+
+    def _refuse_worker(self, where: str) -> None:
+        name = type(self).__name__
+        raise RuntimeError(
+            f"{name} cannot run in a worker process ({where}): a worker holds its own copy of the encoder, "
+            f"which the trainer's updates never reach (TorchRL 0.14 does not sync env-transform weights), so "
+            f"the {self._stale_output} would silently come from a stale encoder. Put {name} on the OUTER env in "
+            f"the main process (TransformedEnv(ParallelEnv(...), {name}(encoder))){self._run_instead}.")
+
+    def _check_process(self) -> None:
+        import os
+
+        pid = os.getpid()
+        if getattr(self, "_checked_pid", None) == pid:
+            return
+        where = in_torchrl_worker()
+        if where is not None:
+            self._refuse_worker(where)
+        self._checked_pid = pid
+
+    def _check_batched_worker_compat(self) -> None:
+        """TorchRL's construction-time check of the transforms of a batched env's workers: refuse a
+        ``ParallelEnv`` (its workers would hold stale encoder copies); a ``SerialEnv`` shares the
+        encoder and is fine."""
+        from torchrl.envs import ParallelEnv
+
+        frame = sys._getframe(1)
+        while frame is not None:
+            if isinstance(frame.f_locals.get("self", None), ParallelEnv):
+                self._refuse_worker("a ParallelEnv worker env")
+            frame = frame.f_back
 
 
 class EnvCheckedTransform(Transform):
