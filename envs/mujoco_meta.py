@@ -111,11 +111,15 @@ class MetaTask:
     def check_parameters(self) -> None:
         """Refuse (``ValueError``) task-distribution parameters outside what the family allows."""
 
+    def model_file(self) -> Path:
+        """The model file the family loads: ``xml_file``, else gymnasium's asset."""
+        return self.xml_file or _asset(self.xml)
+
     def model(self) -> mujoco.MjModel:
         """The compiled model (gymnasium's asset, or ``xml_file``). MuJoCo's compiler warnings
         (HalfCheetah's deprecated ``settotalmass``) become Python ``RuntimeWarning``s instead of lines in a
         ``MUJOCO_LOG.TXT`` written into the working directory."""
-        path = self.xml_file or _asset(self.xml)
+        path = self.model_file()
         previous = mujoco.get_mju_user_warning()
         mujoco.set_mju_user_warning(lambda msg: warnings.warn(f"MuJoCo ({path.name}): {msg}", RuntimeWarning,
                                                               stacklevel=2))

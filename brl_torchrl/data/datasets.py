@@ -81,7 +81,10 @@ TRIALS = "trials"
 CHUNKS = "chunks"
 #: the env fields that identify the data's task distribution and trial structure (``expect_env=env``)
 IDENTITY_FIELDS = ("id", "prior", "variant", "horizon", "episodes_per_trial", "observation_mode",
-                   "action_encoding")
+                   "action_encoding", "tasks", "model")
+#: the ``settings`` that identify the data too (the reward the trials hold and where it is paid); the start
+#: distribution is not one: BOReL collects from random starts and evaluates from the env's own
+IDENTITY_SETTINGS = ("reward", "goal_radius", "sparse_inside")
 _HASH_BLOCK = 1 << 22
 
 
@@ -118,8 +121,9 @@ def _jsonable(value: Any, what: str) -> Any:
 def env_metadata(env) -> dict[str, Any]:
     """The manifest's ``env`` entry for a brl env (or a ``TransformedEnv`` of one), by duck typing:
     ``id`` (the class), ``prior`` (the task distribution's name), ``horizon``, ``episodes_per_trial``,
-    the observation / action encodings where they exist, and ``settings`` (reward kind, start
-    distribution, ...: recorded, but not part of :data:`IDENTITY_FIELDS`)."""
+    the observation / action encodings where they exist, ``tasks`` and ``model`` (digests of a fixed task
+    list's values and of a MuJoCo model file), and ``settings`` (reward kind, goal radius, start
+    distribution, ...; :data:`IDENTITY_SETTINGS` of them identify the data, the start does not)."""
     base = getattr(env, "base_env", env)
     meta: dict[str, Any] = {"id": type(base).__name__}
     if getattr(base, "prior", None) is not None and hasattr(base.prior, "name"):
@@ -136,6 +140,13 @@ def env_metadata(env) -> dict[str, Any]:
     for attr in ("horizon", "episodes_per_trial", "observation_mode", "action_encoding"):
         if getattr(base, attr, None) is not None:
             meta[attr] = getattr(base, attr)
+    tasks = getattr(base, "goal_list", None)
+    tasks = getattr(base, "task_list", None) if tasks is None else tasks
+    if isinstance(tasks, torch.Tensor):  # a fixed task list: its values, not only its size
+        meta["tasks"] = _digest(tasks.detach().to("cpu", torch.float32).contiguous().numpy().tobytes())
+    model = getattr(getattr(base, "task", None), "model_file", None)
+    if callable(model):
+        meta["model"] = _digest(Path(model()).read_bytes())
     settings = {}
     for attr, name in (("reward_kind", "reward"), ("start", "start"), ("goal_radius", "goal_radius"),
                        ("sparse_inside", "sparse_inside")):
@@ -144,6 +155,10 @@ def env_metadata(env) -> dict[str, Any]:
     if settings:
         meta["settings"] = settings
     return _jsonable(meta, "env")
+
+
+def _digest(data: bytes) -> str:
+    return "sha256:" + hashlib.sha256(data).hexdigest()[:16]
 
 
 def _key_str(key) -> str:
@@ -352,12 +367,17 @@ class TrialDataset:
 
 
 def _check_expect(manifest: dict, expect: Mapping, what: str) -> None:
-    env = manifest.get("env", {})
+    """Every ``field`` of ``expect`` (``"settings.reward"``: a field of the ``settings`` entry) as in the
+    manifest's ``env``."""
     for field, expected in expect.items():
-        if field not in env:
+        env = manifest.get("env", {})
+        *parents, name = field.split(".")
+        for parent in parents:
+            env = env.get(parent, {})
+        if name not in env:
             raise ValueError(f"{what}: field env.{field} is absent; expected {expected!r}")
-        if env[field] != _jsonable(expected, field):
-            raise ValueError(f"{what}: field env.{field} is {env[field]!r}, expected {expected!r} (the dataset "
+        if env[name] != _jsonable(expected, field):
+            raise ValueError(f"{what}: field env.{field} is {env[name]!r}, expected {expected!r} (the dataset "
                              f"comes from another env or task distribution)")
 
 
@@ -371,7 +391,8 @@ def load_dataset(path, *, expect_env: Mapping | Any = None, expect_agent: Mappin
     * every data file exists with its recorded size (truncation) and, with ``verify`` (default), its
       sha256 (corruption);
     * ``expect_env``: a dict of ``env`` fields the manifest must hold (e.g. ``{"id": "PointRobotEnv",
-      "prior": ...}``), or an env, whose :func:`env_metadata` :data:`IDENTITY_FIELDS` must match;
+      "prior": ...}``; ``"settings.reward"`` for a setting), or an env, whose :func:`env_metadata`
+      :data:`IDENTITY_FIELDS` and :data:`IDENTITY_SETTINGS` must match;
       ``expect_agent``: the same for the ``agent`` entry.
     """
     path = Path(path)
@@ -401,7 +422,9 @@ def load_dataset(path, *, expect_env: Mapping | Any = None, expect_agent: Mappin
     if expect_env is not None:
         if not isinstance(expect_env, Mapping):
             meta = env_metadata(expect_env)
+            settings = meta.get("settings", {})
             expect_env = {k: meta[k] for k in IDENTITY_FIELDS if k in meta}
+            expect_env.update({f"settings.{k}": settings[k] for k in IDENTITY_SETTINGS if k in settings})
         _check_expect(manifest, expect_env, mwhat)
     if expect_agent is not None:
         agent = manifest["agent"]
@@ -590,6 +613,8 @@ class DatasetWriter:
                              f"got {task}")
         have = self.num_trials(task_id)
         if first_trial is not None:
+            if isinstance(first_trial, bool) or not isinstance(first_trial, int) or first_trial < 0:
+                raise ValueError(f"add_trials: first_trial must be an integer >= 0, got {first_trial!r}")
             if first_trial > have:
                 raise ValueError(f"add_trials: task {task_id} has {have} committed trials; "
                                  f"first_trial={first_trial} would leave a gap (trials {have}..{first_trial - 1} "

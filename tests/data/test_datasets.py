@@ -16,7 +16,7 @@ from tensordict import TensorDict
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import step_mdp
 
-from brl_envs import PointRobotEnv, TabularBAMDPEnv
+from brl_envs import MujocoMetaEnv, PointRobotEnv, TabularBAMDPEnv
 from brl_envs.domains import varibad_gridworld
 from brl_torchrl.beliefs import VAEBelief
 from brl_torchrl.data import (DatasetWriter, RewardRelabel, StateRelabel, env_metadata, goal_reward_function,
@@ -104,6 +104,10 @@ def test_add_trials_is_idempotent_with_first_trial_and_refuses_gaps(tmp_path):
     assert w.num_trials(0) == 6
     with pytest.raises(ValueError, match="gap"):
         w.add_trials(0, GOALS[0], a, first_trial=9)
+    for bad in (-2, 1.5, True):
+        with pytest.raises(ValueError, match=f"first_trial must be an integer >= 0, got {bad!r}"):
+            w.add_trials(0, GOALS[0], a, first_trial=bad)
+    assert w.num_trials(0) == 6
     ds = w.finalize()
     assert torch.equal(ds.trials(0)["action"], torch.cat([a, b])["action"])
 
@@ -293,8 +297,35 @@ def test_wrong_env_or_prior_in_manifest(dataset_dir):
         load_dataset(dataset_dir, expect_env=grid)
     with pytest.raises(ValueError, match=r"field agent\.name is 'to-goal', expected 'SAC'"):
         load_dataset(dataset_dir, expect_agent={"name": "SAC"})
-    # the evaluation env may start elsewhere (settings are not identity fields)
+    # the evaluation env may start elsewhere (the start distribution is not an identity field)
     load_dataset(dataset_dir, expect_env=_point_env(1, 0, start="origin"))
+    # the reward the data holds is: relabelling would mix a sparse and a dense reward in one trial
+    with pytest.raises(ValueError, match=r"field env\.settings\.reward is 'sparse', expected 'dense'"):
+        load_dataset(dataset_dir, expect_env=_point_env(1, 0, reward="dense"))
+    with pytest.raises(ValueError, match=r"field env\.settings\.goal_radius is 0\.2, expected 0\.5"):
+        load_dataset(dataset_dir, expect_env=PointRobotEnv(variant="borel", horizon=H, goal_radius=0.5))
+
+
+def test_a_dataset_of_another_task_list_or_model_is_refused(tmp_path):
+    # a fixed task list is part of the task distribution: the same number of other goals is another one
+    def pearl(goals, n=1):
+        return PointRobotEnv(n, variant="pearl", goals=goals, split="all", horizon=H, episodes_per_trial=K)
+
+    goals = torch.tensor([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0]])
+    w = DatasetWriter(tmp_path / "ds", env_metadata(pearl(goals)), {"name": "x"})
+    w.add_trials(0, goals[0], collect_point(goals[0], 2, seed=0, env=pearl(goals, 2)), first_trial=0)
+    w.finalize()
+    load_dataset(tmp_path / "ds", expect_env=pearl(goals.clone()))
+    with pytest.raises(ValueError, match=r"field env\.tasks is 'sha256:[0-9a-f]{16}', expected 'sha256:"):
+        load_dataset(tmp_path / "ds", expect_env=pearl(goals.flip(0)))
+    # MuJoCo: the task list and the model file
+    def cheetah(**kw):
+        return env_metadata(MujocoMetaEnv("cheetah_vel", 1, **kw))
+
+    high, low = torch.tensor([[2.9], [3.0]]), torch.tensor([[0.1], [0.2]])
+    assert cheetah(task_list=high)["tasks"] != cheetah(task_list=low)["tasks"]
+    assert "tasks" not in cheetah() and cheetah()["model"].startswith("sha256:")
+    assert "tasks" in dsmod.IDENTITY_FIELDS and "model" in dsmod.IDENTITY_FIELDS
 
 
 def test_writer_refuses_bad_trials(tmp_path):
