@@ -67,6 +67,8 @@ CASES = [
     ("varibad", ["env=point_robot", "vae.reward_decoder=multihead"],
      "vae.reward_decoder=multihead: one Bernoulli head per grid cell is for the gridworld"),
     ("varibad", ["env=point_robot", "env.size=5"], "env.size=5: only the gridworld has a size"),
+    ("varibad", ["env=cheetah_vel", "env.reward=dense"], "env.reward=dense: only the point robot has a dense reward"),
+    ("varibad", ["env.reward=dense"], "env.reward=dense: only the point robot has a dense reward"),
     ("varibad", ["network.distribution=normal"],
      "network.distribution='normal': the distribution of continuous actions; the gridworld's actions are"),
     ("varibad", ["env=point_robot", "network.distribution=beta"],

@@ -247,6 +247,11 @@ def check_config(cfg) -> dict:
         raise ConfigError(f"train.loss={out['train']['loss']!r}: env.name={name} takes "
                           f"{' or '.join(LOSSES[name])} ({'discrete' if name == 'gridworld' else 'continuous'} "
                           f"actions)")
+    tasks = len(make_prior(cfg).goal_cells) if name == "gridworld" else e["train_tasks"]
+    if out["train"]["tasks_per_batch"] > tasks:
+        where = "goal cells of the gridworld" if name == "gridworld" else "training goals (env.train_tasks)"
+        raise ConfigError(f"train.tasks_per_batch={out['train']['tasks_per_batch']}: larger than the {tasks} "
+                          f"{where} the dataset holds")
     o = out["online"]
     if name != "gridworld":
         for (group, key), value, why, instead in GRID_ONLY:

@@ -89,9 +89,9 @@ class NetworkConfig:
 class AlgoConfig:
     total_frames: int = setting(1_000_000, ge=1)
     meta_batch: int = setting(16, ge=1)
-    initial_steps: int = setting(2000, ge=0)  # per training task, z from the prior, before any update
+    initial_steps: int = setting(2000, ge=1)  # per training task, z from the prior, before any update
     tasks_per_iteration: int = setting(5, ge=1)
-    prior_steps: int = setting(400, ge=0)
+    prior_steps: int = setting(400, ge=1)  # the context buffer is cleared each iteration: refilled from the prior
     posterior_steps: int = setting(0, ge=0)
     extra_rl_steps: int = setting(600, ge=0)
     updates_per_iteration: int = setting(2000, ge=0)
@@ -153,8 +153,6 @@ def check_config(cfg) -> dict:
     if a["critic_reward"] == "dense_reward" and e["name"] != "point_robot":
         raise ConfigError(f"algo.critic_reward=dense_reward: only the point robot has a dense reward beside its "
                           f"sparse one, not env.name={e['name']!r}")
-    if a["prior_steps"] + a["posterior_steps"] == 0:
-        raise ConfigError("algo.prior_steps + algo.posterior_steps = 0: the context buffers would stay empty")
     return out
 
 

@@ -123,6 +123,9 @@ def check_env_config(env: dict, agent: str, vae: dict) -> None:
         if vae.get("reward_decoder") == "multihead" and agent == "varibad":
             raise ConfigError(f"vae.reward_decoder=multihead: one Bernoulli head per grid cell is for the "
                               f"gridworld; env.name={name!r} needs vae.reward_decoder=regression")
+    if name != "point_robot" and env.get("reward") == "dense":
+        raise ConfigError(f"env.reward=dense: only the point robot has a dense reward beside its sparse one; "
+                          f"env.name={name!r} pays its own reward (leave env.reward at its default, sparse)")
     if name == "point_robot":
         if env.get("variant") is None:
             raise ConfigError(f"env.variant=None: the point robot needs one of {', '.join(POINT_ROBOT_VARIANTS)}")

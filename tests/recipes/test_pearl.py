@@ -80,7 +80,9 @@ def test_collection_keeps_z_fixed_and_stores_the_critic_reward():
     (["env=cheetah_vel", "env.test_tasks=null"], "env.train_tasks / env.test_tasks"),
     (["env=cheetah_vel", "algo.critic_reward=dense_reward"], "only the point robot has a dense reward"),
     (["eval.prior_episodes=7"], "eval.prior_episodes=7 must be <= eval.pearl_episodes=6"),
-    (["algo.prior_steps=0", "algo.posterior_steps=0"], "the context buffers would stay empty"),
+    (["algo.prior_steps=0"], "algo.prior_steps=0"),  # the posterior steps would read a cleared context
+    (["algo.initial_steps=0"], "algo.initial_steps=0"),  # the meta-batch would draw tasks with no data
+    (["env=cheetah_vel", "env.reward=dense"], "env.reward=dense: only the point robot has a dense reward"),
     (["env.name=chain"], "env.name='chain': must be one of"),
     (["env=cheetah_vel", "env.name=ant_dir"], "env.name='ant_dir': its episodes end early"),
 ])
