@@ -34,7 +34,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from .partial_steps import partial_step_mask, skip_rows
-from .tabular_env import _positive_int
+from .tabular_env import _env_ids, _positive_int
 
 __all__ = ["MetaTask", "HalfCheetahVel", "HalfCheetahDir", "META_TASKS", "MujocoMetaEnv", "MujocoMetaGymEnv",
            "make_meta_task", "MUJOCO_GYM_IDS"]
@@ -851,7 +851,7 @@ class MujocoMetaEnv(EnvBase):
 
     def set_tasks(self, tasks: torch.Tensor, env_ids: torch.Tensor | None = None) -> None:
         """Put the sub-envs ``env_ids`` (default: all) on ``tasks`` until their next trial starts."""
-        ids = torch.arange(self.batch_size[0]) if env_ids is None else torch.as_tensor(env_ids).long().reshape(-1)
+        ids = _env_ids(env_ids, self.batch_size[0], "cpu")
         tasks = self.task.check_tasks(torch.as_tensor(tasks).cpu())
         if tasks.shape[0] != ids.numel():
             raise ValueError(f"set_tasks: {ids.numel()} sub-envs but {tasks.shape[0]} tasks")

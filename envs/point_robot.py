@@ -31,7 +31,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from .partial_steps import partial_step_mask, skip_rows
-from .tabular_env import _positive_int
+from .tabular_env import _env_ids, _positive_int
 
 __all__ = ["PointRobotEnv", "POINT_ROBOT_VARIANTS", "point_robot_reward", "semicircle_goals"]
 
@@ -216,8 +216,7 @@ class PointRobotEnv(EnvBase):
     def set_tasks(self, goals: torch.Tensor, env_ids: torch.Tensor | None = None) -> None:
         """Put the sub-envs ``env_ids`` (default: all) on ``goals`` ``[n, 2]`` until their next trial starts
         (call it after a reset; the observation ``task`` shows the new goal from the next step on)."""
-        ids = torch.arange(self.batch_size[0], device=self.device) if env_ids is None \
-            else torch.as_tensor(env_ids, device=self.device).long().reshape(-1)
+        ids = _env_ids(env_ids, self.batch_size[0], self.device)
         goals = self._check_goals(goals, ids.numel())
         self._goal[ids] = goals
 

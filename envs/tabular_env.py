@@ -58,6 +58,25 @@ def _positive_int(name, value, allow_none=False):
     return value
 
 
+def _env_ids(env_ids, num_envs: int, device) -> torch.Tensor:
+    """``set_tasks``' sub-env indices as a long tensor on ``device`` (all of them for ``None``); each must be
+    a distinct index ``0 ≤ i < num_envs`` (a negative one would wrap to another sub-env, a repeated one give
+    one sub-env two tasks)."""
+    if env_ids is None:
+        return torch.arange(num_envs, device=device)
+    ids = torch.as_tensor(env_ids)
+    if ids.dtype.is_floating_point or ids.dtype.is_complex or ids.dtype == torch.bool:
+        raise ValueError(f"set_tasks: env_ids must be integer indices, got dtype {ids.dtype}")
+    ids = ids.long().reshape(-1).cpu()
+    bad = ids[(ids < 0) | (ids >= num_envs)]
+    if bad.numel():
+        raise ValueError(f"set_tasks: env_ids must lie in 0..{num_envs - 1} (the env's sub-envs), got "
+                         f"{bad.tolist()}")
+    if ids.unique().numel() != ids.numel():
+        raise ValueError(f"set_tasks: env_ids must be distinct, got {ids.tolist()}")
+    return ids.to(device)
+
+
 class TabularBAMDPEnv(EnvBase):
     """Batched Bayes-adaptive MDP env over a :class:`~brl_envs.priors.TabularPrior`.
 
@@ -235,8 +254,7 @@ class TabularBAMDPEnv(EnvBase):
         call it after a reset, e.g. to evaluate on every goal exactly once. Needs ``tasks="prior"``."""
         if self.fixed_task:
             raise ValueError("set_tasks needs an env built with tasks='prior' (this one runs one fixed task)")
-        ids = torch.arange(self.batch_size[0], device=self.device) if env_ids is None \
-            else torch.as_tensor(env_ids, device=self.device).long().reshape(-1)
+        ids = _env_ids(env_ids, self.batch_size[0], self.device)
         if task.batch_size != torch.Size([ids.numel()]):
             raise ValueError(f"set_tasks: {ids.numel()} sub-envs but tasks of batch size {tuple(task.batch_size)}")
         self._write_tasks(task, self._task_index[ids])

@@ -465,6 +465,8 @@ def test_bad_input_is_refused(make_env):
         env.set_tasks(torch.tensor([[0.5], [1.0]]))
     with pytest.raises(ValueError, match="a task is a vector of 1 number"):
         env.set_tasks(torch.zeros(2, 3))
+    with pytest.raises(ValueError, match="env_ids must be distinct"):
+        env.set_tasks(torch.tensor([[1.0], [-1.0]]), env_ids=[1, 1])
     td = env.reset()
     td["action"] = torch.full((2, 6), float("nan"))
     with pytest.raises(ValueError, match="actions must be finite"):

@@ -223,6 +223,8 @@ def test_bad_actions_and_tasks_are_refused():
         env.set_tasks(torch.zeros(3, 2))
     with pytest.raises(ValueError, match="goals must be finite"):
         env.set_tasks(torch.full((2, 2), float("inf")))
+    with pytest.raises(ValueError, match=r"env_ids must lie in 0\.\.1 \(the env's sub-envs\), got \[-1\]"):
+        env.set_tasks(torch.zeros(1, 2), env_ids=[-1])  # would have put sub-env 1 on the goal
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")

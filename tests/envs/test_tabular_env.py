@@ -225,6 +225,14 @@ def test_set_tasks_puts_sub_envs_on_given_goals_until_their_next_trial():
     assert torch.equal(reward == 1.0, prior.goal_cells == 2)
     with pytest.raises(ValueError, match="batch size"):
         env.set_tasks(prior.task_for_goals(prior.goal_cells[:3]))
+    two = prior.task_for_goals(prior.goal_cells[:2])
+    for ids, match in (([0, -1], r"env_ids must lie in 0\.\.20 \(the env's sub-envs\), got \[-1\]"),
+                       ([3, 21], r"got \[21\]"), ([4, 4], "env_ids must be distinct"),
+                       (torch.tensor([0.0, 1.0]), "env_ids must be integer indices")):
+        with pytest.raises(ValueError, match=match):
+            env.set_tasks(two, env_ids=ids)
+    env.set_tasks(two, env_ids=[20, 0])
+    assert env.current_tasks()[[20, 0], 0].long().tolist() == prior.goal_cells[:2].tolist()
     fixed = TabularBAMDPEnv(chain(), num_envs=2, tasks="true")
     with pytest.raises(ValueError, match="tasks='prior'"):
         fixed.set_tasks(chain().sample(2))
