@@ -521,7 +521,9 @@ def train(cfg, run_dir: Path, hyper_path, logger) -> tuple[Path, list]:
 def final_evaluation(cfg, run_dir: Path, policy_dir, logger, history=None) -> dict:
     """Stage 5: per-episode returns on every goal beside the exact references; eval.csv and pictures."""
     manifest, weights = read_stage(policy_dir, "policy")
-    hyper = load_dataset(manifest["sources"]["hyper_dataset"]["path"])
+    # the policy's data came from the env this config describes (or the evaluation would run another one)
+    hyper = load_dataset(manifest["sources"]["hyper_dataset"]["path"],
+                         expect_env=make_base_env(cfg, 1, cfg.env.episodes, 0))
     cfg_vae = OmegaConf.merge(cfg, {"inputs": {"vae": manifest["vae"]}})
     _, vae = _vae_of_hyper_dataset(cfg_vae, hyper)
     agent = build_offline_agent(cfg, OmegaConf.create(manifest["config"]), hyper.data[HYPER_STATE].shape[-1])

@@ -136,6 +136,10 @@ def test_all_stages_run_and_each_stage_reads_the_previous_ones_output(tmp_path):
     again = borel.run(load_config("borel", [*TINY, "stage=eval", f"inputs.policy={run_dir / 'policy'}",
                                             f"output_dir={tmp_path / 'eval'}"]))
     assert again["final"]["returns"] == out["final"]["returns"]
+    # evaluating on another trial structure than the policy was trained on: refused, not run
+    with pytest.raises(ValueError, match=r"field env\.horizon is 15, expected 20"):
+        borel.run(load_config("borel", [*TINY, "stage=eval", f"inputs.policy={run_dir / 'policy'}",
+                                        "env.horizon=20", f"output_dir={tmp_path / 'e1'}"]))
     # a damaged weights file, a changed source: refused with the file named
     shutil.copytree(run_dir, tmp_path / "copy")
     (tmp_path / "copy" / "policy" / "weights.pt").write_bytes(b"garbage")
