@@ -75,7 +75,9 @@ class MetaTask:
         xml: the gymnasium asset's file name; ``frame_skip``: MuJoCo steps per control step.
         horizon, episodes_per_trial: the references' inner episode length and episodes per trial.
         task_dim, obs_dim: sizes of a task vector and of an observation.
-        reset_noise: qpos ``+ U(−c, c)``, qvel ``+ c·N(0, 1)`` at every (inner) episode start.
+        reset_noise: qpos ``+ U(−c, c)``, qvel ``+ c·N(0, 1)`` (``velocity_noise="normal"``: HalfCheetah,
+            Ant) or ``+ U(−c, c)`` (``"uniform"``: Hopper, Walker2d) at every (inner) episode start, as
+            gymnasium's v5 envs and the references draw them.
     """
 
     name = "meta_task"
@@ -86,6 +88,7 @@ class MetaTask:
     task_dim = 1
     obs_dim = 0
     reset_noise = 0.1
+    velocity_noise = "normal"
     #: the task distribution's parameters a family takes at construction (class attributes hold defaults)
     parameters: tuple[str, ...] = ()
 
@@ -471,11 +474,12 @@ class _RandomParams(MetaTask):
     Differences from gymnasium's v5 envs: the control step is 8 × 0.002 s = 0.016 s (the references' old
     models step 4 × 0.004 s; v5's frame skip 4 gives 0.008 s), the velocities in the observation are
     clipped to ±10, the healthy reward is given on every step (as in the references), and the reset noise
-    is the references' 0.005."""
+    is the references' 0.005 (uniform on positions and velocities, as there and in v5)."""
 
     frame_skip = 8
     dt = 0.016
     reset_noise = 5e-3
+    velocity_noise = "uniform"
     info_dim = 1
     per_env_physics = True
     log_scale = 3.0
@@ -618,11 +622,17 @@ class _Physics:
         self.blank = np.empty(self.size)
         mujoco.mj_getState(model, data, self.blank, _STATE)
 
-    def starts(self, n: int, noise: float, rng: np.random.Generator) -> np.ndarray:
+    def starts(self, n: int, noise: float, rng: np.random.Generator, velocity: str = "normal") -> np.ndarray:
+        """``n`` start states: qpos ``+ U(−noise, noise)``, qvel ``+ noise·N(0, 1)`` or, with
+        ``velocity="uniform"``, ``+ U(−noise, noise)``."""
         m = self.model
         state = np.repeat(self.blank[None], n, 0)
         state[:, self.qpos:self.qpos + m.nq] = self.init_qpos + rng.uniform(-noise, noise, (n, m.nq))
-        state[:, self.qvel:self.qvel + m.nv] = self.init_qvel + noise * rng.standard_normal((n, m.nv))
+        if velocity == "uniform":
+            dv = rng.uniform(-noise, noise, (n, m.nv))
+        else:
+            dv = noise * rng.standard_normal((n, m.nv))
+        state[:, self.qvel:self.qvel + m.nv] = self.init_qvel + dv
         return state
 
     def split(self, state: np.ndarray):
@@ -898,7 +908,7 @@ class MujocoMetaEnv(EnvBase):
         return obs.numpy(), info.numpy()
 
     def _fresh(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        state = self._physics.starts(n, self.task.reset_noise, self._rng)
+        state = self._physics.starts(n, self.task.reset_noise, self._rng, self.task.velocity_noise)
         return (state, *self._describe(state, None))
 
     def _output(self, out: dict) -> TensorDictBase:
@@ -1086,7 +1096,7 @@ class MujocoMetaGymEnv(gym.Env):
                 self._task = self.task.sample_tasks(1, gen)
         if self.task.per_env_physics:
             self.task.apply(self.model, self._base_model, self._task[0])
-        state = self._physics.starts(1, self.task.reset_noise, self.np_random)[0]
+        state = self._physics.starts(1, self.task.reset_noise, self.np_random, self.task.velocity_noise)[0]
         mujoco.mj_resetData(self.model, self.data)  # also the solver's warm start: a seeded reset repeats
         mujoco.mj_setState(self.model, self.data, state, _STATE)
         self._t = 0

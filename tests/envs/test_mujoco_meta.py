@@ -524,6 +524,23 @@ def test_random_physics_families_follow_gymnasium_v5_with_the_same_physics(make_
         td = env.step_mdp(td)
 
 
+@pytest.mark.parametrize(("family", "velocity_noise"), [("hopper_rand_params", "uniform"),
+                                                     ("walker_rand_params", "uniform"), ("cheetah_vel", "normal")])
+def test_start_velocities_are_drawn_as_in_gymnasium_v5(make_env, family, velocity_noise):
+    # Hopper / Walker2d (v5 and the references): qvel + U(-c, c); HalfCheetah and Ant: qvel + c·N(0, 1)
+    env = make_env(family, 512, seed=0)
+    c, nv = env.task.reset_noise, env._base_model.nv
+    qvel = env.reset()["observation"][:, -nv:].double() if family != "cheetah_vel" else \
+        env.reset()["observation"][:, 8:17].double()
+    init = torch.as_tensor(env._physics.init_qvel)
+    noise = (qvel - init) / c
+    if velocity_noise == "uniform":
+        assert float(noise.abs().max()) <= 1.0 + 1e-4
+        assert float(noise.std()) == pytest.approx(3 ** -0.5, rel=0.05)
+    else:
+        assert float(noise.abs().max()) > 2.0 and float(noise.std()) == pytest.approx(1.0, rel=0.05)
+
+
 def test_random_physics_tasks_are_redrawn_per_trial_and_checked(make_env):
     env = make_env("hopper_rand_params", 2, horizon=3, episodes_per_trial=1, expose_task=True, seed=0)
     td = env.rollout(6, break_when_any_done=False)
