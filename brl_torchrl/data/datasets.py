@@ -381,6 +381,32 @@ def _check_expect(manifest: dict, expect: Mapping, what: str) -> None:
                              f"comes from another env or task distribution)")
 
 
+def _check_task_entries(tasks, T, what: str) -> None:
+    """The manifest's ``tasks``: one entry per task, with distinct ids, whose rows follow each other
+    (``offset`` the sum of the earlier entries' ``trials``), as :meth:`DatasetWriter.finalize` writes them:
+    an edited entry would otherwise select another task's rows."""
+    if not isinstance(tasks, list):
+        raise ValueError(f"{what}: field tasks must be a list of task entries, got {type(tasks).__name__}")
+    offset, ids = 0, set()
+    for k, e in enumerate(tasks):
+        for field in ("id", "task", "trials", "offset", "transitions"):
+            if not isinstance(e, Mapping) or field not in e:
+                raise ValueError(f"{what}: field tasks[{k}].{field} is missing")
+        for field in ("id", "trials", "offset", "transitions"):
+            if isinstance(e[field], bool) or not isinstance(e[field], int) or e[field] < 0:
+                raise ValueError(f"{what}: field tasks[{k}].{field} must be an integer >= 0, got {e[field]!r}")
+        if e["id"] in ids:
+            raise ValueError(f"{what}: field tasks[{k}].id {e['id']} appears twice")
+        ids.add(e["id"])
+        if e["offset"] != offset:
+            raise ValueError(f"{what}: field tasks[{k}].offset is {e['offset']}, expected {offset} (the rows of "
+                             f"the tasks before it)")
+        if e["transitions"] != e["trials"] * T:
+            raise ValueError(f"{what}: field tasks[{k}].transitions is {e['transitions']}, expected "
+                             f"{e['trials']} trials x {T} steps")
+        offset += e["trials"]
+
+
 def load_dataset(path, *, expect_env: Mapping | Any = None, expect_agent: Mapping | None = None,
                  verify: bool = True) -> TrialDataset:
     """Open the dataset at ``path`` after checking it (every error is a ``ValueError`` naming the file
@@ -415,6 +441,7 @@ def load_dataset(path, *, expect_env: Mapping | Any = None, expect_agent: Mappin
         if field not in manifest:
             raise ValueError(f"{mwhat}: field {field} is missing")
     N, T = manifest["num_trials"], manifest["trial_length"]
+    _check_task_entries(manifest["tasks"], T, mwhat)
     counted = sum(int(e["trials"]) for e in manifest["tasks"])
     if counted != N or manifest["num_transitions"] != N * T:
         raise ValueError(f"{mwhat}: field num_trials/num_transitions ({N}/{manifest['num_transitions']}) "

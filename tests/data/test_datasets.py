@@ -282,6 +282,24 @@ def test_bad_manifest(dataset_dir):
     m.write_text(json.dumps({k: v for k, v in data.items() if k != "schema"}))
     with pytest.raises(ValueError, match="field schema is missing"):
         load_dataset(dataset_dir)
+    # an edited task entry would select another task's rows
+    tasks = [dict(e) for e in data["tasks"]]
+    tasks[1]["offset"] += 1
+    m.write_text(json.dumps({**data, "tasks": tasks}))
+    with pytest.raises(ValueError, match=r"field tasks\[1\]\.offset is 3, expected 2"):
+        load_dataset(dataset_dir)
+    tasks = [dict(e) for e in data["tasks"]]
+    del tasks[2]["trials"]
+    m.write_text(json.dumps({**data, "tasks": tasks}))
+    with pytest.raises(ValueError, match=r"field tasks\[2\]\.trials is missing"):
+        load_dataset(dataset_dir)
+    tasks = [dict(e) for e in data["tasks"]]
+    tasks[2]["id"] = tasks[0]["id"]
+    m.write_text(json.dumps({**data, "tasks": tasks}))
+    with pytest.raises(ValueError, match=r"field tasks\[2\]\.id 0 appears twice"):
+        load_dataset(dataset_dir)
+    m.write_text(good)
+    load_dataset(dataset_dir)
 
 
 def test_wrong_env_or_prior_in_manifest(dataset_dir):
