@@ -99,6 +99,10 @@ CASES = [
     # classical: nested agent parameters included
     ("classical", ["preset.experiments.0.agents.4.epsilon=-0.1"],
      "preset.experiments.0.agents.4.epsilon=-0.1: must be a number >= 0 and <= 1"),
+    ("classical", ["preset.experiments.1.domain=russell_norvig"],
+     "preset.experiments.1.domain='russell_norvig': a domain with terminal states does not fit"),
+    ("classical", ["preset.experiments.2.domain=taxi", "+preset.experiments.2.episode_length=50"],
+     "preset.experiments.2.domain='taxi': a domain with terminal states does not fit"),
     ("classical", ["preset.experiments.0.agents.4.lr=abc"],
      "preset.experiments.0.agents.4.lr='abc': must be a finite"),
     ("classical", ["+preset.experiments.0.agents.4.gama=0.5"],

@@ -105,8 +105,13 @@ def exploration_value_iteration(mdp: SparseTabularMDP, optimistic: torch.Tensor,
     fixed = torch.broadcast_to(optimistic, r_bar.shape).flatten(-2).any(-1)
     q = None
     span = torch.full(v.shape[:-1], float("inf"), dtype=v.dtype, device=v.device)
+
+    def backup(values):  # terminal states are worth 0, whatever their counts: the episode ends there
+        backed_up = r_bar + gamma * mdp.expected_next(mdp.mask_terminal(values))
+        return mdp.mask_terminal(torch.where(optimistic, optimistic_value, backed_up))
+
     for _ in range(max_iterations):
-        q = torch.where(optimistic, optimistic_value, r_bar + gamma * mdp.expected_next(v))
+        q = backup(v)
         v_new = q.max(-1).values
         diff = v_new - v
         v = v_new
@@ -117,9 +122,7 @@ def exploration_value_iteration(mdp: SparseTabularMDP, optimistic: torch.Tensor,
             break
     _on_cap("exploration_value_iteration", on_cap, span < threshold, span, threshold, max_iterations)
     if q is None:  # max_iterations=0 with on_cap="warn": the initial values as they are
-        q = torch.where(optimistic, optimistic_value, r_bar + gamma * mdp.expected_next(v))
-        return q, v
+        return backup(v), v
     mid = gamma / (1 - gamma) * (hi + lo) / 2
-    v = v + mid.unsqueeze(-1)
-    q = torch.where(optimistic, optimistic_value, r_bar + gamma * mdp.expected_next(v))
-    return q, v
+    v = mdp.mask_terminal(v + mid.unsqueeze(-1))
+    return backup(v), v

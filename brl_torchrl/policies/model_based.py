@@ -163,7 +163,8 @@ class BeliefPlanningPolicy(StatefulPolicy):
               values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Batched VI on ``(probs, rewards)`` warm-started from ``values``; returns ``(Q [m, S, A], V [m, S])``."""
         mdp = SparseTabularMDP(self.posterior.successors.to(probs.device), probs, rewards,
-                               discount=self.discount, validate=False)
+                               terminal=self.posterior.terminal.to(probs.device), discount=self.discount,
+                               validate=False)
         # a per-step, warm-started solve: a best-effort plan at the sweep cap (logged), not an error
         if self.solver == "policy_iteration":
             res = policy_iteration(mdp, initial_values=values, max_iterations=self.max_iterations, on_cap="warn",
@@ -198,7 +199,7 @@ class BeliefPlanningPolicy(StatefulPolicy):
             self._arrays = ({True: post.prior_alpha.to(F64)[post.group].contiguous().numpy(),
                              False: np.zeros(tuple(allowed.shape))}, allowed.to(F64).contiguous().numpy(),
                             post.group.contiguous().numpy(), post.successors.contiguous().numpy(), rewards,
-                            np.zeros(post.num_states, dtype=bool))
+                            post.terminal.cpu().numpy().astype(bool))
         offsets, mask, group, succ, rewards, terminal = self._arrays
         if rewards is None:  # the reward posterior's means, one table per sub-env
             r = post.reward_mean(stats.to(F64))
@@ -509,7 +510,7 @@ class PSRLPolicy(_EpisodicPolicy):
         """The samples' ``τ``-step plans: ``(Q [m, τ, S, A], V_0 [m, S])`` by :func:`finite_horizon`
         (undiscounted, terminal states at 0)."""
         mdp = SparseTabularMDP(self.posterior.successors.to(probs.device), probs, rewards, discount=1.0,
-                               validate=False)
+                               terminal=self.posterior.terminal.to(probs.device), validate=False)
         plan = finite_horizon(mdp, self.horizon, return_q=True)
         return plan.q_values, plan.values[:, 0]
 
@@ -595,7 +596,7 @@ class OptimisticADPPolicy(BeliefPlanningPolicy):
         probs = self.posterior.mean_probs(counts)
         r = self.mean_rewards(stats, counts.shape[0])
         mdp = SparseTabularMDP(self.posterior.successors.to(probs.device), probs, r, discount=self.discount,
-                               validate=False)
+                               terminal=self.posterior.terminal.to(probs.device), validate=False)
         q, v = exploration_value_iteration(mdp, self.posterior.group_totals(counts) < self.n_e,
                                            self.r_plus / (1 - self.discount), self.epsilon,
                                            self.max_iterations, state[self.values_key], on_cap="warn")

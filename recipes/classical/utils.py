@@ -372,9 +372,15 @@ def check_experiment(exp: Mapping, where: str = "experiment") -> dict:
             raise ConfigError(f"{where}.agents.{i}.count_prior=True: not with belief: sparse (the sparse "
                               "Dirichlet-multinomial has no single prior total α₀); use belief: full or prior")
     try:
-        DOMAINS[out["domain"]](**dict(out.get("domain_kwargs") or {}))
-    except (TypeError, ValueError) as err:
+        prior = DOMAINS[out["domain"]](**dict(out.get("domain_kwargs") or {}))
+    except (TypeError, ValueError, ArithmeticError) as err:
         raise ConfigError(f"{where}.domain_kwargs={out.get('domain_kwargs')!r}: {err}") from None
+    if bool(prior.terminal.any()):
+        raise ConfigError(
+            f"{where}.domain={out['domain']!r}: a domain with terminal states does not fit this recipe's protocol "
+            f"(a run is one trial of `steps` steps, scored against the best value of that trial; a terminal state "
+            f"ends the trial early and the collector would start a new one, with a fresh belief, inside the run). "
+            f"Solve it with `brl run planning domains=[{out['domain']}]`")
     return out
 
 

@@ -8,7 +8,8 @@ from torchrl.modules.utils import get_env_transforms_from_module
 from brl_envs import TabularBAMDPEnv
 from brl_envs.domains import chain
 from brl_torchrl.beliefs import DirichletBelief
-from brl_torchrl.policies import BEBPolicy, ExploitPolicy, MBIEEBPolicy, PSRLPolicy, known_rewards
+from brl_torchrl.policies import (BEBPolicy, ExploitPolicy, MBIEEBPolicy, OptimisticADPPolicy, PSRLPolicy,
+                                  known_rewards)
 
 AGENTS = {
     "exploit": lambda b, r, **kw: ExploitPolicy(b, rewards=r, seed=0, **kw),
@@ -97,3 +98,39 @@ def test_the_compiled_action_choice_breaks_ties_as_random_argmax():
     ref = torch.stack([random_argmax(q[torch.arange(500), s], g) for _ in range(20)])
     assert torch.equal(picks[0], ref) and torch.equal(picks[1], ref)
     assert (picks[0][:, 100:] != picks[0][0, 100:]).any()  # ties were broken differently across draws
+
+
+TERMINAL_AGENTS = {
+    "exploit": lambda b, r, **kw: ExploitPolicy(b, rewards=r, seed=0, epsilon=1e-9, **kw),
+    "beb": lambda b, r, **kw: BEBPolicy(b, 0.0, rewards=r, seed=0, epsilon=1e-9, **kw),
+    "mbie_eb": lambda b, r, **kw: MBIEEBPolicy(b, 0.0, rewards=r, seed=0, epsilon=1e-9, **kw),
+    "psrl": lambda b, r, **kw: PSRLPolicy(b, schedule="steps", every=1000, rewards=r, seed=0, epsilon=1e-9, **kw),
+    "adp": lambda b, r, **kw: OptimisticADPPolicy(b, r_plus=1.0, n_e=1, rewards=r, seed=0, epsilon=1e-9,
+                                                  **{k: v for k, v in kw.items() if k != "backend"}),
+}
+
+
+@pytest.mark.parametrize("backend", ["numba", "torch"])
+@pytest.mark.parametrize("name", list(TERMINAL_AGENTS))
+def test_the_planners_stop_at_terminal_states(name, backend):
+    """A terminal state is worth 0 (the episode ends there): the planners' values there are 0, and the
+    posterior-mean planners' start value is that of the posterior-mean MDP solved with its terminal states."""
+    from brl_envs.domains import russell_norvig
+    from brl_torchrl.planning import SparseTabularMDP, value_iteration
+
+    prior = russell_norvig()
+    belief = DirichletBelief.from_prior(prior)
+    rewards = known_rewards(prior, belief)
+    env = TransformedEnv(TabularBAMDPEnv(prior, 2, seed=0, tasks="true"), belief)
+    policy = TERMINAL_AGENTS[name](belief, rewards, discount=0.95, backend=backend)
+    env = env.append_transform(get_env_transforms_from_module(policy))
+    td = env.reset()
+    policy(td)
+    v = td["next", "planner_values"]
+    assert bool(prior.terminal.any()) and float(v[:, prior.terminal].abs().max()) == 0.0
+    if name in ("exploit", "beb", "mbie_eb"):  # a bonus of weight 0: the posterior mean
+        post = belief.posterior
+        mdp = SparseTabularMDP(post.successors, post.mean_probs(td["transition_counts"].double()),
+                               rewards.expand(2, *rewards.shape), terminal=post.terminal, discount=0.95)
+        ref = value_iteration(mdp, epsilon=1e-10).values
+        torch.testing.assert_close(v.double(), ref, rtol=0, atol=1e-6)
