@@ -16,6 +16,7 @@ Beta-Bernoulli or Normal-Gamma reward model.
 """
 from __future__ import annotations
 
+import math
 from collections import defaultdict
 from typing import Iterable, Sequence
 
@@ -107,16 +108,23 @@ class TabularPrior(SuccessorSizes):
                 f"A={self.num_actions}, K={self.num_successors})")
 
 
+def _finite_positive(owner: str, name: str, value) -> torch.Tensor:
+    """``value`` as a float64 tensor, every entry a finite number > 0 (``ValueError`` naming it otherwise:
+    a NaN or infinite parameter would draw NaN rewards, which a Bernoulli env reads as 0)."""
+    t = torch.as_tensor(value, dtype=torch.float64)
+    if not bool((torch.isfinite(t) & (t > 0)).all()):
+        raise ValueError(f"{owner}: {name} must be finite and > 0, got {value}")
+    return t
+
+
 class BetaRewards:
     """Bernoulli rewards with mean ``θ(s,a) ~ Beta(alpha[s,a], beta[s,a])``."""
 
     noise = "bernoulli"
 
     def __init__(self, alpha, beta):
-        self.alpha = torch.as_tensor(alpha, dtype=torch.float64)
-        self.beta = torch.as_tensor(beta, dtype=torch.float64)
-        if (self.alpha <= 0).any() or (self.beta <= 0).any():
-            raise ValueError("BetaRewards: alpha and beta must be > 0")
+        self.alpha = _finite_positive("BetaRewards", "alpha", alpha)
+        self.beta = _finite_positive("BetaRewards", "beta", beta)
 
     def sample(self, batch, generator):
         mean = sample_beta(self.alpha.expand(*batch, *self.alpha.shape),
@@ -130,13 +138,12 @@ class NormalGammaRewards:
     noise = "gaussian"
 
     def __init__(self, mu0=1.0, lam=1.0, a=1.0, b=1.0):
-        for name, v in (("lam", lam), ("a", a), ("b", b)):
-            if not (torch.as_tensor(v) > 0).all():
-                raise ValueError(f"NormalGammaRewards: {name} must be > 0, got {v}")
         self.mu0 = torch.as_tensor(mu0, dtype=torch.float64)
-        self.lam = torch.as_tensor(lam, dtype=torch.float64)
-        self.a = torch.as_tensor(a, dtype=torch.float64)
-        self.b = torch.as_tensor(b, dtype=torch.float64)
+        if not bool(torch.isfinite(self.mu0).all()):
+            raise ValueError(f"NormalGammaRewards: mu0 must be finite, got {mu0}")
+        self.lam = _finite_positive("NormalGammaRewards", "lam", lam)
+        self.a = _finite_positive("NormalGammaRewards", "a", a)
+        self.b = _finite_positive("NormalGammaRewards", "b", b)
 
     def sample(self, batch, generator, shape):
         a = self.a.expand(*batch, *shape)
@@ -432,12 +439,20 @@ class GoalPrior(TabularPrior):
         self.goal_cells = torch.as_tensor(list(goal_cells), dtype=torch.long)
         if len(self.goal_cells) == 0 or ((self.goal_cells < 0) | (self.goal_cells >= S)).any():
             raise ValueError(f"goal_cells must be a non-empty list of states in [0, {S})")
-        self.goal_reward = goal_reward
-        self.step_reward = step_reward
-        self.initial = torch.zeros(S, dtype=torch.float64)
-        self.initial[initial] = 1
+        for field, value in (("goal_reward", goal_reward), ("step_reward", step_reward)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"GoalPrior: {field} must be a finite number, got {value!r}")
+        if goal_reward == step_reward:  # the goal could never be told apart from another cell
+            raise ValueError(f"GoalPrior: goal_reward and step_reward must differ, both are {goal_reward!r}")
+        self.goal_reward = float(goal_reward)
+        self.step_reward = float(step_reward)
+        if isinstance(initial, torch.Tensor) and initial.ndim == 0 and not initial.is_floating_point():
+            initial = int(initial)
+        if isinstance(initial, bool) or not isinstance(initial, int):
+            raise ValueError(f"GoalPrior: initial must be a start state index, got {initial!r}")
+        self.initial = _initial_distribution(initial, S)
         self.terminal = torch.zeros(S, dtype=torch.bool)
-        self.discount = discount
+        self.discount = _check_prior_discount(discount)
         self.name = name
         self.coords = coords
 

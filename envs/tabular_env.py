@@ -173,6 +173,7 @@ class TabularBAMDPEnv(EnvBase):
         if start == "uniform":  # every non-terminal state equally likely (BOReL's collection starts)
             init = (~prior.terminal.to(dev)).to(torch.float32)
             init = init / init.sum()
+        self._init = init  # the start distribution the env draws from (task_mdp reports it)
         self._init_cdf = init.cumsum(0)
         self._init_state = int(init.argmax()) if bool((init == 1).any()) else None
         self._coords = prior.coords.to(dev, torch.float32) if prior.coords is not None else None
@@ -278,14 +279,15 @@ class TabularBAMDPEnv(EnvBase):
 
     def task_mdp(self, discount: float | None = None) -> SparseTabularMDP:
         """The MDPs of the sub-envs' current tasks as one ``[N]``-batched
-        :class:`~brl_torchrl.planning.SparseTabularMDP` (float64). Privileged: for oracles, exact
+        :class:`~brl_torchrl.planning.SparseTabularMDP` (float64), with the start distribution the env
+        draws from (``start="uniform"``: every non-terminal state). Privileged: for oracles, exact
         optima and regret, never for a non-oracle agent."""
         S, A, K = self.num_states, self.num_actions, self.num_successors
         cdf = self._cdf.view(-1, S, A, K)[self._task_index].to(torch.float64)
         probs = torch.diff(cdf, dim=-1, prepend=torch.zeros_like(cdf[..., :1]))
         rewards = self._rew.view(-1, S, A, K)[self._task_index].to(torch.float64)
         return SparseTabularMDP(
-            self._succ.view(S, A, K), probs, rewards, initial=self.prior.initial.to(self.device),
+            self._succ.view(S, A, K), probs, rewards, initial=self._init.to(torch.float64),
             terminal=self._terminal, discount=self.prior.discount if discount is None else discount,
             validate=False,
         )

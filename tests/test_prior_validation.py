@@ -4,7 +4,8 @@ import math
 import pytest
 import torch
 
-from brl_torchrl.priors import DirichletMDPPrior
+from brl_envs.domains import bernoulli_bandit, random_dirichlet_mdp, varibad_gridworld
+from brl_torchrl.priors import BetaRewards, DirichletMDPPrior, GoalPrior
 
 
 def _prior(**kw):
@@ -62,3 +63,41 @@ def test_initial_validated():
         _prior(initial=torch.tensor([1.0, 0.0, 0.0]))
     assert _prior(initial=torch.tensor([0.25, 0.75])).initial.tolist() == [0.25, 0.75]
     assert _prior(initial=1).initial.tolist() == [0.0, 1.0]
+
+
+@pytest.mark.parametrize(("build", "match"), [
+    # a NaN or infinite reward-prior parameter draws NaN rewards (a Bernoulli env would pay 0 for ever)
+    (lambda: bernoulli_bandit(alpha=math.inf),
+     "BetaRewards: alpha must be finite and > 0"),
+    (lambda: BetaRewards(math.nan, 1.0),
+     "BetaRewards: alpha must be finite and > 0"),
+    (lambda: random_dirichlet_mdp(reward_mu0=math.nan),
+     "NormalGammaRewards: mu0 must be finite"),
+    (lambda: random_dirichlet_mdp(reward_lam=math.inf),
+     "NormalGammaRewards: lam must be finite and > 0"),
+    (lambda: random_dirichlet_mdp(reward_a=math.inf),
+     "NormalGammaRewards: a must be finite and > 0"),
+    (lambda: random_dirichlet_mdp(num_actions=0),
+     "random_dirichlet_mdp: num_actions must be a positive integer, got 0"),
+    (lambda: random_dirichlet_mdp(num_states=0),
+     "random_dirichlet_mdp: num_states must be a positive integer, got 0"),
+    (lambda: random_dirichlet_mdp(concentration=math.nan),
+     "random_dirichlet_mdp: concentration must be a finite number > 0"),
+])
+def test_reward_priors_and_random_mdp_sizes_are_checked(build, match):
+    with pytest.raises(ValueError, match=match):
+        build()
+
+
+@pytest.mark.parametrize(("kwargs", "match"), [
+    ({"initial": -1}, r"initial: start state -1 is not a state in \[0, 25\)"),  # wrapped to state 24
+    ({"initial": 1.5}, "GoalPrior: initial must be a start state index"),
+    ({"discount": 5.0}, r"discount must lie in \[0, 1\], got 5.0"),
+    ({"discount": math.nan}, r"discount must lie in \[0, 1\]"),
+    ({"goal_reward": math.nan}, "GoalPrior: goal_reward must be a finite number"),
+    ({"goal_reward": -0.1, "step_reward": -0.1}, "goal_reward and step_reward must differ"),
+])
+def test_goal_prior_checks_its_arguments(kwargs, match):
+    g = varibad_gridworld()
+    with pytest.raises(ValueError, match=match):
+        GoalPrior(g.successors, g.goal_cells.tolist(), **kwargs)

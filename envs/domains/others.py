@@ -1,6 +1,8 @@
 """Taxi (from gymnasium's ``Taxi-v3`` tables), Bernoulli bandits and random Dirichlet MDPs."""
 from __future__ import annotations
 
+import math
+
 import torch
 
 from ..priors import BetaRewards, DirichletMDPPrior, NormalGammaRewards, successor_form
@@ -123,10 +125,13 @@ def random_dirichlet_mdp(num_states: int = 10, num_actions: int = 5,
     ``concentration``), Gaussian rewards with a Normal-Gamma prior (μ0 = 1, λ = 1, a = b = 1 by
     default: precision ``τ ~ Gamma(a, rate b)``, mean ``μ ~ N(μ0, 1/(λτ))``). Large equal ``a = b``
     fix the noise variance at 1 (``τ ≈ 1``), so that only the means are unknown."""
+    for field, value in (("num_states", num_states), ("num_actions", num_actions)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"random_dirichlet_mdp: {field} must be a positive integer, got {value!r}")
     S, A = num_states, num_actions
     c = 1.0 / S if concentration is None else concentration
-    if c <= 0:
-        raise ValueError(f"random_dirichlet_mdp: concentration must be > 0, got {c}")
+    if isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c) or c <= 0:
+        raise ValueError(f"random_dirichlet_mdp: concentration must be a finite number > 0, got {c!r}")
     succ = torch.arange(S).view(1, 1, S).expand(S, A, S).clone()
     return DirichletMDPPrior(
         succ, torch.arange(S * A).view(S, A), torch.full((S * A, S), float(c)),

@@ -320,3 +320,20 @@ def test_a_reset_leaves_the_stored_outputs_of_earlier_steps_alone(backend, obser
     assert (td["next", "episode"][end] == 1).all()
     start = env.prior.coords[0] if observation_mode == "coords" else torch.tensor(0)
     assert not (td["next", "observation"][end] == start).all()  # moving right leaves the start cell
+
+
+def test_task_mdp_reports_the_start_distribution_the_env_draws_from():
+    from brl_torchrl.planning import value_iteration
+
+    prior = chain()
+    env = TabularBAMDPEnv(prior, 4000, start="uniform", tasks="true", seed=0)
+    starts = env.reset()["observation"].reshape(-1)
+    mdp = env.task_mdp(discount=0.95)
+    empirical = torch.bincount(starts, minlength=5).double() / starts.numel()
+    torch.testing.assert_close(mdp.initial, torch.full_like(mdp.initial, 0.2))
+    assert float((empirical - mdp.initial[0]).abs().max()) < 0.03
+    res = value_iteration(mdp, epsilon=1e-10)
+    # the value of a uniform start is the mean of the states' values, not the value of state 0
+    torch.testing.assert_close(res.value_from_start(mdp), res.values.mean(-1))
+    assert torch.equal(TabularBAMDPEnv(prior, 1, tasks="true").task_mdp().initial.reshape(-1),
+                       prior.initial.to(torch.float64))
