@@ -108,3 +108,14 @@ def test_classical_bad_inputs_fail_before_any_run(tmp_path, capsys):
     assert "preset.experiments.0.domain='atlantis': must be one of" in capsys.readouterr().err
     assert main(["run", "classical", "runs=1", f"output_dir={tmp_path}"]) == 2
     assert not list(tmp_path.rglob("*.csv"))
+
+
+def test_a_sampled_domains_values_do_not_depend_on_the_other_domains_in_the_list(tmp_path):
+    def oracle(domains, sub):
+        main(["run", "planning", f"domains=[{domains}]", "num_sampled_tasks=50", f"output_dir={tmp_path / sub}",
+              "logger.backend=none"])
+        (run_dir,) = (tmp_path / sub).iterdir()
+        with open(run_dir / "planning.csv") as f:
+            return {r["domain"]: float(r["value"]) for r in csv.DictReader(f)}["bernoulli_bandit"]
+
+    assert oracle("bernoulli_bandit", "alone") == oracle("generalised_chain,bernoulli_bandit", "second")

@@ -11,6 +11,7 @@ and logs the values to the configured logger (step 1: the values do not depend o
 from __future__ import annotations
 
 import time
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -169,6 +170,12 @@ class PlanningConfig(RunConfig):
     output_dir: str = setting("runs/planning", check=check_output_dir)
 
 
+def domain_generator(seed: int, name: str) -> torch.Generator:
+    """The generator of one domain's sampled tasks: from the seed and the domain's name, so a domain's
+    values do not depend on which other domains the list holds, or in which order."""
+    return torch.Generator().manual_seed(int(seed) * 1_000_003 + zlib.crc32(name.encode()))
+
+
 def check_config(cfg) -> dict:
     """The config checked against :class:`PlanningConfig` (a ``ConfigError`` names the field)."""
     return validate(config_dict(cfg), PlanningConfig)
@@ -181,10 +188,10 @@ def run(cfg, overrides=None) -> list[Row]:
     check_config(cfg)
     run_dir = make_run_dir(cfg, "planning", overrides)
     logger = make_logger(cfg.logger, run_dir, OmegaConf.to_container(cfg, resolve=True))
-    gen = torch.Generator().manual_seed(int(cfg.seed))
     rows: list[Row] = []
     t0 = time.perf_counter()
     for name in cfg.domains:
+        gen = domain_generator(cfg.seed, name)
         rows += solve_domain(name, float(cfg.epsilon), int(cfg.num_sampled_tasks), gen)
     elapsed = time.perf_counter() - t0
     print(format_table(HEADER, table_rows(rows)))
