@@ -306,6 +306,10 @@ class DirichletPosterior(SuccessorSizes, torch.nn.Module):
         batch = counts.shape[:-2]
         G, K = self.num_groups, self.num_outcomes
         s, a, s_next = s.reshape(-1), a.reshape(-1), s_next.reshape(-1)
+        n = batch.numel()
+        if not s.numel() == a.numel() == s_next.numel() == n:  # the compiled loop reads one of each per row
+            raise ValueError(f"update_counts: one (s, a, s') per batch element of counts {tuple(batch)}, got "
+                             f"{s.numel()} / {a.numel()} / {s_next.numel()} entries")
         if counts.device.type == "cpu" and _compiled_counts() is not None:
             out, i, why = _compiled_counts()(counts.reshape(-1, G * K).contiguous().numpy(), K,
                                              self.outcome_index.numpy(), self.group.numpy(), s.long().numpy(),

@@ -123,3 +123,7 @@ def test_compiled_count_update_equals_the_tensor_update(monkeypatch, dtype):
         post.update_counts(counts[:1], torch.tensor([0]), torch.tensor([0]), torch.tensor([bad]))
     with pytest.raises(IndexError, match="outside the posterior's 5 states and 2 actions"):
         post.update_counts(counts[:1], torch.tensor([0]), torch.tensor([2]), torch.tensor([0]))
+    # one observation per row, never broadcast (the compiled loop would read past the end of s)
+    with pytest.raises(ValueError, match=r"one \(s, a, s'\) per batch element of counts \(64,\), got 1 / 64 / 64"):
+        zeros = torch.zeros(64, dtype=torch.long)
+        post.update_counts(counts, torch.tensor([0]), zeros, zeros)
