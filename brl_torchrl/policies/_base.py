@@ -51,6 +51,9 @@ def greedy_at(q: torch.Tensor, s: torch.Tensor, generator: torch.Generator | Non
     kernel = _compiled_greedy() if compiled and q.device.type == "cpu" and q.dtype == torch.float64 else None
     if kernel is None:
         return random_argmax(q[torch.arange(n, device=q.device), s], generator)
+    if q.shape[0] != n or (n and not 0 <= int(s.min()) <= int(s.max()) < q.shape[1]):
+        raise IndexError(f"greedy_at: states {tuple(s.shape)} in [0, {q.shape[1]}) for q of shape "
+                         f"{tuple(q.shape)} (one state per row), got states in [{int(s.min())}, {int(s.max())}]")
     noise = torch.rand((n, q.shape[-1]), generator=generator, dtype=torch.float32)
     return torch.from_numpy(kernel(q.contiguous().numpy(), s.long().contiguous().numpy(), noise.numpy(), 1e-9))
 

@@ -98,6 +98,11 @@ def test_the_compiled_action_choice_breaks_ties_as_random_argmax():
     ref = torch.stack([random_argmax(q[torch.arange(500), s], g) for _ in range(20)])
     assert torch.equal(picks[0], ref) and torch.equal(picks[1], ref)
     assert (picks[0][:, 100:] != picks[0][0, 100:]).any()  # ties were broken differently across draws
+    # a state outside q, or fewer rows than states: refused, never read past the end
+    with pytest.raises(IndexError, match=r"greedy_at: states \(500,\) in \[0, 4\)"):
+        greedy_at(q, torch.full((500,), 4), g)
+    with pytest.raises(IndexError, match="one state per row"):
+        greedy_at(q[:10], s, g)
 
 
 TERMINAL_AGENTS = {
