@@ -119,3 +119,34 @@ def test_a_sampled_domains_values_do_not_depend_on_the_other_domains_in_the_list
             return {r["domain"]: float(r["value"]) for r in csv.DictReader(f)}["bernoulli_bandit"]
 
     assert oracle("bernoulli_bandit", "alone") == oracle("generalised_chain,bernoulli_bandit", "second")
+
+
+def test_the_classical_optimum_follows_the_criterion_and_the_episodes():
+    """The oracle's value under the experiment's own protocol. Chain from state 0: the best first step
+    is action b, 2 w.p. 0.8 (1.6 expected), and it returns to state 0; 20 one-step (or two-step) episodes
+    discounted by 0.95 over the run give 1.6 · (1 − 0.95²⁰) / 0.05 = 20.528. A bandit with arms 0.3 and
+    0.7 pulled 10 times at γ 0.9: 0.7 · (1 − 0.9¹⁰) / 0.1 = 4.5592."""
+    from brl_recipes.classical.utils import check_experiment, make_env, optimum
+
+    def best(**exp):
+        exp = check_experiment({"name": "x", "runs": 2, "agents": ["random"], **exp})
+        env, *_ = make_env(exp, 2, 0)
+        env.reset()
+        return optimum(env, exp)
+
+    for ep in (1, 2):
+        got = best(domain="chain", steps=20, discount=0.95, criterion="discounted", episode_length=ep)
+        assert got.tolist() == pytest.approx([1.6 * (1 - 0.95 ** 20) / 0.05] * 2, abs=1e-5)  # float32 tables
+    got = best(domain="bernoulli_bandit", domain_kwargs={"means": [0.3, 0.7]}, steps=10, discount=0.9,
+               criterion="discounted")
+    assert got.tolist() == pytest.approx([0.7 * (1 - 0.9 ** 10) / 0.1] * 2, abs=1e-5)
+
+
+def test_a_classical_experiment_takes_the_schemas_defaults_and_names_are_unique(tmp_path, capsys):
+    from brl_recipes.classical.utils import check_experiment
+
+    exp = check_experiment({"name": "x", "domain": "chain", "steps": 10, "runs": 2, "agents": ["random"]})
+    assert exp["discount"] == 0.95 and exp["criterion"] == "total" and exp["belief"] == "prior"
+    assert main(["run", "classical", "preset=bandit", "preset.experiments.1.name=${preset.experiments.0.name}",
+                 f"output_dir={tmp_path}", "logger.backend=none"]) == 2
+    assert "is used by more than one experiment" in capsys.readouterr().err

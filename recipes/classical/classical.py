@@ -105,6 +105,10 @@ def check_config(cfg) -> dict:
     exps = [check_experiment(exp, where=f"preset.experiments.{i}")
             for i, exp in enumerate(out["preset"]["experiments"])]
     names = [e["name"] for e in exps]
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise ConfigError(f"preset.experiments: the name {repeated[0]!r} is used by more than one experiment; the "
+                          f"results table, plot and logged metrics are keyed by name")
     if out.get("experiments") is not None:
         unknown = [n for n in out["experiments"] if n not in names]
         if unknown:
@@ -169,6 +173,9 @@ def run(cfg, overrides=None):
     """Run the preset; ``overrides`` (the command line's, for the run's ``.hydra/overrides.yaml``)."""
     check_config(cfg)
     preset = OmegaConf.to_container(cfg.preset, resolve=True)
+    # the checked experiments: the schema's defaults filled in for the keys a preset leaves out
+    preset["experiments"] = [check_experiment(e, where=f"preset.experiments.{i}")
+                             for i, e in enumerate(preset["experiments"])]
     if cfg.experiments is not None:
         preset["experiments"] = [e for e in preset["experiments"] if e["name"] in cfg.experiments]
         preset["references"] = [r for r in preset.get("references") or [] if r["experiment"] in cfg.experiments]

@@ -1,6 +1,7 @@
 """Builders of the classical comparison recipe: envs, beliefs, agents, criteria."""
 from __future__ import annotations
 
+import dataclasses
 import difflib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -353,6 +354,11 @@ def check_experiment(exp: Mapping, where: str = "experiment") -> dict:
     missing = [f for f in ("name", "domain", "steps", "runs") if f not in out]
     if missing:
         raise ConfigError(f"{where}: missing {', '.join(missing)}")
+    for f in dataclasses.fields(ExperimentConfig):  # the schema's defaults for the keys left out
+        if f.name not in out and f.default is not dataclasses.MISSING:
+            out[f.name] = f.default
+        elif f.name not in out and f.default_factory is not dataclasses.MISSING:
+            out[f.name] = f.default_factory()
     ep = out.get("episode_length")
     if ep is not None and out["steps"] % ep:
         raise ConfigError(f"{where}.episode_length={ep}: must divide steps={out['steps']}")
@@ -420,9 +426,16 @@ def optimum(env, exp) -> torch.Tensor:
     crit, T = exp.get("criterion", "total"), exp["steps"]
     ep = exp.get("episode_length")
     if mdp.num_states == 1:
-        # a bandit: the oracle knows the arm means
-        return T * mdp.expected_rewards()[:, 0].max(-1).values
+        # a bandit: the oracle pulls the best arm every step
+        best = mdp.expected_rewards()[:, 0].max(-1).values
+        if crit == "discounted":
+            return best * sum(exp["discount"] ** t for t in range(T))
+        return T * best
     if crit == "discounted":
+        if ep:  # T / ep episodes from the start, discounted over the whole run: Σ_e γ^(e·ep) V^γ_ep(s0)
+            g = exp["discount"]
+            episode = finite_horizon(mdp, ep, discount=g).value_from_start(mdp)
+            return sum(g ** (e * ep) for e in range(T // ep)) * episode
         return finite_horizon(mdp, T, discount=exp["discount"]).value_from_start(mdp)
     if ep:
         return (T // ep) * finite_horizon(mdp, ep).value_from_start(mdp)

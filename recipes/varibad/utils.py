@@ -228,6 +228,17 @@ def check_config(cfg) -> dict:
         raise ConfigError(f"collector.noisy_first_episodes={col['noisy_first_episodes']}: noisy first episodes "
                           f"need a non-recurrent agent (varibad, oracle, belief_oracle, average): RL²'s "
                           f"minibatches are whole trials, which they would leave part-masked; set it to 0")
+    v = out["vae"]
+    if out["agent"] == "varibad" and v["updates"] > 0 and v["batch_trials"] > v["buffer_trials"]:
+        raise ConfigError(f"vae.batch_trials={v['batch_trials']}: larger than vae.buffer_trials="
+                          f"{v['buffer_trials']}, the most trials the VAE's buffer holds (it would never train)")
+    e = out["env"]
+    if out["agent"] != "rl2" and e["horizon"] is not None and e["episodes"] is not None:
+        frames = e["num_envs"] * e["horizon"] * e["episodes"]
+        m = out["loss"]["minibatches"]
+        if m > frames or (col["noisy_first_episodes"] == 0 and frames % m):
+            raise ConfigError(f"loss.minibatches={m}: it must divide the batch's env.num_envs x env.horizon x "
+                              f"env.episodes = {frames} frames (equal minibatches of whole frames)")
     if out["env"]["num_envs"] % col["workers"]:
         raise ConfigError(f"collector.workers={col['workers']}: it must divide env.num_envs="
                           f"{out['env']['num_envs']} (each worker steps num_envs / workers sub-envs)")
