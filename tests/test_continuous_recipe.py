@@ -296,3 +296,36 @@ def test_rl2_can_still_feed_the_state_and_the_raw_gru_state_to_its_policy():
     h, obs = torch.randn(3, 16), torch.randn(3, 2)
     out = hyper(TensorDict({"observation": obs, "rl2_features": h}, [3]))["hyper_state"]
     torch.testing.assert_close(out, torch.cat([h, obs], -1))
+
+
+def test_the_behaviour_picture_reads_each_episodes_own_steps_when_a_robot_falls(monkeypatch):
+    """Hopper falls within a few steps under an untrained policy: its trial ends before k·H steps, and the
+    picture's per-episode returns are those of the trial's episodes (``per_episode_returns``), not sums over
+    fixed blocks of H steps that run into the next trial."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from brl_recipes.varibad import visualise
+    from brl_recipes.varibad.utils import env_info, make_prior, per_episode_returns
+
+    cfg = load_config("varibad", ["env=hopper_rand_params", "agent=oracle", "env.horizon=40", "env.episodes=2",
+                                  "env.num_envs=2", "network.layers=[8]", "logger.backend=none",
+                                  "eval.exploration=random"])
+    torch.manual_seed(0)
+    agent = make_agent(cfg, make_prior(cfg), "cpu", env_info(cfg))
+    seen = {}
+
+    def keep(*args, **kwargs):
+        seen["td"] = td = rollout(*args, **kwargs)
+        return td
+
+    rollout = visualise.rollout_trial
+    monkeypatch.setattr(visualise, "rollout_trial", keep)
+    fig = visualise.task_figure(agent, cfg, seed=1, tasks_shown=4)
+    td = seen["td"]
+    assert bool(td["next", "done"][:, :-1].any())  # some trial ended early: the case in question
+    shown = [[float(t.get_text().split("return ")[1]) for t in ax.get_legend().get_texts()
+              if "return" in t.get_text()] for ax in fig.axes]
+    expected = per_episode_returns(td, 2)
+    for i, row in enumerate(shown):
+        assert row == pytest.approx([round(float(x), 1) for x in expected[i]][:len(row)], abs=0.051)

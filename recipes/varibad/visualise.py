@@ -8,7 +8,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 
 from brl_envs import PointRobotEnv  # noqa: E402
-from brl_recipes.varibad.utils import eval_exploration, make_env, rollout_trial, sample_env_tasks  # noqa: E402
+from brl_recipes.varibad.utils import (eval_exploration, make_env, per_episode_returns, rollout_trial,  # noqa: E402
+                                      sample_env_tasks)
 from brl_torchrl.beliefs import GoalPosterior  # noqa: E402
 
 __all__ = ["curves_figure", "belief_figure", "belief_trajectory", "task_figure", "XY_FAMILIES"]
@@ -170,7 +171,12 @@ def task_figure(agent, cfg, seed: int = 0, tasks_shown: int = 4, title: str = ""
     env = make_env(cfg, tasks_shown, episodes, seed, torch.device(cfg.device), agent, split="test")
     tasks = _shown_tasks(cfg, env, tasks_shown)
     td = rollout_trial(env, agent.policy, episodes * H, eval_exploration(cfg), tasks.to(env.device)).cpu()
-    returns = td["next", "reward"].squeeze(-1).reshape(tasks_shown, episodes, H).sum(-1)
+    # the steps of each episode of the first trial: a robot that falls ends its episode (and its trial) early
+    returns = per_episode_returns(td, episodes)
+    done = td["next", "done"].reshape(td.shape).long()
+    in_trial = (done.cumsum(-1) - done) == 0
+    steps_of = [[torch.nonzero(in_trial[i] & (td["episode"][i] == e)).flatten() for e in range(episodes)]
+                for i in range(tasks_shown)]
     fig, axes = plt.subplots(1, tasks_shown, figsize=(3.1 * tasks_shown, 3.2), squeeze=False)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     xy = cfg.env.name in XY_FAMILIES
@@ -190,17 +196,17 @@ def task_figure(agent, cfg, seed: int = 0, tasks_shown: int = 4, title: str = ""
             if radius:
                 ax.add_patch(Circle(task[:2].tolist(), radius, color="gold", alpha=0.35, lw=0))
             ax.plot(*task[:2].tolist(), "*", color="gold", mec="k", mew=0.4, ms=10)
-            for e in range(episodes):
-                seg = torch.cat([start[e * H: e * H + 1], pos[e * H:(e + 1) * H]])
+            for e, idx in enumerate(steps_of[i]):
+                if not idx.numel():
+                    continue
+                seg = torch.cat([start[idx[:1]], pos[idx]])
                 ax.plot(seg[:, 0], seg[:, 1], "-", color=colors[e % len(colors)], lw=1.1,
                         label=f"episode {e + 1}: return {float(returns[i, e]):.1f}")
             ax.set_aspect("equal", adjustable="datalim")
             ax.set_title(f"goal ({task[0]:.2f}, {task[1]:.2f})", fontsize=8)
         else:
-            steps = torch.arange(1, episodes * H + 1)
-            for e in range(episodes):
-                sl = slice(e * H, (e + 1) * H)
-                ax.plot(steps[sl], velocity[i, sl], "-", color=colors[e % len(colors)], lw=0.9,
+            for e, idx in enumerate(steps_of[i]):
+                ax.plot(idx + 1, velocity[i, idx], "-", color=colors[e % len(colors)], lw=0.9,
                         label=f"episode {e + 1}: return {float(returns[i, e]):.1f}")
             if target is not None:
                 ax.axhline(float(target[i]), color="k", ls="--", lw=0.9, label=f"target {float(target[i]):.2f}")
