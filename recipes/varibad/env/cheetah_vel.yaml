@@ -8,8 +8,8 @@
 # Linear + ReLU (the reference's: network.embedding_activation=tanh). The policy's normc initialisation
 # and the value loss clipped at PPO's clip parameter are the reference's (its variBAD, RL² and average
 # configurations all have them); they are the defaults here since 2026-12-24, measured on 3 seeds of
-# variBAD and 2 of RL² (docs/continuous.md); so is the value loss's weight 0.25 (since 2026-12-25, 4 seeds each
-# of variBAD and RL²).
+# variBAD and 2 of RL² (docs/continuous.md); so is the value loss's weight 0.25 (since 2026-12-25, 4 seeds of
+# variBAD; RL² keeps 0.5, its better weight at this budget).
 # The ELBO is subsampled as the reference does (50 posteriors x 50 decodes, summed as drawn).
 # agent=rl2 takes the reference's RL² configuration (since 2026-12-24; until then it took variBAD's policy):
 # the policy reads relu(Linear(128, 256)) of the GRU's state and not the state, through one layer of 128;
@@ -34,7 +34,9 @@ loss:
   minibatches: "${for_agent:${agent},{rl2: 4},8}"  # the reference's RL²: 4 (3 200 frames each)
   clip_epsilon: 0.1
   clip_value: 0.1
-  critic_coef: 0.25  # the reference halves its Huber value loss before its coefficient 0.5 (since 2026-12-25)
+  # the reference halves its Huber value loss before its coefficient 0.5 (since 2026-12-25); RL² keeps 0.5,
+  # which measured better for it here (4 seeds with variBAD's policy, 2 with its own; docs/continuous.md)
+  critic_coef: "${for_agent:${agent},{rl2: 0.5},0.25}"
   entropy_coef: 0.01
   gamma: 0.97
   gae_lambda: 0.9
