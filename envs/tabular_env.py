@@ -9,8 +9,6 @@ episode ends (as in variBAD).
 """
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -18,6 +16,7 @@ from torchrl.data import Bounded, Categorical, Composite, OneHot, Unbounded
 from torchrl.envs import EnvBase
 
 from brl_torchrl.planning import SparseTabularMDP
+from brl_torchrl.planning.solvers import _numba_wanted
 
 from .partial_steps import partial_step_mask, skip_rows
 from .priors import TabularPrior
@@ -32,17 +31,7 @@ BACKENDS = ("auto", "torch", "numba")
 def _compiled_step(backend: str, device: torch.device):
     """The compiled step kernel where ``backend`` wants it (``"auto"``: numba installed and the env on
     the CPU), else ``None`` (the torch step)."""
-    if backend == "torch":
-        return None
-    found = importlib.util.find_spec("numba") is not None
-    if backend == "numba" and not found:
-        raise ValueError("TabularBAMDPEnv: backend='numba' needs the numba package (backend='auto' falls back "
-                         "to the torch step)")
-    if device is not None and torch.device(device).type != "cpu":
-        if backend == "numba":
-            raise ValueError(f"TabularBAMDPEnv: backend='numba' steps on the CPU; the env is on {device}")
-        return None
-    if not found:
+    if not _numba_wanted("TabularBAMDPEnv", backend, "cpu" if device is None else device):
         return None
     from ._tabular_numba import tabular_step
 
@@ -345,7 +334,7 @@ class TabularBAMDPEnv(EnvBase):
             out["task"] = self.current_tasks()
         return TensorDict(out, batch_size=self.batch_size, device=dev)
 
-    def _compiled_step(self, action: torch.Tensor) -> TensorDictBase:
+    def _step_compiled(self, action: torch.Tensor) -> TensorDictBase:
         """:meth:`_step` without a partial-step mask, by the compiled kernel, on the same draws."""
         N, K = self.batch_size[0], self.num_successors
         empty = np.empty(0, np.float32)
@@ -395,7 +384,7 @@ class TabularBAMDPEnv(EnvBase):
                              f"{bad[:8].tolist()}")
         active = partial_step_mask(tensordict, N, self.device)
         if active is None and self._compiled is not None:
-            return self._compiled_step(action.reshape(N))
+            return self._step_compiled(action.reshape(N))
         s = self._state
         sa = s * A + action.reshape(N)
         row = self._task_index * (self.num_states * A) + sa

@@ -12,7 +12,6 @@ The policy therefore runs unchanged in multi-process collectors and under partia
 from __future__ import annotations
 
 import functools
-import importlib.util
 
 import torch
 from tensordict import TensorDictBase
@@ -22,6 +21,7 @@ from torchrl.envs.transforms import TensorDictPrimer
 
 from brl_torchrl.beliefs.dirichlet import DirichletBelief
 from brl_torchrl.encoding import from_index, to_index
+from brl_torchrl.planning.solvers import numba_available
 from brl_torchrl.posteriors import DirichletPosterior
 
 __all__ = ["BeliefReader", "StatefulPolicy", "random_argmax", "greedy_at", "positive_int"]
@@ -51,16 +51,18 @@ def greedy_at(q: torch.Tensor, s: torch.Tensor, generator: torch.Generator | Non
     kernel = _compiled_greedy() if compiled and q.device.type == "cpu" and q.dtype == torch.float64 else None
     if kernel is None:
         return random_argmax(q[torch.arange(n, device=q.device), s], generator)
-    if q.shape[0] != n or (n and not 0 <= int(s.min()) <= int(s.max()) < q.shape[1]):
+    noise = torch.rand((n, q.shape[-1]), generator=generator, dtype=torch.float32)
+    actions, bad = kernel(q.contiguous().numpy(), s.long().contiguous().numpy(), noise.numpy(), 1e-9) \
+        if q.shape[0] == n else (None, 0)
+    if actions is None or bad >= 0:  # the kernel checks each state as it reads it: no pass of its own
         raise IndexError(f"greedy_at: states {tuple(s.shape)} in [0, {q.shape[1]}) for q of shape "
                          f"{tuple(q.shape)} (one state per row), got states in [{int(s.min())}, {int(s.max())}]")
-    noise = torch.rand((n, q.shape[-1]), generator=generator, dtype=torch.float32)
-    return torch.from_numpy(kernel(q.contiguous().numpy(), s.long().contiguous().numpy(), noise.numpy(), 1e-9))
+    return torch.from_numpy(actions)
 
 
 @functools.cache
 def _compiled_greedy():
-    if importlib.util.find_spec("numba") is None:
+    if not numba_available():
         return None
     from ._greedy_numba import greedy_actions
 

@@ -11,11 +11,14 @@ from numba import njit
 def greedy_actions(q, s, noise, atol):
     """``argmax_a q[i, s[i], a]`` per row of ``q [n, S, A]`` (float64), ties within
     ``atol·(1 + |max|)`` of the maximum broken by the largest ``noise [n, A] + 1`` (float32, as the
-    tensor version adds it), the first index among equals."""
+    tensor version adds it), the first index among equals. Returns ``(actions, i)``: ``i = -1``, or the
+    first row whose state lies outside ``q`` (the actions are then not to be used)."""
     n, A = noise.shape
     out = np.empty(n, np.int64)
     one = np.float32(1.0)
     for i in range(n):
+        if s[i] < 0 or s[i] >= q.shape[1]:
+            return out, i
         best = q[i, s[i], 0]
         nan = np.isnan(best)
         for a in range(1, A):
@@ -30,4 +33,4 @@ def greedy_actions(q, s, noise, atol):
             if w > top:
                 top, pick = w, a
         out[i] = pick
-    return out
+    return out, -1

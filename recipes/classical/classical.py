@@ -121,6 +121,7 @@ def check_config(cfg) -> dict:
                 make_agent(spec, env, belief, rewards, exp, 0)
             except (TypeError, ValueError) as err:
                 raise ConfigError(f"preset.experiments.{i}.agents.{j}: {err}") from None
+    out["preset"]["experiments"] = exps  # checked, with the schema's defaults for the keys left out
     return out
 
 
@@ -171,11 +172,7 @@ def log_curve(logger, exp_name: str, label: str, crit: str, curve: torch.Tensor)
 
 def run(cfg, overrides=None):
     """Run the preset; ``overrides`` (the command line's, for the run's ``.hydra/overrides.yaml``)."""
-    check_config(cfg)
-    preset = OmegaConf.to_container(cfg.preset, resolve=True)
-    # the checked experiments: the schema's defaults filled in for the keys a preset leaves out
-    preset["experiments"] = [check_experiment(e, where=f"preset.experiments.{i}")
-                             for i, e in enumerate(preset["experiments"])]
+    preset = check_config(cfg)["preset"]  # its experiments checked, with the schema's defaults
     if cfg.experiments is not None:
         preset["experiments"] = [e for e in preset["experiments"] if e["name"] in cfg.experiments]
         preset["references"] = [r for r in preset.get("references") or [] if r["experiment"] in cfg.experiments]
