@@ -9,6 +9,7 @@ tensordict; planners and policies call this object on them.
 from __future__ import annotations
 
 import functools
+import importlib.util
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -24,9 +25,7 @@ __all__ = ["TransitionTying", "DirichletPosterior", "REWARD_MODELS"]
 @functools.cache
 def _compiled_counts():
     """The compiled count update (numba) where numba is installed, else ``None`` (the tensor update)."""
-    from brl_torchrl.planning.solvers import numba_available
-
-    if not numba_available():
+    if importlib.util.find_spec("numba") is None:  # (posteriors sits below planning: no numba_available here)
         return None
     from ._counts_numba import add_transitions
 
