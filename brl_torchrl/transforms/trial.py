@@ -36,7 +36,9 @@ class TrialEnv(EnvBase):
     the trial are complete, the wrapped sub-env is reset *inside the same step* (a partial reset
     through the ``_reset`` mask), ``observation`` is the state after that reset,
     ``final_observation`` the state reached before it (likewise ``final_<key>`` for every top-level
-    observation key of the wrapped env), ``inner_done`` is ``True``, the ``episode`` counter is
+    observation key of the wrapped env; an env that writes ``final_<key>`` itself, such as the ``brl_envs``
+    envs, keeps its own, and its ``inner_done`` / ``episode`` are replaced by the trial's), ``inner_done`` is
+    ``True``, the ``episode`` counter is
     incremented and ``done``/``terminated``/``truncated`` are ``False``. At the end of the ``k``-th
     episode the done flags are the wrapped env's (and ``inner_done`` is ``True`` as well), so
     collectors and ``rollout`` reset the sub-env there: the trial start, where belief transforms
@@ -84,8 +86,12 @@ class TrialEnv(EnvBase):
         self._batch_locked = env.batch_locked
         batch, dev = self.batch_size, self.device
         obs = env.full_observation_spec.clone()
-        self.observation_keys_final = [key for key in obs.keys() if isinstance(key, str)
-                                       and _final_key(key) not in obs.keys()]
+        top = [key for key in obs.keys() if isinstance(key, str) and key not in ("inner_done", "episode")]
+        # replaced by the reset state at a restart: every top-level observation but the wrapped env's own
+        # final_<key> twins (an env with trial semantics of its own writes the state reached there)
+        self.restart_keys = [key for key in top if not (key.startswith("final_") and key[6:] in top)]
+        # copied to final_<key> before a restart: those the wrapped env has no final_<key> of its own for
+        self.observation_keys_final = [key for key in self.restart_keys if _final_key(key) not in top]
         for key in self.observation_keys_final:
             obs[_final_key(key)] = obs[key].clone()
         obs["inner_done"] = Categorical(2, shape=(*batch, 1), dtype=torch.bool, device=dev)
@@ -158,7 +164,7 @@ class TrialEnv(EnvBase):
             reset_td = TensorDict({"_reset": restart.reshape(*batch, 1)}, batch_size=batch,
                                   device=self.device)
             fresh = self.base_env._reset(reset_td)
-            for key in self.observation_keys_final:
+            for key in self.restart_keys:
                 if key in out.keys() and key in fresh.keys():
                     value = out.get(key)
                     out.set(key, torch.where(self._mask(restart, value), fresh.get(key).to(value.device),

@@ -169,3 +169,35 @@ def test_vae_hidden_state_persists_across_the_trial():
                       ("next", "belief_mean"), ("next", "belief_logvar"))
     got = VAEBelief(enc)(data)
     torch.testing.assert_close(got["next", "belief_mean"], td["next", "belief_mean"], rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("make", ["point_robot", "chain"])
+def test_an_env_that_writes_final_observation_itself_restarts_at_its_reset_state(make):
+    """The library's envs write ``final_observation`` themselves. Wrapped with one episode per env-trial, a
+    restart must show the reset state as ``observation`` and keep the state reached in ``final_observation``
+    (the transition the beliefs record), not the other way round."""
+    from brl_envs import PointRobotEnv, TabularBAMDPEnv
+    from brl_envs.domains import chain
+
+    if make == "point_robot":
+        base = PointRobotEnv(1, horizon=3, episodes_per_trial=1, seed=0)
+        env, action = TrialEnv(base, 2), torch.ones(1, 2)  # +0.1 in x and y per step
+    else:
+        base = TabularBAMDPEnv(chain(), 1, episodes_per_trial=1, horizon=4, tasks="true", seed=0)
+        env, action = TrialEnv(base, 3), torch.zeros(1, dtype=torch.long)
+    check_env_specs(env)
+    td = env.rollout(8 if make == "chain" else 5, lambda td: td.set("action", action))  # within one trial
+    nxt = td["next"]
+    restart = nxt["inner_done"].squeeze(-1) & ~nxt["done"].squeeze(-1)
+    assert restart.any()
+    reset_obs = td["observation"][0, 0]  # where the trial started: the env's reset state
+    # at a restart: the observation is the env's reset state, the final observation the state reached
+    assert (nxt["observation"][restart] == reset_obs.expand_as(nxt["observation"][restart])).all()
+    assert not (nxt["final_observation"][restart] == reset_obs.expand_as(nxt["observation"][restart])).all()
+    # every transition the data show is one the env made: s' of a step is the next step's s unless it restarted
+    assert (td["observation"][:, 1:] == nxt["observation"][:, :-1]).all()
+    if make == "point_robot":  # the state reached moves by 0.1 from the state shown: no jump back
+        moved = nxt["final_observation"] - td["observation"]
+        assert torch.allclose(moved, torch.full_like(moved, 0.1))
+    else:  # forward at Chain's state 3 reaches 4 (or slips back to 0); never the reset state from state 3 unslipped
+        assert int(base._state) == int(nxt["observation"][0, -1])
