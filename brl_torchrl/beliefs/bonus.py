@@ -8,8 +8,8 @@ from torchrl.envs.transforms import Transform
 from torchrl.envs.transforms.utils import _get_reset
 
 from brl_torchrl.encoding import discrete_size, to_index
-
 from brl_torchrl.transforms.utils import data_index, reset_where, segment_cumsum, stepped_rows_only, trial_starts
+
 from .dirichlet import DirichletBelief
 
 __all__ = ["BONUS_KINDS", "exploration_bonus", "ExplorationBonus"]
@@ -64,6 +64,9 @@ class ExplorationBonus(Transform):
         >>> bool(((td["next", "reward"] - td["next", "extrinsic_reward"]) > 0).all())
         True
     """
+
+    #: it adds its bonus to ``reward_key``: a belief of the env's reward must come before it
+    rewrites_reward = True
 
     def __init__(
         self,

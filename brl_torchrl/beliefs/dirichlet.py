@@ -11,10 +11,18 @@ from torchrl.envs.transforms.utils import _get_reset
 
 from brl_torchrl.encoding import discrete_size, from_index, to_index
 from brl_torchrl.posteriors import REWARD_MODELS, DirichletPosterior, TransitionTying, check_reward_prior
-
-from brl_torchrl.transforms.utils import (EnvCheckedTransform, add_state_specs, data_index, next_key,
-                                          reset_where, segment_cumsum, stack_time, stepped_rows_only,
-                                          trial_starts)
+from brl_torchrl.transforms.utils import (
+    EnvCheckedTransform,
+    add_state_specs,
+    data_index,
+    next_key,
+    refuse_reward_rewritten_before,
+    reset_where,
+    segment_cumsum,
+    stack_time,
+    stepped_rows_only,
+    trial_starts,
+)
 
 __all__ = ["TransitionTying", "DirichletBelief", "REWARD_MODELS", "BELIEF_OUTPUTS", "DenseBeliefWarning",
            "DENSE_WARNING_BYTES"]
@@ -229,6 +237,9 @@ class DirichletBelief(EnvCheckedTransform):
         if self.reward_model != "none" and self.reward_key not in parent.full_reward_spec.keys():
             raise ValueError(f"DirichletBelief: reward_model={self.reward_model!r} needs a "
                              f"{self.reward_key!r} reward")
+        if self.reward_model != "none":
+            refuse_reward_rewritten_before(f"DirichletBelief(reward_model={self.reward_model!r})", parent,
+                                           self.reward_key)
         if not self.built:
             self.num_states, self.num_actions = S, A
             self._build()

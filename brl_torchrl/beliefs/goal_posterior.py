@@ -7,9 +7,16 @@ from torchrl.data import Bounded, Categorical, Composite, OneHot
 from torchrl.envs.transforms.utils import _get_reset
 
 from brl_torchrl.priors import GoalPrior
-
-from brl_torchrl.transforms.utils import (EnvCheckedTransform, add_state_specs, next_key, reset_where,
-                                          stack_time, stepped_rows_only, trial_starts)
+from brl_torchrl.transforms.utils import (
+    EnvCheckedTransform,
+    add_state_specs,
+    next_key,
+    refuse_reward_rewritten_before,
+    reset_where,
+    stack_time,
+    stepped_rows_only,
+    trial_starts,
+)
 
 __all__ = ["GoalPosterior", "GOAL_OBSERVATION_MODES", "goal_prior_probs"]
 
@@ -142,6 +149,7 @@ class GoalPosterior(EnvCheckedTransform):
                              f"{self.observation_key!r} spec has {int(n_spec)} states")
         if self.reward_key not in parent.full_reward_spec.keys():
             raise ValueError(f"GoalPosterior: the env has no {self.reward_key!r} reward (reward_key)")
+        refuse_reward_rewritten_before("GoalPosterior", parent, self.reward_key)
         nk = self._next_obs_key_arg
         if nk is None:
             nk = "final_observation" if "final_observation" in obs_specs.keys() else self.observation_key

@@ -8,8 +8,17 @@ from torchrl.envs.transforms.utils import _get_reset
 
 from brl_torchrl.encoding import check_encoder_specs, default_next_observation_key
 from brl_torchrl.modules.varibad import TrajectoryEncoder
-from brl_torchrl.transforms.utils import (CarriedStateTransform, MainProcessOnly, in_torchrl_worker, next_key,
-                                          reset_where, stack_time, stepped_rows_only, trial_starts)
+from brl_torchrl.transforms.utils import (
+    CarriedStateTransform,
+    MainProcessOnly,
+    in_torchrl_worker,
+    next_key,
+    refuse_reward_rewritten_before,
+    reset_where,
+    stack_time,
+    stepped_rows_only,
+    trial_starts,
+)
 
 __all__ = ["VAEBelief", "in_torchrl_worker"]
 
@@ -87,6 +96,7 @@ class VAEBelief(MainProcessOnly, CarriedStateTransform):
         self.next_observation_key = nk
         check_encoder_specs(parent, self.encoder, what="VAEBelief", size_key=nk, action_key=self.action_key,
                             reward_key=self.reward_key)
+        refuse_reward_rewritten_before("VAEBelief", parent, self.reward_key)
         self._checked = True
 
     def _new_specs(self, batch, device) -> Composite:

@@ -332,6 +332,12 @@ class DirichletPosterior(SuccessorSizes, torch.nn.Module):
         r = r.reshape(-1).to(stats.dtype)
         flat = stats.reshape(n, -1, shape[-1]).clone()
         if self.reward_model == "beta":
+            outside = (r < 0) | (r > 1) | torch.isnan(r)
+            if bool(outside.any()):
+                bad = r[outside][:4].tolist()
+                raise ValueError(f"reward_model='beta' models Bernoulli rewards: every reward must lie in [0, 1], "
+                                 f"got {bad} (for rewards of another range use reward_model='normal_gamma', or "
+                                 f"reward_model='none' for known rewards)")
             upd = torch.stack([r, 1 - r], -1)
         else:
             upd = torch.stack([torch.ones_like(r), r, r * r], -1)

@@ -12,7 +12,28 @@ from torchrl.envs.transforms import Transform
 
 __all__ = ["EnvCheckedTransform", "MainProcessOnly", "in_torchrl_worker", "add_state_specs", "reset_where",
            "trial_starts", "segment_cumsum", "data_index", "next_key", "stack_time", "stepped_rows_only",
-           "partial_step_mask"]
+           "partial_step_mask", "refuse_reward_rewritten_before"]
+
+
+def refuse_reward_rewritten_before(name: str, parent, reward_key) -> None:
+    """Refuse a belief that models the env's ``reward_key`` when a transform before it in ``parent``'s chain
+    rewrites that reward (a transform class with ``rewrites_reward = True``, such as
+    :class:`~brl_torchrl.beliefs.ExplorationBonus`, which adds its bonus there and keeps the env's own under
+    ``extrinsic_reward_key``): the belief would learn from the bonus-augmented reward."""
+    from torchrl.envs import TransformedEnv
+
+    env = parent
+    while isinstance(env, TransformedEnv):
+        chain = env.transform
+        for t in (list(chain) if hasattr(chain, "transforms") else [chain]):
+            # class and instance attributes only: a Transform's __getattr__ would ask its parent env
+            if getattr(type(t), "rewrites_reward", False) and vars(t).get("reward_key") == reward_key:
+                raise ValueError(
+                    f"{name}: the transform before it, {type(t).__name__}, adds a bonus to the {reward_key!r} "
+                    f"reward, so the belief would learn from the bonus-augmented reward instead of the env's. Put "
+                    f"the belief before the {type(t).__name__} in the transform chain, or read the env's reward "
+                    f"with reward_key={t.extrinsic_reward_key!r}")
+        env = env.base_env
 
 
 def partial_step_mask(tensordict, batch_shape, device) -> torch.Tensor | None:

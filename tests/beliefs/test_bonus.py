@@ -61,3 +61,35 @@ def test_bad_bonus_arguments():
 def test_a_bonus_scale_that_is_not_a_finite_non_negative_number_is_refused(beta):
     with pytest.raises(ValueError, match="beta must be a finite number >= 0"):
         ExplorationBonus(beta=beta)
+
+
+def test_a_reward_belief_after_the_bonus_is_refused():
+    """A belief that models the env's reward must not learn from the bonus-augmented one: Compose(bonus,
+    belief) fed Beta statistics rewards above 1 (negative failure counts, a mean reward above 1)."""
+    from brl_envs import GoalPrior
+    from brl_envs.domains import bernoulli_bandit, varibad_gridworld
+    from brl_torchrl.beliefs import GoalPosterior
+
+    dom = bernoulli_bandit(3)
+    base = TabularBAMDPEnv(dom, 1, horizon=20, tasks="prior", seed=0)
+    with pytest.raises(ValueError, match="ExplorationBonus.*before"):
+        TransformedEnv(base, Compose(ExplorationBonus(1.0), DirichletBelief.from_prior(dom)))
+    # the belief first is the supported order; a belief of the transitions alone may follow the bonus
+    TransformedEnv(TabularBAMDPEnv(dom, 1, horizon=20, tasks="prior", seed=0),
+                   Compose(DirichletBelief.from_prior(dom), ExplorationBonus(1.0)))
+    TransformedEnv(TabularBAMDPEnv(chain(), 1, seed=0), Compose(ExplorationBonus(1.0), DirichletBelief(5, 2)))
+    grid = varibad_gridworld()
+    with pytest.raises(ValueError, match="ExplorationBonus.*before"):
+        TransformedEnv(TabularBAMDPEnv(grid, 1, seed=0), Compose(ExplorationBonus(1.0), GoalPosterior(grid)))
+    assert isinstance(grid, GoalPrior)
+
+
+def test_the_beta_reward_model_refuses_rewards_outside_0_1():
+    from brl_torchrl.posteriors import DirichletPosterior
+
+    post = DirichletPosterior(num_states=1, num_actions=1, reward_model="beta")
+    stats = torch.zeros(1, 1, 1, 2)
+    out = post.update_reward_stats(stats, torch.tensor([0]), torch.tensor([0]), torch.tensor([1.0]))
+    assert out.flatten().tolist() == [1.0, 0.0]
+    with pytest.raises(ValueError, match=r"reward_model='beta'.*\[0, 1\].*5"):
+        post.update_reward_stats(stats, torch.tensor([0]), torch.tensor([0]), torch.tensor([5.0]))

@@ -6,7 +6,7 @@ from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs import Compose, GymEnv, InitTracker, TransformedEnv
 
 from brl_envs import TabularBAMDPEnv
-from brl_envs.domains import chain, varibad_gridworld
+from brl_envs.domains import bernoulli_bandit, chain, varibad_gridworld
 from brl_torchrl.beliefs import DirichletBelief, ExplorationBonus, GoalPosterior
 from brl_torchrl.transforms import TrialEnv, segment_cumsum, trial_starts
 
@@ -26,7 +26,7 @@ def _assert_equal(got, want, keys):
 
 @pytest.mark.parametrize("reward_model", ["beta", "normal_gamma"])
 def test_dirichlet_with_rewards_and_dense_outputs_equals_online(reward_model):
-    prior = chain()
+    prior = bernoulli_bandit(3) if reward_model == "beta" else chain()  # Beta statistics need rewards in [0, 1]
     kw = dict(reward_model=reward_model, outputs=("counts", "mean", "features"))
     env = TransformedEnv(TabularBAMDPEnv(prior, 3, episodes_per_trial=2, horizon=4, seed=0),
                          DirichletBelief.from_prior(prior, **kw))

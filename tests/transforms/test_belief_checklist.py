@@ -73,9 +73,10 @@ def make_env(name: str, horizon: int = 3, seed: int = 0):
 
 
 def make_worker(horizon: int = 3, seed: int = 0):
-    """A worker env holding every transform allowed in a worker (w_-prefixed keys, a zero bonus)."""
-    return TransformedEnv(make_base(1, horizon, seed),
-                          Compose(*[make_transform(n, prefix="w_") for n in NAMES if n != "vae"]))
+    """A worker env holding every transform allowed in a worker (w_-prefixed keys, a zero bonus, last: a belief
+    of the env's reward is refused after a bonus)."""
+    names = sorted((n for n in NAMES if n != "vae"), key=lambda n: n == "bonus")
+    return TransformedEnv(make_base(1, horizon, seed), Compose(*[make_transform(n, prefix="w_") for n in names]))
 
 
 def staggered(transform=None):

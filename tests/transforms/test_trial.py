@@ -199,5 +199,5 @@ def test_an_env_that_writes_final_observation_itself_restarts_at_its_reset_state
     if make == "point_robot":  # the state reached moves by 0.1 from the state shown: no jump back
         moved = nxt["final_observation"] - td["observation"]
         assert torch.allclose(moved, torch.full_like(moved, 0.1))
-    else:  # forward at Chain's state 3 reaches 4 (or slips back to 0); never the reset state from state 3 unslipped
+    else:  # the env's own state is the one the last step shows
         assert int(base._state) == int(nxt["observation"][0, -1])
