@@ -139,7 +139,15 @@ def check_encoder_specs(parent, encoder, *, what: str, size_key, action_key, rew
             f"action_dim={a} ({kind[discrete]} {action_key!r}); build the encoder from the env's specs")
 
 
+#: where envs with in-step inner resets write the state reached before the reset: the ``brl_envs`` envs and
+#: :class:`~brl_torchrl.transforms.TrialEnv`, then gymnasium 1.x's name (the ``brl/...`` gymnasium ids' info,
+#: through TorchRL's ``GymEnv(...).auto_register_info_dict()``)
+FINAL_OBSERVATION_KEYS = ("final_observation", "final_obs")
+
+
 def default_next_observation_key(parent, observation_key):
-    """The key of the state a transition reaches: ``final_observation`` where the env writes it (the state
-    reached at an inner episode's end, before the reset), else ``observation_key``."""
-    return "final_observation" if "final_observation" in parent.full_observation_spec.keys() else observation_key
+    """The key of the state a transition reaches: ``final_observation`` (or gymnasium's ``final_obs``) where
+    the env writes it (the state reached at an inner episode's end, before the reset), else
+    ``observation_key``."""
+    keys = parent.full_observation_spec.keys()
+    return next((k for k in FINAL_OBSERVATION_KEYS if k in keys), observation_key)

@@ -9,7 +9,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms.utils import _get_reset
 
-from brl_torchrl.encoding import discrete_size, from_index, to_index
+from brl_torchrl.encoding import default_next_observation_key, discrete_size, from_index, to_index
 from brl_torchrl.posteriors import REWARD_MODELS, DirichletPosterior, TransitionTying, check_reward_prior
 from brl_torchrl.transforms.utils import (
     EnvCheckedTransform,
@@ -231,8 +231,7 @@ class DirichletBelief(EnvCheckedTransform):
         self.observation_encoding, self.action_encoding = obs_spec, act_spec
         nk = self._next_obs_key_arg
         if nk is None:
-            nk = "final_observation" if "final_observation" in parent.full_observation_spec.keys() \
-                else self.observation_key
+            nk = default_next_observation_key(parent, self.observation_key)
         self.next_observation_key = nk
         if self.reward_model != "none" and self.reward_key not in parent.full_reward_spec.keys():
             raise ValueError(f"DirichletBelief: reward_model={self.reward_model!r} needs a "

@@ -6,6 +6,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, OneHot
 from torchrl.envs.transforms.utils import _get_reset
 
+from brl_torchrl.encoding import default_next_observation_key
 from brl_torchrl.priors import GoalPrior
 from brl_torchrl.transforms.utils import (
     EnvCheckedTransform,
@@ -152,7 +153,7 @@ class GoalPosterior(EnvCheckedTransform):
         refuse_reward_rewritten_before("GoalPosterior", parent, self.reward_key)
         nk = self._next_obs_key_arg
         if nk is None:
-            nk = "final_observation" if "final_observation" in obs_specs.keys() else self.observation_key
+            nk = default_next_observation_key(parent, self.observation_key)
         elif nk not in obs_specs.keys():
             raise ValueError(f"GoalPosterior: the env has no {nk!r} observation (next_observation_key)")
         self.next_observation_key = nk

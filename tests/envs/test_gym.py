@@ -60,3 +60,41 @@ def test_bad_domain_and_action():
     env.reset(seed=0)
     with pytest.raises(ValueError, match="not in Discrete"):
         env.step(5)
+
+
+def test_the_beliefs_read_the_state_reached_from_final_obs_on_the_gym_ids():
+    """Through TorchRL's GymEnv with the info registered, the library's gymnasium ids give the state reached
+    at an inner episode's end as ``final_obs`` (gymnasium 1.x's name); the beliefs must read it as s′, not
+    the reset state in ``observation``."""
+    import torch
+    from torchrl.envs import GymEnv, TransformedEnv
+
+    from brl_envs.domains import varibad_gridworld
+    from brl_torchrl.beliefs import DirichletBelief, GoalPosterior, VAEBelief
+    from brl_torchrl.modules import TrajectoryEncoder
+
+    def base(mode):
+        env = GymEnv("brl/VariBADGridworld-v0", observation_mode=mode, categorical_action_encoding=True)
+        env.auto_register_info_dict()
+        return env
+
+    grid = varibad_gridworld()
+    post = GoalPosterior(grid)
+    env = TransformedEnv(base("index"), post)
+    dirichlet, vae = DirichletBelief(), VAEBelief(TrajectoryEncoder(obs_dim=25, action_dim=5))
+    TransformedEnv(base("index"), dirichlet)
+    TransformedEnv(base("one_hot"), vae)
+    assert post.next_observation_key == dirichlet.next_observation_key == vae.next_observation_key == "final_obs"
+    for seed in range(3):
+        env.set_seed(seed)
+        torch.manual_seed(seed)
+        td = env.rollout(60, break_when_any_done=False)
+        inner = td["next", "inner_done"].flatten()
+        assert (td["next", "final_obs"][inner] != td["next", "observation"][inner]).any()
+        # the exact posterior never rules out the trial's true goal, and it rules out every cell reached
+        reached = td["next", "final_obs"].flatten()
+        posterior = td["next", "goal_posterior"].reshape(60, -1)
+        rewards = td["next", "reward"].flatten()
+        for t in range(60):
+            if rewards[t] < 0.5:  # no goal reward: the cell reached is not the goal
+                assert posterior[t, reached[t]] == 0
