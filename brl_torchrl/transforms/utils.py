@@ -194,7 +194,13 @@ def trial_starts(tensordict, *, is_init_key="is_init", done_key="done") -> torch
     dim): ``[*B, T]`` bool, True at ``t = 0``, wherever ``is_init`` is True (``InitTracker``) and after
     every step whose ``("next", "done")`` is True (the step a collector or ``rollout`` resets after).
     This is where an env transform resets its statistics online; stored-data ``forward`` of the belief
-    transforms restarts there, so each stored slice is read as starting a trial at ``t = 0``."""
+    transforms restarts there, so each stored slice is read as starting a trial at ``t = 0``.
+
+    Also True where consecutive entries come from different stored trajectories: where the collector's
+    ``("collector", "traj_ids")`` changes, or, in a flat (1-D) sample, where a replay buffer's ``index``
+    does not advance by one. TorchRL's ``SliceSampler`` returns its slices as one flat batch and a buffer's
+    transform runs before the sampler marks the slices' ends, so this is how each slice starts its own
+    trial."""
     if tensordict.batch_dims < 1:
         raise ValueError("stored-data beliefs need a tensordict of trajectories [*B, T] (time is the last "
                          f"batch dim); got batch size {tuple(tensordict.batch_size)}")
@@ -206,6 +212,14 @@ def trial_starts(tensordict, *, is_init_key="is_init", done_key="done") -> torch
     done = tensordict.get(("next", done_key), None)
     if done is not None:
         start[..., 1:] |= done.reshape(*batch, -1).any(-1)[..., :-1].to(start.device)
+    traj = tensordict.get(("collector", "traj_ids"), None)
+    if traj is not None and traj.shape == batch:
+        start[..., 1:] |= (traj[..., 1:] != traj[..., :-1]).to(start.device)
+    index = tensordict.get("index", None)
+    # a flat sample's storage positions (a batch of stored trials has an index per trial)
+    if (isinstance(index, torch.Tensor) and tensordict.batch_dims == 1 and index.shape == batch
+            and not index.is_floating_point()):
+        start[..., 1:] |= (index[..., 1:] != index[..., :-1] + 1).to(start.device)
     start[..., 0] = True
     return start
 

@@ -92,3 +92,30 @@ def test_forward_needs_sizes_without_an_env():
         DirichletBelief()(TabularBAMDPEnv(chain(), 1, horizon=3, seed=0).rollout(2))
     with pytest.raises(RuntimeError, match="num_states"):
         ExplorationBonus(1.0)(TabularBAMDPEnv(chain(), 1, horizon=3, seed=0).rollout(2))
+
+
+def test_slices_of_a_slice_sampler_each_start_a_trial():
+    """TorchRL's SliceSampler returns its slices as one flat batch and the buffer's transform runs before the
+    sampler marks their ends: each slice must start its own trial (a slice of another trajectory, or a
+    non-contiguous one of the same, does not continue the previous slice's belief)."""
+    from torchrl.collectors import Collector
+    from torchrl.data import LazyTensorStorage, SliceSampler, TensorDictReplayBuffer
+
+    from brl_torchrl.transforms import RL2Inputs
+
+    env = TabularBAMDPEnv(chain(prior="full"), 3, episodes_per_trial=1, horizon=20, tasks="prior", seed=0)
+    col = Collector(env, None, frames_per_batch=3 * 40, total_frames=3 * 40, auto_register_policy_transforms=False)
+    data = next(iter(col))
+    col.shutdown()
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(1000, ndim=2), batch_size=15,
+                                sampler=SliceSampler(slice_len=5, traj_key=("collector", "traj_ids")))
+    rb.append_transform(DirichletBelief(5, 2))
+    rb.append_transform(RL2Inputs(num_actions=2))
+    rb.extend(data)
+    torch.manual_seed(0)
+    for _ in range(5):
+        s = rb.sample()
+        totals = s["transition_counts"].sum((-1, -2)).reshape(3, 5)
+        assert torch.equal(totals, torch.arange(5.0).expand(3, 5)), totals
+        first = s["prev_action"].reshape(3, 5, -1)[:, 0]
+        assert (first == 0).all()
