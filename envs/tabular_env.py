@@ -374,10 +374,14 @@ class TabularBAMDPEnv(EnvBase):
         N, A, K = self.batch_size[0], self.num_actions, self.num_successors
         if self.action_encoding == "one_hot":
             hot = action.long()
-            if hot.shape[-1] != A or bool(((hot != 0) & (hot != 1)).any()) or bool((hot.sum(-1) != 1).any()):
+            if hot.shape[-1] != A or bool(((action != 0) & (action != 1)).any()) or bool((hot.sum(-1) != 1).any()):
                 raise ValueError(f"TabularBAMDPEnv: a one-hot action must have {A} entries with exactly one 1, "
                                  f"got {action.tolist() if action.numel() <= 64 else tuple(action.shape)}")
             action = hot.argmax(-1)
+        elif action.is_floating_point() or action.dtype == torch.bool:
+            raise ValueError(f"TabularBAMDPEnv: an index action must be an integer tensor (the action spec's "
+                             f"{self.action_spec.dtype}), got {action.dtype}: a fractional action would be "
+                             f"truncated")
         elif bool(((action < 0) | (action >= A)).any()):
             bad = action.reshape(-1)[((action < 0) | (action >= A)).reshape(-1)]
             raise ValueError(f"TabularBAMDPEnv: action must lie in [0, {A}) (the action spec), got "

@@ -337,3 +337,19 @@ def test_task_mdp_reports_the_start_distribution_the_env_draws_from():
     torch.testing.assert_close(res.value_from_start(mdp), res.values.mean(-1))
     assert torch.equal(TabularBAMDPEnv(prior, 1, tasks="true").task_mdp().initial.reshape(-1),
                        prior.initial.to(torch.float64))
+
+
+@pytest.mark.parametrize("backend", ["auto", "torch"])
+def test_a_fractional_action_is_refused_not_truncated(backend):
+    """An index action of 1.9 was truncated to 1 by the compiled step (the torch step raised an IndexError);
+    a one-hot action [1.7, 0.2] was read as action 0."""
+    env = TabularBAMDPEnv(chain(), 2, seed=0, backend=backend)
+    td = env.reset()
+    with pytest.raises(ValueError, match="integer"):
+        env.step(td.set("action", torch.tensor([1.9, 0.0])))
+    hot = TabularBAMDPEnv(chain(), 1, seed=0, backend=backend, action_encoding="one_hot")
+    td = hot.reset()
+    with pytest.raises(ValueError, match="one-hot"):
+        hot.step(td.set("action", torch.tensor([[1.7, 0.2]])))
+    out = hot.step(hot.reset().set("action", torch.tensor([[1.0, 0.0]])))  # a float one-hot of 0s and 1s is fine
+    assert out["next", "reward"].shape == (1, 1)

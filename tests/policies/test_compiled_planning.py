@@ -42,9 +42,9 @@ def test_the_compiled_solve_takes_the_torch_paths_actions(name):
     torch.testing.assert_close(v_got, v_ref, rtol=0, atol=1e-8)
 
 
-def test_the_compiled_solve_with_a_learnt_reward_model():
-    ref, _ = rollout("beb", reward_model="beta", backend="torch")
-    got, _ = rollout("beb", reward_model="beta", backend="numba")
+def test_the_compiled_solve_with_a_learnt_reward_model():  # Chain pays 0, 2, 10: Normal-Gamma rewards
+    ref, _ = rollout("beb", reward_model="normal_gamma", backend="torch")
+    got, _ = rollout("beb", reward_model="normal_gamma", backend="numba")
     assert torch.equal(got, ref)
 
 
