@@ -9,10 +9,11 @@ collector does (``policy`` then ``env.step_and_maybe_reset``), keeping only the 
 the trajectory, as ``env.rollout`` does, adds the copy of every step's belief (0.2 KB per run and
 step here). Reported: wall time, wall time per run for the steps (the batch's wall time divided by
 the runs) and the mean total reward, which the torch and compiled value-iteration paths share
-exactly (the same seeds give the same actions). Reference point: a numba-compiled single-run PSRL
-does 1000 Chain steps in ~11 ms. ``--agents floor`` measures what every agent pays before planning:
-the same loop with a policy that only writes a fixed action (the env's step, the belief's count
-update, TorchRL's per-step work).
+exactly (the same seeds give the same actions). Reference point: ``benchmarks/psrl_reference.py``, a
+numba-compiled single-run PSRL / BEB / MBIE-EB on the same Chain, to run in the same minute (the speed
+issue quotes ~11 ms for 1000 steps of such a PSRL). ``--agents floor`` measures what every agent pays
+before planning: the same loop with a policy that only writes a fixed action (the env's step, the
+belief's count update, TorchRL's per-step work).
 """
 from __future__ import annotations
 

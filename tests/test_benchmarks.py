@@ -27,3 +27,27 @@ def test_varibad_episode2_returns_equal_the_recipes_final_evaluation(tmp_path, m
     line = next(ln for ln in capsys.readouterr().out.splitlines() if "per-episode returns" in ln)
     returns = [float(x) for x in re.findall(r"-?\d+\.\d{3}", line.split("returns", 1)[1])]
     assert returns == pytest.approx([final["episode_1"], final["episode_2"]], abs=1.5e-3), (line, final)
+
+
+def test_the_single_run_reference_agent_plans_on_chain_exactly():
+    """benchmarks/psrl_reference.py is the speed bar's reference: its Chain is the library's, and both of its
+    solvers give Chain's exact value V*(0) = 61.3795 at γ 0.95 on the true model."""
+    import numpy as np
+
+    from brl_envs.domains import chain
+
+    ref = runpy.run_path(str(BENCHMARKS / "psrl_reference.py"))
+    P, R = ref["chain_model"]()
+    mdp = chain().true_mdp()
+    dense = np.zeros_like(P)
+    succ, probs = mdp.successors.numpy(), mdp.probs.numpy()
+    for s in range(5):
+        for a in range(2):
+            for k in range(succ.shape[-1]):
+                dense[s, a, succ[s, a, k]] += probs[s, a, k]
+    np.testing.assert_allclose(P, dense, atol=1e-12)
+    rbar = (P * R).sum(-1)
+    for method in (0, 1):
+        v, q = np.zeros(5), np.empty((5, 2))
+        ref["_solve"](P, rbar, v, q, method, np.empty(5, dtype=np.int64), np.empty((5, 5)), np.empty(5))
+        assert v[0] == pytest.approx(61.3795, abs=1e-3 if method == 0 else 1e-4)
