@@ -21,6 +21,19 @@ from brl_torchrl.planning import TabularMDP, policy_evaluation
 __all__ = ["direct_utility_estimation", "PassiveADP"]
 
 
+def _positive_int(name: str, value) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return value
+
+
+def _in_range(name: str, values: torch.Tensor, n: int, what: str) -> None:
+    """Refuse indices outside ``[0, n)``: flattened ``(s, a, s')`` indices would land in another cell."""
+    bad = (values < 0) | (values >= n)
+    if bool(bad.any()):
+        raise ValueError(f"{name}: {what} {values[bad][:8].tolist()} outside [0, {n}) (the sizes given)")
+
+
 def _episode_end(td: TensorDictBase) -> torch.Tensor:
     key = ("next", "inner_done") if ("next", "inner_done") in td.keys(True) else ("next", "done")
     return td.get(key).reshape(td.batch_size).bool()
@@ -46,7 +59,9 @@ def direct_utility_estimation(trajectories: TensorDictBase, num_states: int, gam
     """
     if not 0 <= gamma <= 1:
         raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
+    _positive_int("direct_utility_estimation: num_states", num_states)
     obs = trajectories.get("observation").long()
+    _in_range("direct_utility_estimation", obs, num_states, "states")
     r = trajectories.get(("next", "reward")).reshape(obs.shape).to(torch.float64)
     end = _episode_end(trajectories)
     B, T = obs.shape
@@ -89,6 +104,8 @@ class PassiveADP:
                  terminal: torch.Tensor | None = None):
         if not 0 <= gamma <= 1:
             raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
+        _positive_int("PassiveADP: num_states", num_states)
+        _positive_int("PassiveADP: num_actions", num_actions)
         self.S, self.A, self.gamma = num_states, num_actions, gamma
         self.counts = torch.zeros(num_states, num_actions, num_states, dtype=torch.float64)
         self.reward_sum = torch.zeros_like(self.counts)
@@ -103,6 +120,9 @@ class PassiveADP:
             else ("next", "observation")
         s2 = trajectories.get(key).long().reshape(-1)
         r = trajectories.get(("next", "reward")).reshape(-1).to(torch.float64)
+        _in_range("PassiveADP.update", s, self.S, "states")
+        _in_range("PassiveADP.update", a, self.A, "actions")
+        _in_range("PassiveADP.update", s2, self.S, "next states")
         idx = (s * self.A + a) * self.S + s2
         self.counts.view(-1).index_add_(0, idx, torch.ones_like(r))
         self.reward_sum.view(-1).index_add_(0, idx, r)

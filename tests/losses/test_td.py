@@ -215,3 +215,31 @@ def test_a_replay_batch_with_repeated_pairs_applies_one_tabular_update_per_pair(
     lb(tdb)["loss_td"].backward()
     optb.step()
     assert qb.table[:, 0, 1].tolist() == pytest.approx([2.0, 2.0])
+
+
+def _one_step(s, a, s2, r=1.0):
+    from tensordict import TensorDict
+
+    return TensorDict({"observation": torch.tensor([[s]]), "action": torch.tensor([[a]]),
+                       "next": {"observation": torch.tensor([[s2]]), "reward": torch.tensor([[[r]]]),
+                                "done": torch.tensor([[[True]]])}}, batch_size=[1, 1])
+
+
+def test_passive_adp_refuses_transitions_outside_its_sizes():
+    """(s, a, s') were flattened into one index unchecked: action 1 with one action counted as (s+1, 0)."""
+    from brl_torchrl.passive import PassiveADP, direct_utility_estimation
+
+    adp = PassiveADP(num_states=3, num_actions=1)
+    with pytest.raises(ValueError, match="action"):
+        adp.update(_one_step(0, 1, 0, 5.0))
+    with pytest.raises(ValueError, match="state"):
+        PassiveADP(num_states=3, num_actions=2).update(_one_step(0, 0, 3))
+    assert adp.counts.sum() == 0  # nothing was added by the refused batch
+    adp.update(_one_step(0, 0, 2, 5.0))
+    assert adp.counts[0, 0, 2] == 1
+    for bad in [dict(num_states=0, num_actions=1), dict(num_states=True, num_actions=2),
+                dict(num_states=3, num_actions=2.5)]:
+        with pytest.raises(ValueError, match="positive integer"):
+            PassiveADP(**bad)
+    with pytest.raises(ValueError, match="state"):
+        direct_utility_estimation(_one_step(3, 0, 0), num_states=3)
