@@ -104,6 +104,27 @@ def test_resume_refuses_to_change_an_option_fixed_by_the_checkpoint(tmp_path, mo
     assert not out.exists()
 
 
+def test_resume_refuses_a_checkpoint_of_another_agent(tmp_path, monkeypatch, capsys):
+    """`brl run rl2 resume=<a variBAD checkpoint>` trained variBAD inside an rl2 run folder, with no word."""
+    ckpt = _interrupted_run(tmp_path, monkeypatch)
+    out = tmp_path / "d"
+    assert main(["run", "rl2", f"resume={ckpt}", f"output_dir={out}"]) == 2
+    err = capsys.readouterr().err
+    assert "agent" in err and "varibad" in err and "rl2" in err, err
+    assert not out.exists()
+
+
+def test_resume_refuses_a_checkpoint_of_another_recipe(tmp_path, capsys):
+    """A brl checkpoint of another recipe (PEARL's weights.pt, BOReL's) is refused in one clear line."""
+    path = tmp_path / "weights.pt"
+    save_checkpoint(path, {"config": {"seed": 0, "algo": {"total_frames": 10}}, "weights": torch.zeros(3)})
+    out = tmp_path / "d"
+    assert main(["run", "varibad", f"resume={path}", f"output_dir={out}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "not a checkpoint of brl run varibad / rl2" in err, err
+    assert not out.exists()
+
+
 # ------------------------------------------------------------------------------------------ case 2: checkpoints
 STATE = {"iteration": 3, "weights": torch.arange(1000.0), "config": {"seed": 0}}
 
@@ -282,6 +303,6 @@ def test_a_checkpoint_saved_with_network_options_rl2_ignores_still_resumes(tmp_p
     state["config"]["network"].update(state_embedding=64, latent_embedding=64, normalize_inputs=True)
     save_checkpoint(ckpt, state)
     _guard_budget(monkeypatch, 3)
-    overrides = [f"resume={ckpt}"]
+    overrides = ["agent=rl2", f"resume={ckpt}"]  # the checkpoint's agent (another agent is refused)
     resumed = varibad.run(load_config("varibad", overrides), overrides)
     assert resumed["frames"] == 3 * PER_ITER

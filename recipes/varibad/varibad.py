@@ -278,6 +278,17 @@ def start(cfg, overrides=None) -> tuple[Setup, Progress]:
     if cfg.resume is None:
         return build(cfg), Progress()
     ckpt = load_checkpoint(str(cfg.resume))
+    state_keys = ("config", "agent", "iteration", "frames", "wall", "history")
+    if not all(key in ckpt for key in state_keys) or not isinstance(ckpt["config"], dict) \
+            or "agent" not in ckpt["config"] or "vae" not in ckpt["config"]:
+        raise ValueError(f"checkpoint {cfg.resume}: not a checkpoint of brl run varibad / rl2 (it has no "
+                         f"{' / '.join(k for k in state_keys if k not in ckpt) or 'agent or VAE config'}); "
+                         f"resume a run with its own recipe")
+    if ckpt["config"]["agent"] != cfg.agent:
+        theirs = ckpt["config"]["agent"]
+        how = "brl run rl2" if theirs == "rl2" else f"brl run varibad agent={theirs}"
+        raise ValueError(f"resume={cfg.resume}: the checkpoint is a run of agent={theirs!r}, this command runs "
+                         f"agent={cfg.agent!r}; resume it with {how} resume=...")
     try:
         saved, applied = resumed_config(cfg, ckpt["config"], command_line_overrides(overrides))
     except KeyError as err:  # pragma: no cover - a verified checkpoint of another layout
