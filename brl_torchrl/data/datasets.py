@@ -470,8 +470,26 @@ def load_dataset(path, *, expect_env: Mapping | Any = None, expect_agent: Mappin
             raise ValueError(f"{mwhat}: file {f!r} holds {manifest['files'][f]['bytes']} bytes but its schema "
                              f"entry needs {expected}")
     data = _map_leaves(path / TRIALS, manifest["schema"], [N, T], mwhat)
+    _check_task_rows(manifest["tasks"], data, mwhat)
     data.lock_()
     return TrialDataset(path, manifest, data)
+
+
+def _check_task_rows(entries, data, what: str) -> None:
+    """Each task entry's rows hold its own parameters and id (an edited entry would give relabelling and the
+    task batches another task's parameters): the first step of each of its trials is read."""
+    task, task_id = data.get("task", None), data.get("task_id", None)
+    for k, e in enumerate(entries):
+        rows = slice(int(e["offset"]), int(e["offset"]) + int(e["trials"]))
+        if task is not None:
+            want = torch.tensor(e["task"], dtype=torch.float32).reshape(-1)
+            got = task[rows, 0].float().reshape(int(e["trials"]), -1)
+            if got.shape[-1] != want.numel() or not torch.allclose(got, want.expand_as(got)):
+                raise ValueError(f"{what}: field tasks[{k}].task {e['task']} differs from the 'task' of its rows "
+                                 f"({got[0].tolist()} at row {rows.start})")
+        if task_id is not None and bool((task_id[rows, 0] != int(e["id"])).any()):
+            raise ValueError(f"{what}: field tasks[{k}].id {e['id']} differs from the 'task_id' of its rows "
+                             f"({int(task_id[rows.start, 0])} at row {rows.start})")
 
 
 # ------------------------------------------------------------------ the writer

@@ -298,6 +298,17 @@ def test_bad_manifest(dataset_dir):
     m.write_text(json.dumps({**data, "tasks": tasks}))
     with pytest.raises(ValueError, match=r"field tasks\[2\]\.id 0 appears twice"):
         load_dataset(dataset_dir)
+    # another task's parameters in an entry: its rows hold other parameters (relabelling would use them)
+    tasks = [dict(e) for e in data["tasks"]]
+    tasks[0]["task"] = tasks[1]["task"]
+    m.write_text(json.dumps({**data, "tasks": tasks}))
+    with pytest.raises(ValueError, match=r"field tasks\[0\]\.task .* differs from the 'task' of its rows"):
+        load_dataset(dataset_dir)
+    tasks = [dict(e) for e in data["tasks"]]
+    tasks[0]["id"], tasks[1]["id"] = tasks[1]["id"], tasks[0]["id"]
+    m.write_text(json.dumps({**data, "tasks": tasks}))
+    with pytest.raises(ValueError, match=r"field tasks\[0\]\.id .* differs from the 'task_id' of its rows"):
+        load_dataset(dataset_dir)
     m.write_text(good)
     load_dataset(dataset_dir)
 
