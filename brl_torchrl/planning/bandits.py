@@ -8,6 +8,8 @@ bandit is the tuple of arm posteriors, so Bayes-optimal play is a finite MDP ove
 from __future__ import annotations
 
 import functools
+import math
+import numbers
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -17,10 +19,34 @@ __all__ = ["TwoArmBanditDP", "bernoulli_bandit_dp", "bayes_optimal_bandit_value"
 
 
 def _check_beta_prior(prior, name="prior"):
-    a, b = (float(x) for x in prior)
-    if not (a > 0 and b > 0):
-        raise ValueError(f"{name} must be Beta parameters (a, b) with a, b > 0, got {prior}")
+    msg = f"{name} must be Beta parameters (a, b) with finite a, b > 0, got {prior!r}"
+    try:
+        a, b = prior
+    except (TypeError, ValueError):
+        raise ValueError(msg) from None
+    if isinstance(a, bool) or isinstance(b, bool):
+        raise ValueError(msg)
+    try:
+        a, b = float(a), float(b)
+    except (TypeError, ValueError, RuntimeError):
+        raise ValueError(msg) from None
+    if not (math.isfinite(a) and math.isfinite(b) and a > 0 and b > 0):
+        raise ValueError(msg)
     return a, b
+
+
+def _check_depth(depth) -> int:
+    if isinstance(depth, bool) or not isinstance(depth, numbers.Integral) or depth <= 0:
+        raise ValueError(f"depth must be a positive integer (pulls before the Beta tree is truncated), "
+                         f"got {depth!r}")
+    return int(depth)
+
+
+def _check_count(name: str, x) -> torch.Tensor:
+    x = torch.as_tensor(x)
+    if x.dtype == torch.bool or x.is_floating_point() or x.is_complex():
+        raise ValueError(f"{name} must be an integer count (or a tensor of them), got dtype {x.dtype}")
+    return x.long()
 
 
 @dataclass
@@ -42,11 +68,24 @@ class TwoArmBanditDP:
         return float(self.values[0][0, 0, 0])
 
     def q(self, t: int, s1, f1, s2) -> torch.Tensor:
-        """``[..., 2]`` action values after ``t`` pulls with counts ``(s1, f1, s2, t-s1-f1-s2)``."""
+        """``[..., 2]`` action values after ``t`` pulls with counts ``(s1, f1, s2, t-s1-f1-s2)``:
+        integer counts, all four non-negative (else a :class:`ValueError`)."""
+        if isinstance(t, bool) or not isinstance(t, numbers.Integral):
+            raise ValueError(f"t must be an integer number of pulls in [0, {self.horizon}), got {t!r}")
         if not 0 <= t < self.horizon:
             raise ValueError(f"t must lie in [0, {self.horizon}), got {t}")
-        s1, f1, s2 = (torch.as_tensor(x, dtype=torch.long) for x in (s1, f1, s2))
+        t = int(t)
+        s1, f1, s2 = (_check_count(n, x) for n, x in (("s1", s1), ("f1", f1), ("s2", s2)))
         f2 = t - s1 - f1 - s2
+        bad = (s1 < 0) | (f1 < 0) | (s2 < 0) | (f2 < 0)
+        if bool(bad.any()):
+            idx = tuple(torch.nonzero(bad)[0].tolist()) if bad.ndim else ()
+            s1_, f1_, s2_, f2_ = (int(x.expand(bad.shape)[idx]) for x in (s1, f1, s2, f2))
+            where = f" at index {idx}" if idx else ""
+            raise ValueError(
+                f"the counts (s1, f1, s2, f2 = t - s1 - f1 - s2) after t={t} pulls must be non-negative, got "
+                f"s1={s1_}, f1={f1_}, s2={s2_}, f2={f2_}{where}"
+            )
         (a1, b1), (a2, b2) = self.priors
         p1 = (a1 + s1) / (a1 + b1 + s1 + f1)
         p2 = (a2 + s2) / (a2 + b2 + s2 + f2)
@@ -98,6 +137,8 @@ def bayes_optimal_bandit_value(horizon: int, priors: Sequence[Sequence[float]]) 
     """
     if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon <= 0:
         raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
+    if len(priors) == 0:
+        raise ValueError(f"priors must give at least one arm's Beta parameters (a, b), got {priors!r}")
     start = tuple(sorted(_check_beta_prior(p) for p in priors))
 
     @functools.lru_cache(maxsize=None)
@@ -126,7 +167,8 @@ def gittins_index(a: float, b: float, gamma: float, *, depth: int | None = None,
     at which retiring for ``λ/(1-γ)`` and pulling optimally (with the option kept) are equally good:
     ``V(a,b) = max(λ/(1-γ), p + γ[p V(a+1,b) + (1-p) V(a,b+1)])``. The Beta tree is truncated at
     ``depth`` pulls (default: where ``γ^depth < 1e-9 · (1-γ)``; there the arm is valued as pulled forever
-    at its posterior mean, or retired). ``λ`` is found by bisection to ``tol``.
+    at its posterior mean, or retired; a given ``depth`` must be a positive integer). ``λ`` is found by
+    bisection to ``tol`` (a positive finite number).
 
     Examples:
         >>> round(gittins_index(1, 1, 0.9), 4)
@@ -135,9 +177,13 @@ def gittins_index(a: float, b: float, gamma: float, *, depth: int | None = None,
     a, b = _check_beta_prior((a, b), "Beta(a, b)")
     if not 0 < gamma < 1:
         raise ValueError(f"gamma must lie in (0, 1), got {gamma}")
+    if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not (math.isfinite(tol) and tol > 0):
+        raise ValueError(f"tol must be a positive finite number, got {tol!r}")
     if depth is None:
         depth = int(torch.tensor(1e-9 * (1 - gamma)).log().item() / torch.tensor(gamma).log().item()) + 1
         depth = max(50, min(depth, 5000))
+    else:
+        depth = _check_depth(depth)
     lo, hi = a / (a + b), 1.0
     # a batch of candidate λ per round: each round shrinks the bracket 64-fold
     while hi - lo > tol:
@@ -168,16 +214,22 @@ def gittins_table(a0: float, b0: float, gamma: float, max_pulls: int, *, resolut
 
     One backward pass over the Beta tree per candidate ``λ`` on a grid of ``resolution`` points
     decides for *every* state at once whether pulling beats retiring, so the whole table costs one
-    batched DP; indices are exact to ``1/resolution`` (the grid step).
+    batched DP; indices are exact to ``1/resolution`` (the grid step, ``resolution`` a positive
+    integer). ``depth`` (a positive integer; default where ``γ^depth < 1e-6 · (1-γ)``) is how many
+    pulls past ``max_pulls`` the tree runs before its frontier values the arm at its posterior mean.
     """
     a0, b0 = _check_beta_prior((a0, b0), "Beta(a0, b0)")
     if not 0 < gamma < 1:
         raise ValueError(f"gamma must lie in (0, 1), got {gamma}")
     if isinstance(max_pulls, bool) or not isinstance(max_pulls, int) or max_pulls < 0:
         raise ValueError(f"max_pulls must be a non-negative integer, got {max_pulls!r}")
+    if isinstance(resolution, bool) or not isinstance(resolution, numbers.Integral) or resolution <= 0:
+        raise ValueError(f"resolution must be a positive integer (points of the λ grid), got {resolution!r}")
     if depth is None:
-        depth = int(torch.tensor(1e-6 * (1 - gamma)).log().item() / torch.tensor(gamma).log().item()) + 1
-    D = max_pulls + max(depth, 1)
+        depth = max(int(torch.tensor(1e-6 * (1 - gamma)).log().item() / torch.tensor(gamma).log().item()) + 1, 1)
+    else:
+        depth = _check_depth(depth)
+    D = max_pulls + depth
     lam = (torch.arange(resolution, dtype=torch.float64) + 0.5) / resolution
     retire = (lam / (1 - gamma)).unsqueeze(-1)
     s = torch.arange(D + 1, dtype=torch.float64)

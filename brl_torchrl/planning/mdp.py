@@ -292,9 +292,12 @@ class TabularMDP(_MDPBase):
     def to_dense(self) -> "TabularMDP":
         return self
 
-    def policy_matrix(self, policy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(P_π[..., s, s'], r_π[..., s])`` for a deterministic ``[..., S]`` or stochastic
-        ``[..., S, A]`` policy."""
+    def policy_matrix(self, policy: torch.Tensor, *, validate: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(P_π[..., s, s'], r_π[..., s])`` for a deterministic ``[..., S]`` (integer actions) or
+        stochastic ``[..., S, A]`` (floating action probabilities) policy. The policy is checked (see
+        :func:`_check_policy`) unless ``validate=False`` (a solver's own, already valid, policies)."""
+        if validate:
+            policy = _check_policy(policy, self.num_states, self.num_actions)
         pi = _policy_probs(policy, self.num_actions, self.dtype)
         p_pi = torch.einsum("...sa,...sat->...st", pi, self.transitions)
         r_pi = (pi * self.expected_rewards()).sum(-1)
@@ -332,8 +335,60 @@ class TabularMDP(_MDPBase):
         )
 
 
+def _check_policy(policy, num_states: int, num_actions: int, name: str = "policy",
+                  deterministic_only: bool = False) -> torch.Tensor:
+    """Refuse what is not a policy of an MDP with ``num_states`` states and ``num_actions`` actions:
+    a deterministic policy is an integer tensor ``[..., S]`` of actions in ``[0, A)``; a stochastic
+    one a floating tensor ``[..., S, A]`` of finite, non-negative probabilities whose rows sum to 1
+    (within the dtype's row tolerance). Returns the policy as a tensor."""
+    kinds = (f"a deterministic policy is an integer tensor of actions [..., {num_states}]"
+             + ("" if deterministic_only else
+                f", a stochastic one a floating tensor of action probabilities "
+                f"[..., {num_states}, {num_actions}]"))
+    if not isinstance(policy, torch.Tensor):
+        try:
+            policy = torch.as_tensor(policy)
+        except (TypeError, ValueError, RuntimeError) as err:
+            raise ValueError(f"{name} must be a tensor ({kinds}), got {policy!r}") from err
+    if policy.dtype == torch.bool or policy.is_complex():
+        raise ValueError(f"{name} has dtype {policy.dtype}: {kinds}")
+    if not policy.is_floating_point():
+        if policy.shape[-1:] != (num_states,):
+            raise ValueError(f"{name}: a deterministic policy must have shape [..., {num_states}] (one action "
+                             f"per state), got {tuple(policy.shape)}")
+        bad = (policy < 0) | (policy >= num_actions)
+        if bool(bad.any()):
+            idx = tuple(torch.nonzero(bad)[0].tolist())
+            raise ValueError(f"{name}: action {policy[idx].item()} at index {idx} is not an action in "
+                             f"[0, {num_actions})")
+        return policy
+    if deterministic_only:
+        raise ValueError(f"{name} has dtype {policy.dtype}: {kinds}")
+    if policy.shape[-2:] != (num_states, num_actions):
+        raise ValueError(f"{name}: a stochastic policy must have shape [..., {num_states}, {num_actions}] "
+                         f"(a deterministic policy is an integer tensor of actions [..., {num_states}]), got "
+                         f"{tuple(policy.shape)}")
+    finite = torch.isfinite(policy)
+    if not bool(finite.all()):
+        idx = tuple(torch.nonzero(~finite)[0].tolist())
+        raise ValueError(f"{name}: a stochastic policy must be finite, got {policy[idx].item()} at index {idx}")
+    if bool((policy < 0).any()):
+        idx = tuple(torch.nonzero(policy < 0)[0].tolist())
+        raise ValueError(f"{name}: a stochastic policy has a negative entry {policy[idx].item():.4g} at "
+                         f"index {idx}")
+    sums = policy.sum(-1)
+    atol = _row_atol(policy.dtype)
+    bad = (sums - 1).abs() > atol
+    if bool(bad.any()):
+        idx = tuple(torch.nonzero(bad)[0].tolist())
+        raise ValueError(f"{name}: the action distribution at index {idx} (state s={idx[-1]}) sums to "
+                         f"{sums[idx].item():.6g}, expected 1 (within {atol:g})")
+    return policy
+
+
 def _policy_probs(policy: torch.Tensor, num_actions: int, dtype) -> torch.Tensor:
-    if policy.dtype in (torch.int64, torch.int32, torch.int16, torch.uint8):
+    """``[..., S, A]`` action probabilities of a policy that :func:`_check_policy` accepts."""
+    if not policy.is_floating_point():
         return torch.nn.functional.one_hot(policy.long(), num_actions).to(dtype)
     return policy.to(dtype)
 
@@ -438,8 +493,8 @@ class SparseTabularMDP(_MDPBase):
             dtype=self.dtype, validate=False,
         )
 
-    def policy_matrix(self, policy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.to_dense().policy_matrix(policy)
+    def policy_matrix(self, policy: torch.Tensor, *, validate: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.to_dense().policy_matrix(policy, validate=validate)
 
     def to(self, *args, **kwargs) -> "SparseTabularMDP":
         p = self.probs.to(*args, **kwargs)

@@ -34,7 +34,7 @@ def extended_value_iteration(successors: torch.Tensor, valid: torch.Tensor, p_ha
         >>> r = torch.tensor([[[0.0], [1.0]]], dtype=torch.float64)
         >>> q = extended_value_iteration(succ, valid, p, r, torch.full((1, 2, 1), 1.0, dtype=torch.float64),
         ...                              torch.tensor([1e-6]))
-        >>> round(float(q[0, 1, 0] - q[0, 0, 0]), 3)  # staying in 1 w.p. 3/4 is worth 1 more than 0
+        >>> round(float(q[0, 1, 0] - q[0, 0, 0]), 3)  # both rows go to 1 w.p. 1 (1/2 + radius/2): Q = [1, 2]
         1.0
     """
     on_cap = _check_on_cap(on_cap)

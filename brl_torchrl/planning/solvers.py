@@ -7,11 +7,12 @@ from __future__ import annotations
 
 import importlib.util
 import logging
+import math
 from dataclasses import dataclass
 
 import torch
 
-from .mdp import MDPLike, SparseTabularMDP, _policy_probs
+from .mdp import MDPLike, SparseTabularMDP, _check_discount, _check_policy, _policy_probs
 
 __all__ = [
     "ConvergenceError",
@@ -246,9 +247,37 @@ def _check_positive_int(name: str, value) -> int:
 
 
 def _check_epsilon(epsilon) -> float:
-    if not (isinstance(epsilon, (int, float)) and epsilon > 0):
-        raise ValueError(f"epsilon must be a positive number, got {epsilon!r}")
+    if (isinstance(epsilon, bool) or not isinstance(epsilon, (int, float)) or not math.isfinite(epsilon)
+            or epsilon <= 0):
+        raise ValueError(f"epsilon must be a positive finite number, got {epsilon!r}")
     return float(epsilon)
+
+
+def _check_initial_values(solver: str, initial_values, mdp: MDPLike) -> torch.Tensor | None:
+    """``initial_values`` as a tensor on the MDP's device, refused unless real, finite and of a shape
+    that broadcasts to the values ``[..., S]`` of the MDP batch."""
+    if initial_values is None:
+        return None
+    shape = (*mdp.batch_shape, mdp.num_states)
+    try:
+        v = torch.as_tensor(initial_values, device=mdp.device)
+    except (TypeError, ValueError, RuntimeError) as err:
+        raise ValueError(f"{solver}: initial_values must be a real tensor [..., {mdp.num_states}], got "
+                         f"{initial_values!r}") from err
+    if v.dtype == torch.bool or v.is_complex():
+        raise ValueError(f"{solver}: initial_values must be real numbers, got dtype {v.dtype}")
+    try:
+        ok = torch.broadcast_shapes(v.shape, shape) == shape
+    except RuntimeError:
+        ok = False
+    if not ok:
+        raise ValueError(f"{solver}: initial_values has shape {tuple(v.shape)}, expected [..., {mdp.num_states}] "
+                         f"broadcastable to the values' shape {tuple(shape)}")
+    finite = torch.isfinite(v)
+    if not bool(finite.all()):
+        idx = tuple(torch.nonzero(~finite)[0].tolist())
+        raise ValueError(f"{solver}: initial_values must be finite, got {v[idx].item()} at index {idx}")
+    return v
 
 
 def q_values(mdp: MDPLike, values: torch.Tensor) -> torch.Tensor:
@@ -316,6 +345,7 @@ def value_iteration(
     _check_on_cap(on_cap)
     if stop not in ("span", "sup"):
         raise ValueError(f"stop must be 'span' or 'sup', got {stop!r}")
+    initial_values = _check_initial_values("value_iteration", initial_values, mdp)
     gamma = torch.as_tensor(mdp.discount, dtype=mdp.dtype, device=mdp.device)
     gamma_b = gamma.expand(mdp.batch_shape)
     safe = torch.where(gamma_b > 0, gamma_b, torch.ones_like(gamma_b))
@@ -390,11 +420,19 @@ def policy_evaluation(
 ) -> torch.Tensor:
     """Exact ``V^π = (I - γ P_π)^{-1} r_π`` by a batched linear solve.
 
-    ``policy`` is deterministic ``[..., S]`` (long) or stochastic ``[..., S, A]``. Terminal states
-    have value 0. With γ = 1 the policy must reach a terminal state with probability 1 (a proper
-    policy); otherwise the system is singular and a :class:`ValueError` says so.
+    ``policy`` is deterministic ``[..., S]`` (an integer tensor of actions) or stochastic
+    ``[..., S, A]`` (a floating tensor of action probabilities, rows summing to 1); anything else --
+    a bool or float ``[..., S]`` tensor, an action out of range, negative or unnormalised
+    probabilities -- is refused with a :class:`ValueError`. Terminal states have value 0. With
+    γ = 1 the policy must reach a terminal state with probability 1 (a proper policy); otherwise the
+    system is singular and a :class:`ValueError` says so.
     """
-    p_pi, r_pi = mdp.policy_matrix(policy)
+    return _solve_policy(mdp, _check_policy(policy, mdp.num_states, mdp.num_actions))
+
+
+def _solve_policy(mdp: MDPLike, policy: torch.Tensor) -> torch.Tensor:
+    """:func:`policy_evaluation` of a policy known to be valid (no checks: policy iteration's loop)."""
+    p_pi, r_pi = mdp.policy_matrix(policy, validate=False)
     term = mdp.terminal
     p_pi = p_pi.masked_fill(term.unsqueeze(-1), 0.0)
     r_pi = r_pi.masked_fill(term, 0.0)
@@ -447,6 +485,18 @@ def policy_iteration(
     _check_on_cap(on_cap)
     if initial_policy is not None and initial_values is not None:
         raise ValueError("policy_iteration: give initial_policy or initial_values, not both")
+    initial_values = _check_initial_values("policy_iteration", initial_values, mdp)
+    if initial_policy is not None:
+        initial_policy = _check_policy(initial_policy, mdp.num_states, mdp.num_actions, "initial_policy",
+                                       deterministic_only=True)
+        shape = (*mdp.batch_shape, mdp.num_states)
+        try:
+            ok = torch.broadcast_shapes(initial_policy.shape, shape) == shape
+        except RuntimeError:
+            ok = False
+        if not ok:
+            raise ValueError(f"policy_iteration: initial_policy has shape {tuple(initial_policy.shape)}, expected "
+                             f"[..., {mdp.num_states}] broadcastable to {tuple(shape)}")
     if _use_numba("policy_iteration", mdp, backend):
         from ._sparse_numba import sparse_policy_iteration
 
@@ -469,7 +519,7 @@ def policy_iteration(
     iterations = torch.zeros(mdp.batch_shape, dtype=torch.long, device=mdp.device)
     stable = torch.zeros(mdp.batch_shape, dtype=torch.bool, device=mdp.device)
     for _ in range(max_iterations):
-        v = policy_evaluation(dense, policy)
+        v = _solve_policy(dense, policy)
         q = dense.bellman_q(v)
         current = q.gather(-1, policy.unsqueeze(-1)).squeeze(-1)
         best, best_a = q.max(-1)
@@ -483,7 +533,7 @@ def policy_iteration(
     if not bool(stable.all()):
         n_better = better.sum(-1).to(mdp.dtype)
         _on_cap("policy_iteration", on_cap, stable, n_better, 0.0, max_iterations)
-    v = policy_evaluation(dense, policy)
+    v = _solve_policy(dense, policy)
     q = dense.bellman_q(v)
     return PlanningResult(v, q, policy, iterations, stable)
 
@@ -493,7 +543,9 @@ def finite_horizon(mdp: MDPLike, horizon: int, *, discount: float | None = None,
     """Backward induction ``V_t = max_a [r̄ + γ P V_{t+1}]``, ``V_H = 0``, for ``t = H-1..0``.
 
     Undiscounted by default (``discount=None`` uses γ = 1, the "total reward over H steps"
-    criterion of the Bayesian-RL literature); pass ``discount`` to override. Terminal states keep
+    criterion of the Bayesian-RL literature); pass ``discount`` to override: a number in [0, 1] or,
+    as for the MDP's own discount, a tensor of them broadcastable to the MDP batch shape (one γ per
+    MDP; anything else is refused with a :class:`ValueError`). Terminal states keep
     value 0. Memory is ``O(H·S)``, or ``O(H·S·A)`` with ``return_q`` (the ``Q_t`` kept as well).
 
     Examples:
@@ -503,9 +555,10 @@ def finite_horizon(mdp: MDPLike, horizon: int, *, discount: float | None = None,
         3665.83
     """
     _check_positive_int("horizon", horizon)
-    gamma = 1.0 if discount is None else discount
-    if not 0 <= gamma <= 1:
-        raise ValueError(f"discount must lie in [0, 1], got {discount}")
+    gamma = 1.0 if discount is None else _check_discount(discount, mdp.batch_shape)
+    if isinstance(gamma, torch.Tensor):
+        gamma = gamma.detach().to(dtype=mdp.dtype, device=mdp.device)
+        gamma = gamma.reshape(gamma.shape + (1, 1)) if gamma.ndim else gamma  # over [..., S, A]
     r = mdp.mask_terminal(mdp.expected_rewards())
     shape = (*mdp.batch_shape, mdp.num_states)
     values = torch.zeros(*mdp.batch_shape, horizon + 1, mdp.num_states, dtype=mdp.dtype,
@@ -543,7 +596,8 @@ def average_reward(
     transform ``P_τ = τ P + (1 - τ) I`` (Puterman 1994, §8.5.4), which has the same gain and
     gain-optimal policies. Stops when ``sp(V_{n+1} - V_n) < ε``; the gain is the midpoint of the
     bracket ``[min, max] (V_{n+1} - V_n)`` (divided by τ, as the iteration runs on ``τ r``).
-    Discount factors are ignored.
+    Discount factors are ignored. MDPs with terminal states are refused (:class:`ValueError`): the
+    average-reward criterion is for processes that run forever.
 
     Bounds: at most ``max_iterations`` sweeps; at the cap :class:`ConvergenceError` is raised
     (``on_cap="warn"``: a warning and the best-effort result, ``converged`` False). ``epsilon`` is
@@ -557,10 +611,19 @@ def average_reward(
     epsilon = _check_epsilon(epsilon)
     _check_positive_int("max_iterations", max_iterations)
     _check_on_cap(on_cap)
-    if not 0 < aperiodicity <= 1:
-        raise ValueError(f"aperiodicity τ must lie in (0, 1], got {aperiodicity}")
-    if not 0 <= reference_state < mdp.num_states:
-        raise ValueError(f"reference_state must be a state in [0, {mdp.num_states})")
+    if isinstance(aperiodicity, bool) or not isinstance(aperiodicity, (int, float)) or not 0 < aperiodicity <= 1:
+        raise ValueError(f"aperiodicity τ must lie in (0, 1], got {aperiodicity!r}")
+    if (isinstance(reference_state, bool) or not isinstance(reference_state, int)
+            or not 0 <= reference_state < mdp.num_states):
+        raise ValueError(f"reference_state must be a state in [0, {mdp.num_states}), got {reference_state!r}")
+    if bool(mdp.terminal.any()):
+        idx = torch.nonzero(mdp.terminal)[0].tolist()
+        where = f" of batch index {tuple(idx[:-1])}" if len(idx) > 1 else ""
+        raise ValueError(
+            f"average_reward: the MDP has a terminal state (state {idx[-1]}){where}; the average-reward "
+            f"criterion assumes a process that runs forever, with no terminal states (use value_iteration "
+            f"or finite_horizon for episodic tasks)"
+        )
     tau = aperiodicity
     r = mdp.expected_rewards()
     scale = r.abs().amax((-2, -1)).clamp_min(1)
@@ -593,11 +656,14 @@ def average_reward(
 
 
 def evaluate_policy_finite_horizon(mdp: MDPLike, policy: torch.Tensor, horizon: int) -> torch.Tensor:
-    """Expected undiscounted total reward of a stationary policy over ``horizon`` steps, ``[..., S]``."""
+    """Expected undiscounted total reward of a stationary policy over ``horizon`` steps, ``[..., S]``
+    (terminal states: 0). ``policy`` as in :func:`policy_evaluation` (checked the same way)."""
     _check_positive_int("horizon", horizon)
+    policy = _check_policy(policy, mdp.num_states, mdp.num_actions)
     pi = _policy_probs(policy, mdp.num_actions, mdp.dtype)
     r = mdp.mask_terminal(mdp.expected_rewards())
     v = torch.zeros(*mdp.batch_shape, mdp.num_states, dtype=mdp.dtype, device=mdp.device)
+    term = mdp.terminal
     for _ in range(horizon):
-        v = (pi * (r + mdp.expected_next(mdp.mask_terminal(v)))).sum(-1)
+        v = (pi * (r + mdp.expected_next(v))).sum(-1).masked_fill(term, 0.0)
     return v

@@ -85,3 +85,15 @@ def test_exploration_value_iteration_reaches_the_fixed_point(pairs):
         ref = torch.where(opt, 80.0, r_bar + 0.95 * mdp.expected_next(ref)).max(-1).values
     q, v = exploration_value_iteration(mdp, opt, 80.0, epsilon=1e-8)
     torch.testing.assert_close(v, ref, rtol=0, atol=1e-8)
+
+
+def test_extended_value_iteration_docstring_example_says_what_it_computes():
+    """radius 1 puts radius/2 = 1/2 on top of p̂ = 1/2: the optimistic model moves to state 1 w.p. 1 from both
+    states, so Q = [1, 2] (a comment that said 3/4 described radius 1/2)."""
+    succ, valid, p, r, radius = _two_state(1.0)
+    q = extended_value_iteration(succ, valid, p, r, radius, torch.tensor([1e-6]))
+    assert q[0, :, 0].tolist() == pytest.approx([1.0, 2.0], abs=1e-6)
+    q_half = extended_value_iteration(succ, valid, p, r, radius / 2, torch.tensor([1e-6]))
+    assert float(q_half[0, 0, 0]) == pytest.approx(0.75, abs=1e-6)
+    doc = extended_value_iteration.__doc__
+    assert "3/4" not in doc and "w.p. 1" in doc

@@ -158,7 +158,7 @@ def test_taxi_tables():
 
 def test_bad_planner_arguments():
     m = chain().true_mdp(discount=0.9)
-    with pytest.raises(ValueError, match="epsilon must be a positive number"):
+    with pytest.raises(ValueError, match="epsilon must be a positive finite number"):
         value_iteration(m, epsilon=0)
     with pytest.raises(ValueError, match="stop must be 'span' or 'sup'"):
         value_iteration(m, stop="l2")
