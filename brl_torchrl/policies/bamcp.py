@@ -136,8 +136,13 @@ class BAMCPPolicy(StatefulPolicy):
         self.max_depth = positive_int("max_depth", max_depth)
         if not 0 < discount <= 1:
             raise ValueError(f"discount must lie in (0, 1], got {discount}")
-        if not exploration >= 0:
-            raise ValueError(f"exploration must be >= 0, got {exploration}")
+        if not 0 <= exploration < math.inf:
+            raise ValueError(f"exploration must be a finite number >= 0, got {exploration}")
+        if not 0 < rollout_lr <= 1:
+            raise ValueError(f"rollout_lr (the rollout Q-table's learning rate) must lie in (0, 1], got "
+                             f"{rollout_lr}")
+        if not isinstance(lazy_sampling, bool):
+            raise ValueError(f"lazy_sampling must be True or False, got {lazy_sampling!r}")
         if not 0 <= rollout_epsilon <= 1:
             raise ValueError(f"rollout_epsilon must lie in [0, 1], got {rollout_epsilon}")
         self.discount, self.c = float(discount), float(exploration)

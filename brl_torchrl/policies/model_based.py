@@ -18,6 +18,8 @@ action (ties broken at random) in the env's action encoding. What a policy carri
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 from tensordict import TensorDictBase
@@ -115,10 +117,12 @@ class BeliefPlanningPolicy(StatefulPolicy):
         super().__init__()
         self.reader = BeliefReader(belief, type(self).__name__)
         self.posterior = self.reader.posterior
-        if not 0 < discount < 1:
-            raise ValueError(f"discount must lie in (0, 1), got {discount}")
-        if not epsilon > 0:
-            raise ValueError(f"epsilon must be > 0, got {epsilon}")
+        if isinstance(discount, bool) or not 0 < discount < 1:
+            raise ValueError(f"discount must lie in (0, 1), got {discount!r}")
+        if isinstance(epsilon, bool) or not isinstance(epsilon, (int, float)) or not 0 < epsilon < math.inf:
+            raise ValueError(f"epsilon must be a finite number > 0, got {epsilon!r}")
+        if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) or max_iterations <= 0:
+            raise ValueError(f"max_iterations must be a positive integer, got {max_iterations!r}")
         if rewards is None and self.posterior.reward_model == "none":
             raise ValueError("rewards are unknown to the agent: pass rewards= (e.g. known_rewards(prior, "
                              "belief)) or give the DirichletBelief a reward_model")
@@ -128,6 +132,9 @@ class BeliefPlanningPolicy(StatefulPolicy):
             if rewards.shape not in ((S, A), (S, A, K)):
                 raise ValueError(f"rewards must be [S, A] or [S, A, K] = [{S}, {A}, {K}], got "
                                  f"{tuple(rewards.shape)}")
+            if not bool(torch.isfinite(rewards).all()):
+                raise ValueError(f"rewards must be finite, got {int((~torch.isfinite(rewards)).sum())} NaN or "
+                                 f"infinite entries")
         self.register_buffer("_rewards", rewards if rewards is not None else torch.zeros(0))
         if solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
@@ -596,6 +603,8 @@ class OptimisticADPPolicy(BeliefPlanningPolicy):
         super().__init__(belief, **kwargs)
         if isinstance(n_e, bool) or not isinstance(n_e, int) or n_e < 1:
             raise ValueError(f"n_e must be a positive integer, got {n_e!r}")
+        if isinstance(r_plus, bool) or not isinstance(r_plus, (int, float)) or not math.isfinite(r_plus):
+            raise ValueError(f"r_plus must be a finite number (the optimistic reward), got {r_plus!r}")
         self.r_plus, self.n_e = float(r_plus), n_e
 
     def plan(self, counts, stats, td, state, init):

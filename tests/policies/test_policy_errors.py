@@ -67,3 +67,40 @@ def test_ucrl2_refuses_terminal_states():
     TransformedEnv(TabularBAMDPEnv(prior, 2, seed=0), b)
     with pytest.raises(ValueError, match="UCRL2Policy: .*terminal states"):
         UCRL2Policy(b, rewards=known_rewards(prior, b))
+
+
+@pytest.mark.parametrize("bad", [dict(max_iterations=0), dict(max_iterations=2.5), dict(max_iterations=True),
+                                 dict(epsilon=float("inf")), dict(epsilon=True), dict(discount=True)])
+def test_planner_settings_are_checked(belief, bad):
+    """max_iterations=0 planned with no sweep at all on the compiled path (actions all 1 on Chain, return 12
+    against 114); an infinite epsilon stopped after one sweep."""
+    b, r = belief
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        ExploitPolicy(b, rewards=r, **bad)
+
+
+def test_planner_rewards_must_be_finite(belief):
+    import torch
+
+    b, r = belief
+    for bad in (torch.full_like(r, float("nan")), r.clone().index_fill_(0, torch.tensor([0]), float("inf"))):
+        with pytest.raises(ValueError, match="rewards must be finite"):
+            ExploitPolicy(b, rewards=bad)
+    for r_plus in (float("nan"), float("-inf"), float("inf")):
+        with pytest.raises(ValueError, match="r_plus must be a finite number"):
+            OptimisticADPPolicy(b, r_plus=r_plus, rewards=r)
+
+
+def test_bamcp_settings_are_checked():
+    from brl_envs.domains import double_loop
+    from brl_torchrl.policies import BAMCPPolicy
+
+    prior = double_loop()
+    b = DirichletBelief.from_prior(prior)
+    TransformedEnv(TabularBAMDPEnv(prior, 1, seed=0), b)
+    r = known_rewards(prior, b)
+    for bad, match in [(dict(rollout_lr=float("nan")), "rollout_lr"), (dict(rollout_lr=-5.0), "rollout_lr"),
+                       (dict(rollout_lr=1.5), "rollout_lr"), (dict(exploration=float("inf")), "exploration"),
+                       (dict(lazy_sampling="no"), "lazy_sampling")]:
+        with pytest.raises(ValueError, match=match):
+            BAMCPPolicy(b, rewards=r, num_simulations=20, **bad)
