@@ -38,12 +38,12 @@ __all__ = [
 
 
 def _as_batch(batch_size) -> tuple[int, ...]:
-    if isinstance(batch_size, int):
+    if isinstance(batch_size, int) and not isinstance(batch_size, bool):
         batch_size = (batch_size,)
-    batch_size = tuple(batch_size)
-    if any((not isinstance(b, int)) or b < 0 for b in batch_size):
-        raise ValueError(f"batch_size must be non-negative integers, got {batch_size}")
-    return batch_size
+    if not isinstance(batch_size, (tuple, list, torch.Size)) or any(
+            isinstance(b, bool) or not isinstance(b, int) or b < 0 for b in batch_size):
+        raise ValueError(f"batch_size must be non-negative integers, got {batch_size!r}")
+    return tuple(batch_size)
 
 
 class TabularPrior(SuccessorSizes):
@@ -126,9 +126,10 @@ class BetaRewards:
         self.alpha = _finite_positive("BetaRewards", "alpha", alpha)
         self.beta = _finite_positive("BetaRewards", "beta", beta)
 
-    def sample(self, batch, generator):
-        mean = sample_beta(self.alpha.expand(*batch, *self.alpha.shape),
-                           self.beta.expand(*batch, *self.beta.shape), generator)
+    def sample(self, batch, generator, shape=None):
+        """Arm means ``[*batch, *shape]`` (default ``shape``: that of the parameters), no std."""
+        shape = tuple(torch.broadcast_shapes(self.alpha.shape, self.beta.shape) if shape is None else shape)
+        mean = sample_beta(self.alpha.expand(*batch, *shape), self.beta.expand(*batch, *shape), generator)
         return mean, None
 
 
@@ -224,6 +225,14 @@ def _initial_distribution(initial, num_states: int) -> torch.Tensor:
     return init
 
 
+def _not_states(t: torch.Tensor, num_states: int) -> torch.Tensor:
+    """Where the entries of ``t`` are not state indices in ``[0, num_states)`` (fractional or NaN included)."""
+    out = (t < 0) | (t >= num_states)
+    if t.is_floating_point():
+        out = out | (t != t.round())  # (NaN != NaN)
+    return out
+
+
 def _check_known_probs(known: torch.Tensor, group: torch.Tensor, shape) -> None:
     """Rows of ``known_probs`` used by known pairs (``group == -1``) must be distributions."""
     if known.shape != tuple(shape):
@@ -294,7 +303,11 @@ class DirichletMDPPrior(TabularPrior):
         self.group = torch.as_tensor(group).long()
         if self.group.shape != (S, A):
             raise ValueError(f"group must be [S, A] = [{S}, {A}], got {tuple(self.group.shape)}")
-        self.alpha = torch.as_tensor(alpha, dtype=torch.float64).reshape(-1, K)
+        alpha_t = torch.as_tensor(alpha, dtype=torch.float64)
+        if alpha_t.shape[-1:] != (K,) or alpha_t.ndim > 2:  # a reshape would split a row into groups
+            raise ValueError(f"alpha must be [G, K] (K = {K} outcomes), or [K] for one group, got shape "
+                             f"{tuple(alpha_t.shape)}")
+        self.alpha = alpha_t.reshape(-1, K)
         G = self.alpha.shape[0]
         if not bool(torch.isfinite(self.alpha).all()):
             raise ValueError("alpha: Dirichlet pseudo-counts must be finite (no inf or NaN)")
@@ -312,14 +325,50 @@ class DirichletMDPPrior(TabularPrior):
             else torch.as_tensor(known_probs, dtype=torch.float64)
         )
         _check_known_probs(self.known_probs, self.group, (S, A, K))
-        self.rewards = torch.as_tensor(rewards, dtype=torch.float64).expand(S, A, K).clone()
+        rewards = torch.as_tensor(rewards, dtype=torch.float64)
+        try:
+            self.rewards = rewards.expand(S, A, K).clone()
+        except RuntimeError:
+            raise ValueError(f"rewards must be [S, A, K] = [{S}, {A}, {K}] (or broadcast to it), got "
+                             f"{tuple(rewards.shape)}") from None
+        if not bool(torch.isfinite(self.rewards).all()):
+            raise ValueError("rewards must be finite (no inf or NaN)")
         self.reward_prior = reward_prior
         self.reward_noise = "none" if reward_prior is None else reward_prior.noise
+        if reward_prior is not None:
+            fields = ("alpha", "beta") if isinstance(reward_prior, BetaRewards) else ("mu0", "lam", "a", "b")
+            for field in fields:
+                shape = tuple(getattr(reward_prior, field).shape)
+                try:
+                    ok = torch.broadcast_shapes(shape, (S, A)) == (S, A)
+                except RuntimeError:
+                    ok = False
+                if not ok:
+                    kind = type(reward_prior).__name__
+                    raise ValueError(f"prior {name!r}: reward_prior {kind} {field} of shape {shape} does not "
+                                     f"broadcast to [S, A] = [{S}, {A}]")
         self.true_theta = None if true_theta is None else torch.as_tensor(true_theta, dtype=torch.float64)
-        self.true_reward_means = (
-            None if true_reward_means is None
-            else torch.as_tensor(true_reward_means, dtype=torch.float64)
-        )
+        if self.true_theta is not None and self.true_theta.shape != self.alpha.shape:
+            raise ValueError(f"true_theta must be [G, K] = {list(self.alpha.shape)}, got "
+                             f"{tuple(self.true_theta.shape)}")
+        self.true_reward_means = None
+        if true_reward_means is not None:
+            if reward_prior is None:
+                raise ValueError(f"prior {name!r}: true_reward_means needs a reward_prior (the rewards are known: "
+                                 f"give them as rewards)")
+            means = torch.as_tensor(true_reward_means, dtype=torch.float64)
+            if means.shape != (S, A):
+                raise ValueError(f"prior {name!r}: true_reward_means must be [S, A] = [{S}, {A}], got "
+                                 f"{tuple(means.shape)}")
+            bad = ~torch.isfinite(means)
+            if self.reward_noise == "bernoulli":
+                bad = bad | (means < 0) | (means > 1)
+            if bool(bad.any()):
+                s_, a_ = torch.nonzero(bad)[0].tolist()
+                allowed = "lie in [0, 1] (Bernoulli rewards)" if self.reward_noise == "bernoulli" else "be finite"
+                raise ValueError(f"prior {name!r}: true_reward_means must {allowed}, got "
+                                 f"{means[s_, a_].item():.6g} at (s={s_}, a={a_})")
+            self.true_reward_means = means
         self.initial = _initial_distribution(initial, S)
         self.terminal = (torch.zeros(S, dtype=torch.bool) if terminal is None
                          else torch.as_tensor(terminal, dtype=torch.bool))
@@ -379,7 +428,8 @@ class DirichletMDPPrior(TabularPrior):
             reward_mean, reward_std = self.reward_prior.sample(
                 batch, generator, (self.num_states, self.num_actions))
         elif self.reward_prior is not None:
-            reward_mean, reward_std = self.reward_prior.sample(batch, generator)
+            reward_mean, reward_std = self.reward_prior.sample(
+                batch, generator, (self.num_states, self.num_actions))
         task = self._task(theta, reward_mean, reward_std, batch)
         return task.to(device) if device is not None else task
 
@@ -436,9 +486,15 @@ class GoalPrior(TabularPrior):
         S, A, K = self.successors.shape
         if K != 1:
             raise ValueError("GoalPrior needs deterministic dynamics (K = 1 successor)")
-        self.goal_cells = torch.as_tensor(list(goal_cells), dtype=torch.long)
-        if len(self.goal_cells) == 0 or ((self.goal_cells < 0) | (self.goal_cells >= S)).any():
-            raise ValueError(f"goal_cells must be a non-empty list of states in [0, {S})")
+        cells = torch.as_tensor(goal_cells).reshape(-1) if isinstance(goal_cells, torch.Tensor) else \
+            torch.as_tensor(list(goal_cells))
+        if cells.numel() == 0 or cells.dtype == torch.bool:
+            raise ValueError(f"goal_cells must be a non-empty list of states in [0, {S}), got {goal_cells!r}")
+        bad = _not_states(cells, S)
+        if bool(bad.any()):  # a fractional cell was truncated (2.7 became 2)
+            raise ValueError(f"goal_cells must be a non-empty list of states in [0, {S}), got "
+                             f"{cells[bad][0].item():g}")
+        self.goal_cells = cells.long()
         for field, value in (("goal_reward", goal_reward), ("step_reward", step_reward)):
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ValueError(f"GoalPrior: {field} must be a finite number, got {value!r}")
@@ -461,7 +517,15 @@ class GoalPrior(TabularPrior):
         return 1
 
     def task_for_goals(self, goal: torch.Tensor) -> TensorDict:
-        goal = torch.as_tensor(goal).long()
+        """The tasks whose goal cells are ``goal`` (any batch shape of state indices)."""
+        goal = torch.as_tensor(goal)
+        bad = _not_states(goal, self.num_states)
+        if bool(bad.any()):  # a goal outside the grid would give a task with no goal (step_reward everywhere)
+            raise ValueError(f"task_for_goals: goal {goal[bad][0].item():g} is not a state in "
+                             f"[0, {self.num_states})")
+        return self._goal_tasks(goal.long())
+
+    def _goal_tasks(self, goal: torch.Tensor) -> TensorDict:
         batch = tuple(goal.shape)
         succ = self.successors.to(goal.device)
         hit = succ.expand(*batch, *succ.shape) == goal.view(*batch, 1, 1, 1)
@@ -477,5 +541,5 @@ class GoalPrior(TabularPrior):
         batch = _as_batch(batch_size)
         n = len(self.goal_cells)
         idx = torch.randint(n, batch, generator=generator)
-        task = self.task_for_goals(self.goal_cells[idx])
+        task = self._goal_tasks(self.goal_cells[idx])  # (goal_cells are checked states)
         return task.to(device) if device is not None else task

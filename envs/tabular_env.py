@@ -247,6 +247,40 @@ class TabularBAMDPEnv(EnvBase):
         ids = _env_ids(env_ids, self.batch_size[0], self.device)
         if task.batch_size != torch.Size([ids.numel()]):
             raise ValueError(f"set_tasks: {ids.numel()} sub-envs but tasks of batch size {tuple(task.batch_size)}")
+        # the tasks enter here: check them once (the step reads the tables as they are written)
+        from brl_torchrl.planning.mdp import _row_atol
+
+        n, S, A, K = ids.numel(), self.num_states, self.num_actions, self.num_successors
+        tables = ("probs", "rewards") + (("reward_std",) if self._std is not None else ())
+        for key in (*tables, "params"):
+            if key not in task.keys():
+                raise ValueError(f"set_tasks: the tasks have no {key!r} entry (tasks as drawn by prior.sample)")
+            want = (n, S, A, K) if key != "params" else (n, self._params.shape[-1])
+            if tuple(task[key].shape) != want:
+                dims = "[n, S, A, K]" if key != "params" else "[n, param_dim]"
+                raise ValueError(f"set_tasks: task[{key!r}] must be {dims} = {list(want)} for this env's prior "
+                                 f"{self.prior.name!r}, got {tuple(task[key].shape)}")
+        probs = task["probs"]
+        if not bool((torch.isfinite(probs) & (probs >= 0)).all()):
+            raise ValueError("set_tasks: task['probs'] must be finite and >= 0 (next-state probabilities)")
+        sums = probs.sum(-1)
+        off = (sums - 1).abs() > _row_atol(probs.dtype)
+        if bool(off.any()):
+            i, s_, a_ = torch.nonzero(off)[0].tolist()
+            raise ValueError(f"set_tasks: the next-state distribution of task {i} at (s={s_}, a={a_}) sums to "
+                             f"{sums[i, s_, a_].item():.6g}, expected 1 (within {_row_atol(probs.dtype):g})")
+        for key in tables[1:]:
+            bad = ~torch.isfinite(task[key]) | ((task[key] < 0) if key == "reward_std" else False)
+            if bool(bad.any()):
+                i, s_, a_, k_ = torch.nonzero(bad)[0].tolist()
+                what = "finite and >= 0" if key == "reward_std" else "finite"
+                raise ValueError(f"set_tasks: task[{key!r}] must be {what}, got {task[key][i, s_, a_, k_].item()} "
+                                 f"at task {i}, (s={s_}, a={a_}, k={k_})")
+        if "goal" in task.keys():
+            goal = task["goal"]
+            bad = (goal < 0) | (goal >= S) | (goal != goal.round() if goal.is_floating_point() else False)
+            if bool(bad.any()):
+                raise ValueError(f"set_tasks: goal {goal[bad][0].item()} is not a state in [0, {S})")
         self._write_tasks(task, self._task_index[ids])
 
     def current_tasks(self) -> TensorDict:

@@ -119,7 +119,7 @@ CASES = [
     ("classical", ["preset.experiments.0.steps=0"], "preset.experiments.0.steps=0: must be an integer >= 1"),
     ("classical", ["preset.experiments.0.discount=1.5"],
      "preset.experiments.0.discount=1.5: must be a number > 0 and < 1"),
-    ("classical", ["preset.experiments.0.domain_kwargs.alpha=-1"], "alpha must be > 0"),
+    ("classical", ["preset.experiments.0.domain_kwargs.alpha=-1"], "alpha must be a finite number > 0"),
     ("classical", ["preset=atlantis"], "available in 'preset': bandit, bbrl, classical"),
     ("classical", ["runs=1"], "runs=1: must be an integer >= 2"),
     ("classical", ["experiments=[nope]"], "experiments=['nope']: unknown ['nope']"),

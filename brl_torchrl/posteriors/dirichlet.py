@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import importlib.util
+import math
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -164,10 +165,33 @@ def check_reward_prior(model: str, prior) -> tuple[float, ...] | None:
     if len(prior) != len(default):
         names = "(a0, b0)" if model == "beta" else "(mu0, lambda0, a0, b0)"
         raise ValueError(f"reward_prior for {model!r} must be {names}, got {prior}")
+    if not all(math.isfinite(x) for x in prior):  # an infinite pseudo-count or mu0 gives NaN posterior means
+        raise ValueError(f"reward_prior {prior}: every entry must be finite")
     positive = prior if model == "beta" else prior[1:]
     if any(not x > 0 for x in positive):
         raise ValueError(f"reward_prior {prior}: the pseudo-counts / scales must be > 0")
     return prior
+
+
+def _shared_reward_prior(prior, rp) -> tuple[float, ...]:
+    """The one reward prior of a :class:`~brl_torchrl.priors.BetaRewards` /
+    :class:`~brl_torchrl.priors.NormalGammaRewards` whose parameters are the same for every ``(s, a)``;
+    a clear error where they differ (the posterior holds one reward prior for all pairs, and an average
+    of per-pair priors would be a different prior: Beta(9, 1) and Beta(1, 9) are not Beta(5, 5))."""
+    kind = type(rp).__name__
+    fields = ("alpha", "beta") if rp.noise == "bernoulli" else ("mu0", "lam", "a", "b")
+    out = []
+    for field in fields:
+        value = torch.as_tensor(getattr(rp, field), dtype=torch.float64)
+        t = value.reshape(-1)
+        if t.numel() == 0 or not bool((t == t[0]).all()):
+            raise ValueError(
+                f"prior {getattr(prior, 'name', '')!r}: DirichletPosterior holds one reward prior for every "
+                f"(s, a), but {kind} {field} differs across pairs ({value.tolist()}); "
+                f"give the same {field} to every pair, or state the posterior's own prior with "
+                f"reward_model= and reward_prior=")
+        out.append(float(t[0]))
+    return tuple(out)
 
 
 class DirichletPosterior(SuccessorSizes, torch.nn.Module):
@@ -267,12 +291,9 @@ class DirichletPosterior(SuccessorSizes, torch.nn.Module):
             alpha = prior.belief_alpha.reshape(-1, prior.num_states)
         rp = prior.reward_prior
         if rp is not None and "reward_model" not in kwargs:
-            if rp.noise == "bernoulli":
-                kwargs["reward_model"] = "beta"
-                kwargs.setdefault("reward_prior", (float(rp.alpha.mean()), float(rp.beta.mean())))
-            else:
-                kwargs["reward_model"] = "normal_gamma"
-                kwargs.setdefault("reward_prior", (float(rp.mu0), float(rp.lam), float(rp.a), float(rp.b)))
+            kwargs["reward_model"] = "beta" if rp.noise == "bernoulli" else "normal_gamma"
+            if "reward_prior" not in kwargs:
+                kwargs["reward_prior"] = _shared_reward_prior(prior, rp)
         kwargs.setdefault("terminal", prior.terminal)
         return cls(tying, alpha, **kwargs)
 

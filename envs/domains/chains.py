@@ -2,6 +2,8 @@
 Chain / Double-Loop distributions (Castronovo et al. 2016). Definitions and exact values: ``docs/domains.md``."""
 from __future__ import annotations
 
+import math
+
 import torch
 
 from ..priors import DirichletMDPPrior, successor_form
@@ -35,10 +37,10 @@ def chain(prior: str = "full", slip: float = 0.2, alpha: float = 1.0) -> Dirichl
     """
     if prior not in ("tied", "semi", "full"):
         raise ValueError(f"chain: prior must be 'tied', 'semi' or 'full', got {prior!r}")
-    if not 0 <= slip <= 1:
-        raise ValueError(f"chain: slip must lie in [0, 1], got {slip}")
-    if alpha <= 0:
-        raise ValueError(f"chain: alpha must be > 0, got {alpha}")
+    if isinstance(slip, bool) or not isinstance(slip, (int, float)) or not 0 <= slip <= 1:  # (and NaN)
+        raise ValueError(f"chain: slip must lie in [0, 1], got {slip!r}")
+    if isinstance(alpha, bool) or not isinstance(alpha, (int, float)) or not math.isfinite(alpha) or alpha <= 0:
+        raise ValueError(f"chain: alpha must be a finite number > 0, got {alpha!r}")
     S, A = _CHAIN_STATES, 2
     if prior == "full":
         succ = torch.arange(S).view(1, 1, S).expand(S, A, S).clone()
@@ -73,6 +75,8 @@ def chain(prior: str = "full", slip: float = 0.2, alpha: float = 1.0) -> Dirichl
 
 def _full_prior_of_known(succ, probs, rewards, alpha, **kw) -> DirichletMDPPrior:
     """A known MDP with an independent Dirichlet(alpha) over each (s, a)'s true successor set."""
+    if isinstance(alpha, bool) or not isinstance(alpha, (int, float)) or not math.isfinite(alpha) or alpha <= 0:
+        raise ValueError(f"{kw.get('name', 'prior')}: alpha must be a finite number > 0, got {alpha!r}")
     S, A, K = succ.shape
     support = probs > 0
     alpha_t = torch.where(support, float(alpha), 0.0).reshape(S * A, K)

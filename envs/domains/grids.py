@@ -24,8 +24,8 @@ def grid(size: int, alpha: float = 1.0) -> DirichletMDPPrior:
     """Guez et al.'s L×L grid: state ``x·L + y``, start 0, goal ``L²-1``. Moves succeed w.p. 0.8,
     else are rotated ±90° (0.1 each); walls mean stay. In the goal every action pays 1 and moves
     to 0. Prior: Dirichlet(``alpha``) over each (s, a)'s reachable next states."""
-    if size < 2:
-        raise ValueError(f"grid: size must be >= 2, got {size}")
+    if isinstance(size, bool) or not isinstance(size, int) or size < 2:
+        raise ValueError(f"grid: size must be an integer >= 2, got {size!r}")
     L = size
     goal = L * L - 1
     t = []
@@ -107,6 +107,8 @@ def dearden_maze(success: float = 0.9, alpha: float = 1.0) -> DirichletMDPPrior:
     returns to the start (0, 0) with none. Moves succeed w.p. ``success``, else are rotated ±90°;
     collisions stay. Exact: 90.50 per 1000 steps, 1825.96 per 20 000, V*(s0) = 0.7811 (γ 0.95).
     """
+    if isinstance(success, bool) or not isinstance(success, (int, float)) or not 0 <= success <= 1:  # (and NaN)
+        raise ValueError(f"dearden_maze: success must lie in [0, 1], got {success!r}")
     rows = [r.split() for r in DEARDEN_MAZE]
     free = [(x, y) for y, row in enumerate(rows) for x, ch in enumerate(row) if ch != "X"]
     cell_index = {c: i for i, c in enumerate(free)}

@@ -100,15 +100,19 @@ def bernoulli_bandit(num_arms: int = 2, alpha: float = 1.0, beta: float = 1.0,
                      means=None) -> DirichletMDPPrior:
     """k-armed Bernoulli bandit with independent Beta(``alpha``, ``beta``) priors on the arm means:
     one state, ``num_arms`` actions, reward 1 w.p. ``θ_a``. ``means`` fixes the true arm means."""
-    if not isinstance(num_arms, int) or num_arms < 1:
-        raise ValueError(f"bernoulli_bandit: num_arms must be a positive integer, got {num_arms}")
+    if isinstance(num_arms, bool) or not isinstance(num_arms, int) or num_arms < 1:
+        raise ValueError(f"bernoulli_bandit: num_arms must be a positive integer, got {num_arms!r}")
     succ = torch.zeros(1, num_arms, 1, dtype=torch.long)
     group = torch.full((1, num_arms), -1)
     true_means = None
     if means is not None:
-        true_means = torch.as_tensor(means, dtype=torch.float64).reshape(1, num_arms)
-        if ((true_means < 0) | (true_means > 1)).any():
-            raise ValueError("bernoulli_bandit: means must lie in [0, 1]")
+        true_means = torch.as_tensor(means, dtype=torch.float64)
+        if true_means.numel() != num_arms or true_means.ndim > 2:
+            raise ValueError(f"bernoulli_bandit: means must give one mean per arm ({num_arms}), got "
+                             f"{true_means.numel()} (shape {tuple(true_means.shape)})")
+        true_means = true_means.reshape(1, num_arms)
+        if not bool(((true_means >= 0) & (true_means <= 1)).all()):  # (NaN too)
+            raise ValueError(f"bernoulli_bandit: means must lie in [0, 1], got {true_means.flatten().tolist()}")
     return DirichletMDPPrior(
         succ, group, torch.zeros(0, 1), torch.zeros(1, num_arms, 1),
         known_probs=torch.ones(1, num_arms, 1),

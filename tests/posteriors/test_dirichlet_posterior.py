@@ -1,12 +1,14 @@
 """The pure posterior object: closed forms, the one sampler, validation, and its use by planners."""
+import math
+
 import pytest
 import torch
 
-from brl_envs.domains import bernoulli_bandit, chain
+from brl_envs.domains import bernoulli_bandit, chain, random_dirichlet_mdp
 from brl_torchrl.beliefs import DirichletBelief
 from brl_torchrl.planning import BeetleSolver, ExactBayesAdaptivePlanner
 from brl_torchrl.posteriors import DirichletPosterior, TransitionTying, sample_dirichlet, sample_gamma
-from brl_torchrl.priors import DirichletMDPPrior
+from brl_torchrl.priors import BetaRewards, DirichletMDPPrior, NormalGammaRewards
 
 
 def test_chain_tied_posterior_mean_and_counts():
@@ -127,3 +129,54 @@ def test_compiled_count_update_equals_the_tensor_update(monkeypatch, dtype):
     with pytest.raises(ValueError, match=r"one \(s, a, s'\) per batch element of counts \(64,\), got 1 / 64 / 64"):
         zeros = torch.zeros(64, dtype=torch.long)
         post.update_counts(counts, torch.tensor([0]), zeros, zeros)
+
+
+def _bandit_prior(reward_prior):
+    """One state, two arms, known dynamics, the given per-arm reward prior."""
+    return DirichletMDPPrior(torch.zeros(1, 2, 1, dtype=torch.long), torch.full((1, 2), -1), torch.zeros(0, 1),
+                             torch.zeros(1, 2, 1), known_probs=torch.ones(1, 2, 1), reward_prior=reward_prior,
+                             discount=1.0, name="two-arms")
+
+
+@pytest.mark.parametrize(("reward_prior", "match"), [
+    # arms Beta(9, 1) and Beta(1, 9) were averaged into Beta(5, 5): prior mean 0.5 for both
+    (BetaRewards(torch.tensor([[9.0, 1.0]]), torch.tensor([[1.0, 9.0]])),
+     r"'two-arms'.*one reward prior for every \(s, a\).*BetaRewards alpha.*\[\[9\.0, 1\.0\]\]"),
+    (BetaRewards(torch.tensor([[2.0, 2.0]]), torch.tensor([[1.0, 3.0]])), r"BetaRewards beta"),
+    (NormalGammaRewards(mu0=torch.tensor([[0.0, 1.0]])), r"NormalGammaRewards mu0"),
+    (NormalGammaRewards(lam=torch.tensor([[1.0, 2.0]])), r"NormalGammaRewards lam"),
+])
+def test_from_prior_refuses_per_pair_reward_priors_instead_of_averaging(reward_prior, match):
+    prior = _bandit_prior(reward_prior)
+    with pytest.raises(ValueError, match=match):
+        DirichletPosterior.from_prior(prior)
+    with pytest.raises(ValueError, match=match):
+        DirichletBelief.from_prior(prior)
+    # the caller may state the one prior the posterior should hold
+    post = DirichletPosterior.from_prior(prior, reward_model="beta", reward_prior=(1.0, 1.0))
+    assert post.reward_prior == (1.0, 1.0)
+
+
+def test_from_prior_takes_a_uniform_per_pair_reward_prior():
+    post = DirichletPosterior.from_prior(bernoulli_bandit(3, alpha=2.0, beta=5.0))
+    assert (post.reward_model, post.reward_prior) == ("beta", (2.0, 5.0))
+    ng = NormalGammaRewards(mu0=torch.full((1, 2), 0.5), lam=2.0, a=3.0, b=4.0)
+    post = DirichletPosterior.from_prior(_bandit_prior(ng))
+    assert (post.reward_model, post.reward_prior) == ("normal_gamma", (0.5, 2.0, 3.0, 4.0))
+    post = DirichletPosterior.from_prior(random_dirichlet_mdp(3, 2))
+    assert post.reward_prior == (1.0, 1.0, 1.0, 1.0)
+
+
+@pytest.mark.parametrize(("model", "reward_prior", "match"), [
+    ("beta", (math.inf, 1.0), r"reward_prior \(inf, 1\.0\): every entry must be finite"),
+    ("beta", (1.0, math.nan), r"reward_prior \(1\.0, nan\): every entry must be finite"),
+    ("normal_gamma", (math.nan, 1.0, 1.0, 1.0), r"reward_prior \(nan, 1\.0, 1\.0, 1\.0\): every entry"),
+    ("normal_gamma", (math.inf, 1.0, 1.0, 1.0), "every entry must be finite"),
+    ("normal_gamma", (0.0, 1.0, math.inf, 1.0), "every entry must be finite"),
+])
+def test_non_finite_reward_priors_are_refused(model, reward_prior, match):
+    # (inf, 1) or mu0 = NaN / inf gave posterior means of NaN
+    with pytest.raises(ValueError, match=match):
+        DirichletPosterior(num_states=1, num_actions=1, reward_model=model, reward_prior=reward_prior)
+    with pytest.raises(ValueError, match=match):
+        DirichletBelief(num_states=1, num_actions=1, reward_model=model, reward_prior=reward_prior)
