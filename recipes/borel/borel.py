@@ -36,6 +36,8 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -217,6 +219,9 @@ class BorelConfig(RunConfig):
 
 #: the input each stage run alone needs
 NEEDS = {"vae": "dataset", "relabel": "vae", "train": "hyper_dataset", "eval": "policy"}
+#: the inputs each stage reads (stage=all: any, each given one skips the stage that makes it)
+READS = {"collect": (), "vae": ("dataset",), "relabel": ("vae",), "train": ("hyper_dataset", "vae"),
+         "eval": ("policy",), "online": (), "all": ("dataset", "vae", "hyper_dataset", "policy")}
 
 
 #: options that only the gridworld serves: (field, value, why, what to use instead)
@@ -261,6 +266,11 @@ def check_config(cfg) -> dict:
     if o["belief"] == "exact" and o["reward"] == "belief_vae":
         raise ConfigError("online.reward=belief_vae: it needs the VAE, which online.belief=exact does not train; "
                           "use online.reward=env or belief_exact, or online.belief=vae")
+    unread = [k for k, v in out["inputs"].items() if v is not None and k not in READS[out["stage"]]]
+    if unread:
+        reads = ", ".join(f"inputs.{k}" for k in READS[out["stage"]]) or "no inputs"
+        raise ConfigError(f"inputs.{unread[0]}: stage={out['stage']} does not read it (it reads {reads}); "
+                          f"drop it, or run the stage that does")
     need = NEEDS.get(out["stage"])
     if need is not None and out["inputs"][need] is None:
         raise ConfigError(f"stage={out['stage']} reads the previous stage's output: set inputs.{need}=PATH "
@@ -271,6 +281,40 @@ def check_config(cfg) -> dict:
             raise ConfigError(f"collect.path={c['path']}: a dataset exists there already (a dataset is written "
                               f"once); an unfinished collection is the folder {p.name}.partial, which is resumed")
     return out
+
+
+def _writable_path(field: str, path) -> None:
+    """Refuse a path whose nearest existing ancestor is not a writable directory (before anything is made)."""
+    p = Path(path).absolute()
+    parent = next((a for a in p.parents if a.exists()), None)
+    try:  # a real directory made and removed there (os.access says yes to root on read-only file systems)
+        if parent is None or not parent.is_dir():
+            raise OSError("not a directory")
+        os.rmdir(tempfile.mkdtemp(dir=parent, prefix=".brl-write-check-"))
+    except OSError as err:
+        raise ConfigError(f"{field}={path}: cannot be created ({parent} is not a writable directory: "
+                          f"{err.strerror or err})") from None
+
+
+def check_inputs(cfg) -> None:
+    """Each input the stage reads, checked before the run folder is made (a ``ValueError`` naming the file
+    and field: the same checks the stage itself makes), so a bad input leaves nothing behind."""
+    stage, given = cfg.stage, cfg.inputs
+    if stage in ("collect", "all") and given.dataset is None and cfg.collect.path is not None:
+        _writable_path("collect.path", cfg.collect.path)
+    env = make_base_env(cfg, 1, cfg.env.episodes, 0)
+    if given.dataset is not None and stage in ("vae", "all"):
+        check_encoder(build_vae(cfg, cfg.vae).encoder, load_dataset(given.dataset, expect_env=env))
+    if given.vae is not None and stage in ("relabel", "all") and not (stage == "all" and given.hyper_dataset):
+        read_stage(given.vae, "vae")
+    if given.hyper_dataset is not None and stage in ("train", "all") and not (stage == "all" and given.policy):
+        hyper = load_dataset(given.hyper_dataset, expect_env=env)
+        if HYPER_STATE not in hyper.data.keys():
+            raise ValueError(f"dataset {str(hyper.path)!r}: field schema lacks {HYPER_STATE!r} (not a "
+                             f"state-relabelled dataset: run stage=relabel first)")
+        _vae_of_hyper_dataset(cfg, hyper)
+    if given.policy is not None and stage in ("eval", "all"):
+        read_stage(given.policy, "policy")
 
 
 # ---------------------------------------------------------------------------------------------- stage files
@@ -585,6 +629,7 @@ def run(cfg, overrides=None):
     """Run ``cfg.stage`` (or all stages in order) into the run's own directory; returns what it made."""
     check_config(cfg)
     check_logger_config(cfg.logger)
+    check_inputs(cfg)
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
     run_dir = make_run_dir(cfg, "borel", overrides)

@@ -578,3 +578,22 @@ def test_online_borel_on_the_point_robot_trains_sac_from_its_buffer(tmp_path, mo
     assert out["online"]["references"] == {}
     sparse = torch.cat(rewards).unique()  # the collected rewards are 0 or 1; R+ is the decoder's mean prediction
     assert (sparse.tolist() in ([0.0], [0.0, 1.0], [1.0])) == (reward == "env")
+
+
+def test_a_stages_bad_input_is_refused_before_the_run_folder_exists(tmp_path, capsys):
+    """A stage's input (a folder that is no dataset, a raw dataset given as the state-relabelled one, a
+    collect.path that cannot be written) was refused only inside the stage, after the run folder was made."""
+    fake = tmp_path / "fake_ds"
+    fake.mkdir()
+    cases = [(["stage=vae", f"inputs.dataset={fake}"], "manifest"),
+             (["stage=collect", "collect.path=/proc/nope/ds"], "collect.path"),
+             (["stage=relabel", f"inputs.vae={fake}"], "manifest.json"),
+             (["stage=eval", f"inputs.policy={fake}"], "manifest.json"),
+             (["stage=online", f"inputs.policy={fake}"], "inputs.policy"),
+             (["stage=vae", f"inputs.dataset={fake}", f"inputs.policy={fake}"], "inputs.policy")]
+    for k, (args, said) in enumerate(cases):
+        out = tmp_path / f"out{k}"
+        assert main(["run", "borel", *args, *TINY, f"output_dir={out}"]) == 2, args
+        err = capsys.readouterr().err
+        assert said in err, (args, err)
+        assert not out.exists(), args
