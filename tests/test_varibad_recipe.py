@@ -46,8 +46,9 @@ def test_checkpoint_then_resume_gives_the_same_next_losses(tmp_path, agent, env)
     recipe = "rl2" if agent == "rl2" else "varibad"
     per_iter = 32 * 16 if env == "gridworld3" else 4 * 10
     common = (QUICK if env == "gridworld3" else CHEETAH) + [
-        "eval.interval=1", "eval.trials=16" if env == "gridworld3" else "eval.trials=2", "checkpoint.interval=1",
-        "vae.batch_trials=8" if env == "gridworld3" else "vae.batch_trials=2"]
+        "eval.interval=1", "eval.trials=16" if env == "gridworld3" else "eval.trials=2", "checkpoint.interval=1"]
+    if agent == "varibad":  # (RL² reads no vae.* option)
+        common.append("vae.batch_trials=8" if env == "gridworld3" else "vae.batch_trials=2")
     total = "collector.total_frames"
     straight = run(load_config(recipe, common + [f"{total}={3 * per_iter}", f"output_dir={tmp_path / 'a'}"]))
     first = run(load_config(recipe, common + [f"{total}={2 * per_iter}", f"output_dir={tmp_path / 'b'}"]))
@@ -81,6 +82,21 @@ def test_bad_config_fails_at_start_up_and_writes_nothing(tmp_path, capsys, overr
     code = main(["run", "varibad", override, f"output_dir={out}", "logger.backend=none", "progress=false"]
                 if not override.startswith("logger") else ["run", "varibad", override, f"output_dir={out}"])
     assert code == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("recipe, extra, override, message", [
+    ("rl2", [], "vae.latent_dim=50", "vae.latent_dim: agent=rl2 does not read vae.*"),
+    ("varibad", ["agent=oracle"], "vae.kl_weight=0.5", "vae.kl_weight: agent=oracle does not read vae.*"),
+    ("varibad", [], "rl2.hidden_size=512", "rl2.hidden_size: agent=varibad does not read rl2.*"),
+])
+def test_options_of_another_agent_are_refused(tmp_path, capsys, recipe, extra, override, message):
+    """A command-line option of another agent's group was accepted and changed nothing (the parameter counts
+    of rl2.hidden_size=64 and 512 under variBAD were the same)."""
+    out = tmp_path / "out"
+    assert main(["run", recipe, *extra, override, f"output_dir={out}", "logger.backend=none",
+                 "progress=false"]) == 2
     assert message in capsys.readouterr().err
     assert not out.exists()
 

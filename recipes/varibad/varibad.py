@@ -27,6 +27,33 @@ from pathlib import Path
 
 import hydra
 import torch
+from brl_recipes.schema import ConfigError, recipe_main
+
+# Absolute imports: the recipe runs the same through `brl run varibad` and as a script.
+from brl_recipes.varibad.references import reference_values
+from brl_recipes.varibad.utils import (
+    Agent,
+    check_config,
+    env_info,
+    env_rng_state,
+    eval_exploration,
+    forget_unread_network_options,
+    load_checkpoint,
+    make_agent,
+    make_env,
+    make_prior,
+    make_vae_buffer,
+    mean_trial_return,
+    per_episode_returns,
+    rollout_trial,
+    sample_env_tasks,
+    save_checkpoint,
+    set_env_rng_state,
+    set_torch_rng_state,
+    torch_rng_state,
+    trials_of,
+)
+from brl_recipes.varibad.visualise import belief_figure, curves_figure, task_figure
 from omegaconf import DictConfig, OmegaConf
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
@@ -41,33 +68,6 @@ from brl_torchrl.loggers import check_logger_config, finish_logger, log_image, l
 from brl_torchrl.modules import NoisyFirstEpisodes
 from brl_torchrl.results import make_run_dir, register_resolvers, save_figure_atomic, write_csv_atomic
 from brl_torchrl.scaling import make_meta_collector, sync_weights
-
-# Absolute imports: the recipe runs the same through `brl run varibad` and as a script.
-from brl_recipes.varibad.references import reference_values
-from brl_recipes.schema import recipe_main
-from brl_recipes.varibad.utils import (
-    Agent,
-    check_config,
-    env_info,
-    env_rng_state,
-    eval_exploration,
-    forget_unread_network_options,
-    make_agent,
-    make_env,
-    make_prior,
-    make_vae_buffer,
-    mean_trial_return,
-    per_episode_returns,
-    rollout_trial,
-    load_checkpoint,
-    sample_env_tasks,
-    save_checkpoint,
-    set_env_rng_state,
-    set_torch_rng_state,
-    torch_rng_state,
-    trials_of,
-)
-from brl_recipes.varibad.visualise import belief_figure, curves_figure, task_figure
 
 register_resolvers()  # ${generate_exp_name:...} in config.yaml's hydra.run.dir
 
@@ -269,6 +269,21 @@ def resumed_config(cfg, saved: dict, overrides: list[str]) -> tuple[DictConfig, 
     return out, applied
 
 
+#: the option groups only some agents read (a command-line value for another agent changes nothing)
+AGENT_GROUPS = {"vae": ("varibad",), "rl2": ("rl2",)}
+
+
+def check_agent_groups(agent: str, overrides: list[str]) -> None:
+    """Refuse a command-line option of a group ``agent`` never reads (``vae.*`` off variBAD, ``rl2.*`` off
+    RL²); the env families' files set those groups for every agent, as defaults, and are not refused."""
+    for override in overrides:
+        key = _override_key(override)
+        group = key.split(".", 1)[0]
+        if "." in key and group in AGENT_GROUPS and agent not in AGENT_GROUPS[group]:
+            readers = " / ".join(f"agent={a}" for a in AGENT_GROUPS[group])
+            raise ConfigError(f"{key}: agent={agent} does not read {group}.* (only {readers} does); drop it")
+
+
 def start(cfg, overrides=None) -> tuple[Setup, Progress]:
     """Check ``cfg`` and build the run: fresh, or, with ``resume=PATH``, restored from that checkpoint
     exactly where it stopped, with the checkpoint's whole config except the command line's overrides
@@ -276,6 +291,7 @@ def start(cfg, overrides=None) -> tuple[Setup, Progress]:
     check_config(cfg)
     check_logger_config(cfg.logger)
     if cfg.resume is None:
+        check_agent_groups(str(cfg.agent), command_line_overrides(overrides))
         return build(cfg), Progress()
     ckpt = load_checkpoint(str(cfg.resume))
     state_keys = ("config", "agent", "iteration", "frames", "wall", "history")
