@@ -98,7 +98,10 @@ class ExplorationBonus(Transform):
         if belief is not None and belief.built:
             self._data_sizes = (belief.num_states, belief.num_actions)
         elif num_states is not None and num_actions is not None:
-            self._data_sizes = (int(num_states), int(num_actions))
+            for name, v in (("num_states", num_states), ("num_actions", num_actions)):
+                if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+                    raise ValueError(f"ExplorationBonus: {name} must be a positive integer, got {v!r}")
+            self._data_sizes = (num_states, num_actions)
         else:
             self._data_sizes = None
 
@@ -196,6 +199,11 @@ class ExplorationBonus(Transform):
         S, A = sizes
         s = data_index(td.get(self.observation_key), self._obs_spec, bd)
         a = data_index(td.get(self.action_key), self._act_spec, bd)
+        for name, idx, n in (("states", s, S), ("actions", a, A)):
+            bad = (idx < 0) | (idx >= n)
+            if bool(bad.any()):  # a flattened (s, a) index would count another pair
+                raise ValueError(f"ExplorationBonus.forward: {name} {idx[bad][:8].tolist()} outside [0, {n}) "
+                                 f"(the sizes the bonus counts over: num_states={S}, num_actions={A})")
         sa = (s * A + a).unsqueeze(-1)
         nxt = td.get("next")
         if belief is None:

@@ -93,3 +93,23 @@ def test_the_beta_reward_model_refuses_rewards_outside_0_1():
     assert out.flatten().tolist() == [1.0, 0.0]
     with pytest.raises(ValueError, match=r"reward_model='beta'.*\[0, 1\].*5"):
         post.update_reward_stats(stats, torch.tensor([0]), torch.tensor([0]), torch.tensor([5.0]))
+
+
+def test_the_stored_data_sizes_are_checked():
+    """Sizes went through int() (5.9 and 2.2 accepted), and data outside them merged counts silently: with
+    num_actions=1 on 2-action data the bonuses were those of other visit counts."""
+    for bad in [dict(num_states=5.9, num_actions=2), dict(num_states=5, num_actions=2.2),
+                dict(num_states=-5, num_actions=2), dict(num_states=True, num_actions=2)]:
+        with pytest.raises(ValueError, match="positive integer"):
+            ExplorationBonus(1.0, **bad)
+    td = TabularBAMDPEnv(chain(), 1, horizon=3, seed=0).rollout(3, lambda td: td.set("action", torch.ones(
+        1, dtype=torch.long)))
+    with pytest.raises(ValueError, match="action"):
+        ExplorationBonus(1.0, num_states=5, num_actions=1)(td.clone())
+    forward = TabularBAMDPEnv(chain(), 1, horizon=3, seed=0).rollout(3, lambda td: td.set("action", torch.zeros(
+        1, dtype=torch.long)))
+    assert forward["observation"].max() > 0
+    with pytest.raises(ValueError, match="state"):
+        ExplorationBonus(1.0, num_states=1, num_actions=2)(forward.clone())
+    out = ExplorationBonus(1.0, num_states=5, num_actions=2)(td.clone())
+    assert out["next", "reward"].shape == td["next", "reward"].shape
