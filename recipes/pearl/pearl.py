@@ -143,7 +143,12 @@ def check_config(cfg) -> dict:
                           f"collection plays fixed-length trajectories of env.horizon steps; use one of "
                           f"{', '.join(n for n in ENVS if n not in TERMINATING)}")
     if e["name"] in ("gridworld",) or (e["name"] == "point_robot" and e["variant"] == "pearl"):
-        pass  # the env's own task list (every goal cell; PEARL's 80 / 20 goals)
+        # the env's own task list (every goal cell; PEARL's 80 / 20 goals)
+        for field in ("train_tasks", "test_tasks"):
+            if e[field] is not None:
+                which = " (variant pearl)" if e["name"] == "point_robot" else ""
+                raise ConfigError(f"env.{field}={e[field]}: env.name={e['name']!r}{which} has its own task list, "
+                                  f"which this option would not change; leave it at null")
     elif e["train_tasks"] is None or e["test_tasks"] is None:
         raise ConfigError(f"env.train_tasks / env.test_tasks: env.name={e['name']!r} has no task list of its own; "
                           f"give the number of tasks to draw for training and testing")
@@ -373,6 +378,11 @@ def run(cfg, overrides=None) -> dict:
     for field, value in (("algo.meta_batch", a.meta_batch), ("algo.tasks_per_iteration", a.tasks_per_iteration)):
         if value > G:
             raise ConfigError(f"{field}={value}: larger than the {G} training tasks")
+    initial = G * math.ceil(a.initial_steps / cfg.env.horizon) * cfg.env.horizon
+    if a.total_frames <= initial:
+        raise ConfigError(f"algo.total_frames={a.total_frames}: the initial collection alone takes {initial} "
+                          f"frames ({G} training tasks x algo.initial_steps={a.initial_steps} in whole "
+                          f"{cfg.env.horizon}-step trajectories), so no update would be made; raise it")
     run_dir = make_run_dir(cfg, "pearl", overrides)
     logger = make_logger(cfg.logger, run_dir, OmegaConf.to_container(cfg, resolve=True))
     agent = make_agent(cfg, info, device)

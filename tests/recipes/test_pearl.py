@@ -85,6 +85,10 @@ def test_collection_keeps_z_fixed_and_stores_the_critic_reward():
     (["env=cheetah_vel", "env.reward=dense"], "env.reward=dense: only the point robot has a dense reward"),
     (["env.name=chain"], "env.name='chain': must be one of"),
     (["env=cheetah_vel", "env.name=ant_dir"], "env.name='ant_dir': its episodes end early"),
+    # options that were accepted and changed nothing
+    (["env.train_tasks=5"], "env.train_tasks=5: env.name='point_robot' (variant pearl) has its own task list"),
+    (["env=gridworld", "env.test_tasks=3"], "env.test_tasks=3: env.name='gridworld' has its own task list"),
+    (["algo.total_frames=30"], "algo.total_frames=30: the initial collection alone takes 16000 frames"),
 ])
 def test_bad_pearl_config_is_refused_before_anything_is_written(tmp_path, capsys, overrides, message):
     out = tmp_path / "out"
