@@ -83,6 +83,9 @@ def test_the_cheetah_runs_through_the_mujoco_env(tmp_path):
      "meta.tasks_per_batch=100: larger than the task list of env.variant='pearl' (80 training goals"),
     (["agent=emaml", "meta.tasks_per_batch=1"], "meta.tasks_per_batch=1: agent=emaml's exploration term"),
     (["+inner.lrr=0.1"], "unknown key 'inner.lrr' (did you mean 'inner.lr'?)"),
+    # another agent's option: accepted before and changed nothing
+    (["agent=emaml", "outer.kl_coef=0.1"], "outer.kl_coef: agent=emaml does not read it (agent=promp does)"),
+    (["outer.exploration_coef=0.5"], "outer.exploration_coef: agent=promp does not read it (agent=emaml does)"),
 ])
 def test_a_bad_config_is_refused_with_exit_code_2_before_anything_is_written(tmp_path, capsys, overrides, message):
     out = tmp_path / "out"
