@@ -121,6 +121,11 @@ CASES = [
      "preset.experiments.0.discount=1.5: must be a number > 0 and < 1"),
     ("classical", ["preset.experiments.0.domain_kwargs.alpha=-1"], "alpha must be a finite number > 0"),
     ("classical", ["preset=atlantis"], "available in 'preset': bandit, bbrl, classical"),
+    # accepted before and unread
+    ("classical", ["+preset.experiments.0.belief_alpha=50"],
+     "preset.experiments.0.belief_alpha=50.0: only for belief: full or sparse"),
+    ("classical", ["preset=bandit", "+preset.experiments.0.episode_length=10"],
+     "preset.experiments.0.episode_length=10: a bandit"),
     ("classical", ["runs=1"], "runs=1: must be an integer >= 2"),
     ("classical", ["experiments=[nope]"], "experiments=['nope']: unknown ['nope']"),
     ("classical", ["+typo=1"], "unknown key 'typo'"),

@@ -362,6 +362,9 @@ def check_experiment(exp: Mapping, where: str = "experiment") -> dict:
     ep = out.get("episode_length")
     if ep is not None and out["steps"] % ep:
         raise ConfigError(f"{where}.episode_length={ep}: must divide steps={out['steps']}")
+    if out.get("belief_alpha") is not None and out.get("belief", "prior") not in ("full", "sparse"):
+        raise ConfigError(f"{where}.belief_alpha={out['belief_alpha']!r}: only for belief: full or sparse (belief "
+                          f"is {out.get('belief', 'prior')!r}: the domain's own prior, its pseudo-counts)")
     if out.get("sparse_beta") is not None and out.get("belief", "prior") != "sparse":
         raise ConfigError(f"{where}.sparse_beta={out['sparse_beta']!r}: only for belief: sparse "
                           f"(belief is {out.get('belief', 'prior')!r})")
@@ -381,6 +384,9 @@ def check_experiment(exp: Mapping, where: str = "experiment") -> dict:
         prior = DOMAINS[out["domain"]](**dict(out.get("domain_kwargs") or {}))
     except (TypeError, ValueError, ArithmeticError) as err:
         raise ConfigError(f"{where}.domain_kwargs={out.get('domain_kwargs')!r}: {err}") from None
+    if prior.num_states == 1 and out.get("episode_length") is not None:
+        raise ConfigError(f"{where}.episode_length={out['episode_length']}: a bandit (domain {out['domain']!r}, "
+                          f"one state) runs one trial of steps={out['steps']} pulls, no episodes; leave it out")
     if bool(prior.terminal.any()):
         raise ConfigError(
             f"{where}.domain={out['domain']!r}: a domain with terminal states does not fit this recipe's protocol "
