@@ -49,7 +49,11 @@ class MultiTaskReplayBuffer:
         return int(self._size.sum())
 
     def _task_ids(self, task_ids, what: str) -> torch.Tensor:
-        ids = torch.as_tensor(task_ids).long().reshape(-1).cpu()
+        ids = torch.as_tensor(task_ids)
+        if ids.is_floating_point() or ids.dtype == torch.bool:
+            raise ValueError(f"MultiTaskReplayBuffer.{what}: task ids must be integers, got dtype {ids.dtype} "
+                             f"(a fractional id would be truncated to another task)")
+        ids = ids.long().reshape(-1).cpu()
         if ids.numel() and (int(ids.min()) < 0 or int(ids.max()) >= self.num_tasks):
             raise ValueError(f"MultiTaskReplayBuffer.{what}: task ids must lie in [0, {self.num_tasks}), got "
                              f"{ids.tolist()[:8]}")

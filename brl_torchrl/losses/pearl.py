@@ -2,6 +2,8 @@
 encoder's posterior, the encoder trained by the critic's loss and an information bottleneck."""
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 
 import torch
@@ -99,8 +101,8 @@ class PEARLLoss(LossModule):
             raise TypeError(f"PEARLLoss: sac_loss must be a torchrl SACLoss or DiscreteSACLoss, got "
                             f"{type(sac_loss).__name__}")
         for name, value in (("kl_weight", kl_weight), ("reward_scale", reward_scale)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0:
-                raise ValueError(f"PEARLLoss: {name} must be a number >= 0, got {value!r}")
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < math.inf:
+                raise ValueError(f"PEARLLoss: {name} must be a finite number >= 0, got {value!r}")
         self.encoder, self.sac = encoder, sac_loss
         self.kl_weight, self.reward_scale = float(kl_weight), float(reward_scale)
         self.set_keys(latent=latent_key, rl_reward=rl_reward_key, context_reward=context_reward_key)

@@ -98,6 +98,9 @@ class NormalGammaQTable(nn.Module):
         if not (lam0 > 0 and alpha0 > 1 and beta0 > 0):
             raise ValueError(f"NormalGammaQTable needs lam0 > 0, alpha0 > 1, beta0 > 0; got "
                              f"{lam0}, {alpha0}, {beta0}")
+        if not all(math.isfinite(float(v)) for v in (mu0, lam0, alpha0, beta0)):
+            raise ValueError(f"NormalGammaQTable needs finite mu0, lam0, alpha0, beta0; got "
+                             f"{mu0}, {lam0}, {alpha0}, {beta0}")
         shape = (num_states, num_actions) if num_tables is None else (num_tables, num_states, num_actions)
         for name, v in (("mu", mu0), ("lam", lam0), ("alpha", alpha0), ("beta", beta0)):
             self.register_buffer(name, torch.full(shape, float(v), dtype=torch.float64))

@@ -331,6 +331,9 @@ class DirichletPosterior(SuccessorSizes, torch.nn.Module):
         if not s.numel() == a.numel() == s_next.numel() == n:  # the compiled loop reads one of each per row
             raise ValueError(f"update_counts: one (s, a, s') per batch element of counts {tuple(batch)}, got "
                              f"{s.numel()} / {a.numel()} / {s_next.numel()} entries")
+        for name, x in (("s", s), ("a", a), ("s_next", s_next)):
+            if x.is_floating_point() or x.dtype == torch.bool:  # a fractional index would be truncated
+                raise ValueError(f"update_counts: {name} must be an integer tensor of indices, got {x.dtype}")
         if counts.device.type == "cpu" and _compiled_counts() is not None:
             out, i, why = _compiled_counts()(counts.reshape(-1, G * K).contiguous().numpy(), K,
                                              self.outcome_index.numpy(), self.group.numpy(), s.long().numpy(),

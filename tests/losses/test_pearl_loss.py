@@ -150,6 +150,8 @@ def test_bad_input():
         PEARLLoss(enc, torch.nn.Linear(1, 1))
     with pytest.raises(ValueError, match="kl_weight"):
         PEARLLoss(enc, loss.sac, kl_weight=-1.0)
+    with pytest.raises(ValueError, match="kl_weight must be a finite number"):
+        PEARLLoss(enc, loss.sac, kl_weight=float("inf"))
     value = ValueOperator(MLP(in_features=S + D, out_features=1, num_cells=[4]), in_keys=["observation", "latent"])
     with pytest.raises(ValueError, match="value network"):
         PEARLLoss(enc, SACLoss(loss.sac.actor_network, loss.sac.qvalue_network, value))

@@ -3,8 +3,9 @@ import math
 
 import pytest
 import torch
-
 from brl_envs.domains import bernoulli_bandit, chain, random_dirichlet_mdp
+from tensordict import TensorDict
+
 from brl_torchrl.beliefs import DirichletBelief
 from brl_torchrl.planning import BeetleSolver, ExactBayesAdaptivePlanner
 from brl_torchrl.posteriors import DirichletPosterior, TransitionTying, sample_dirichlet, sample_gamma
@@ -180,3 +181,23 @@ def test_non_finite_reward_priors_are_refused(model, reward_prior, match):
         DirichletPosterior(num_states=1, num_actions=1, reward_model=model, reward_prior=reward_prior)
     with pytest.raises(ValueError, match=match):
         DirichletBelief(num_states=1, num_actions=1, reward_model=model, reward_prior=reward_prior)
+
+
+def test_fractional_indices_and_ids_are_refused_not_truncated():
+    """update_counts with action 0.7 counted action 0; a float task id 1.9 stored the data under task 1;
+    an infinite KL weight or a NaN prior mean were accepted."""
+    import math
+
+    from brl_torchrl.data import MultiTaskReplayBuffer
+    from brl_torchrl.modules import NormalGammaQTable
+
+    post = DirichletPosterior(num_states=2, num_actions=2)
+    counts = torch.zeros(1, post.num_groups, post.num_outcomes)
+    with pytest.raises(ValueError, match="a must be an integer"):
+        post.update_counts(counts, torch.tensor([0]), torch.tensor([0.7]), torch.tensor([1]))
+    assert post.update_counts(counts, torch.tensor([0]), torch.tensor([1]), torch.tensor([1])).sum() == 1
+    buf = MultiTaskReplayBuffer(3, 10)
+    with pytest.raises(ValueError, match="task ids must be integers"):
+        buf.extend(torch.tensor([1.9]), TensorDict({"x": torch.zeros(1, 2)}, [1, 2]))
+    with pytest.raises(ValueError, match="finite"):
+        NormalGammaQTable(2, 2, mu0=math.nan)
