@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 import torch
-
 from brl_envs.domains import double_loop, grid5
+
 from brl_torchrl.beliefs import DirichletBelief, TransitionTying
 from brl_torchrl.planning import value_iteration
 from brl_torchrl.posteriors import DirichletPosterior
