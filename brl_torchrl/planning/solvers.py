@@ -253,6 +253,14 @@ def _check_epsilon(epsilon) -> float:
     return float(epsilon)
 
 
+def _broadcasts_to(shape, target) -> bool:
+    """Whether a tensor of ``shape`` broadcasts to exactly ``target``."""
+    try:
+        return torch.broadcast_shapes(tuple(shape), tuple(target)) == tuple(target)
+    except RuntimeError:
+        return False
+
+
 def _check_initial_values(solver: str, initial_values, mdp: MDPLike) -> torch.Tensor | None:
     """``initial_values`` as a tensor on the MDP's device, refused unless real, finite and of a shape
     that broadcasts to the values ``[..., S]`` of the MDP batch."""
@@ -266,11 +274,7 @@ def _check_initial_values(solver: str, initial_values, mdp: MDPLike) -> torch.Te
                          f"{initial_values!r}") from err
     if v.dtype == torch.bool or v.is_complex():
         raise ValueError(f"{solver}: initial_values must be real numbers, got dtype {v.dtype}")
-    try:
-        ok = torch.broadcast_shapes(v.shape, shape) == shape
-    except RuntimeError:
-        ok = False
-    if not ok:
+    if not _broadcasts_to(v.shape, shape):
         raise ValueError(f"{solver}: initial_values has shape {tuple(v.shape)}, expected [..., {mdp.num_states}] "
                          f"broadcastable to the values' shape {tuple(shape)}")
     finite = torch.isfinite(v)
@@ -490,11 +494,7 @@ def policy_iteration(
         initial_policy = _check_policy(initial_policy, mdp.num_states, mdp.num_actions, "initial_policy",
                                        deterministic_only=True)
         shape = (*mdp.batch_shape, mdp.num_states)
-        try:
-            ok = torch.broadcast_shapes(initial_policy.shape, shape) == shape
-        except RuntimeError:
-            ok = False
-        if not ok:
+        if not _broadcasts_to(initial_policy.shape, shape):
             raise ValueError(f"policy_iteration: initial_policy has shape {tuple(initial_policy.shape)}, expected "
                              f"[..., {mdp.num_states}] broadcastable to {tuple(shape)}")
     if _use_numba("policy_iteration", mdp, backend):
