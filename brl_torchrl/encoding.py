@@ -26,6 +26,11 @@ def is_one_hot(spec) -> bool:
     return isinstance(spec, OneHot)
 
 
+def one_hot_argmax(value: torch.Tensor) -> torch.Tensor:
+    """The index of each one-hot row ``[..., n]`` of any dtype, bool included (``argmax`` refuses bool)."""
+    return (value.to(torch.uint8) if value.dtype == torch.bool else value).argmax(-1)
+
+
 def to_index(value: torch.Tensor, spec) -> torch.Tensor:
     """Indices of values encoded by ``spec``: the argmax of a one-hot ``[*B, n]`` (any dtype), the
     value itself (as int64) for Categorical indices.
@@ -35,7 +40,7 @@ def to_index(value: torch.Tensor, spec) -> torch.Tensor:
         tensor([2, 0])
     """
     if isinstance(spec, OneHot):
-        return value.argmax(-1)
+        return one_hot_argmax(value)
     return value.long()
 
 
@@ -53,7 +58,7 @@ def index_in_batch(value: torch.Tensor, batch: torch.Size, spec=None) -> torch.T
     if spec is not None:
         return to_index(value, spec).reshape(batch)
     if value.ndim > len(batch) and value.shape[-1] > 1:
-        return value.argmax(-1).reshape(batch)
+        return one_hot_argmax(value).reshape(batch)
     return value.long().reshape(batch)
 
 

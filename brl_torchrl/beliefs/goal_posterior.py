@@ -6,7 +6,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, OneHot
 from torchrl.envs.transforms.utils import _get_reset
 
-from brl_torchrl.encoding import default_next_observation_key
+from brl_torchrl.encoding import default_next_observation_key, one_hot_argmax
 from brl_torchrl.priors import GoalPrior
 from brl_torchrl.transforms.utils import (
     EnvCheckedTransform,
@@ -56,7 +56,7 @@ def cells_from_observation(value: torch.Tensor, mode: str, coords: torch.Tensor 
     if mode == "index":
         return value.long()
     if mode == "one_hot":
-        return value.argmax(-1)
+        return one_hot_argmax(value)
     flat = value.reshape(-1, 1, value.shape[-1]).to(coords.dtype)
     return (flat - coords.unsqueeze(0)).abs().sum(-1).argmin(-1).reshape(value.shape[:-1])
 

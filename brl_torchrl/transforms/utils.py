@@ -242,11 +242,11 @@ def segment_cumsum(delta: torch.Tensor, start: torch.Tensor) -> tuple[torch.Tens
 def data_index(value: torch.Tensor, spec, batch_ndim: int) -> torch.Tensor:
     """Indices of stored discrete values: read with the env's ``spec`` when known, otherwise a value
     with one more dim than the batch is one-hot and one with the batch's dims is an index."""
-    if spec is not None:
-        from brl_torchrl.encoding import to_index
+    from brl_torchrl.encoding import one_hot_argmax, to_index
 
+    if spec is not None:
         return to_index(value, spec)
-    return value.argmax(-1) if value.ndim > batch_ndim else value.long()
+    return one_hot_argmax(value) if value.ndim > batch_ndim else value.long()
 
 
 def next_key(tensordict, key_arg, observation_key):

@@ -223,3 +223,18 @@ def test_taxi_navigation_factoring():
     nav = td["next", "transition_counts"][:, -1, :100].sum()
     moves = (td["action"] < 4).sum()
     assert nav == moves  # every navigation step lands in a shared group
+
+
+@pytest.mark.parametrize("make", [lambda: DirichletBelief(), lambda: ExplorationBonus(1.0)])
+def test_one_hot_bool_actions_are_read(make):
+    """TabularBAMDPEnv(action_encoding="one_hot") has a bool OneHot action spec: reading it raised
+    'argmax(): does not support bool input'. The counts equal those of the same moves given as indices."""
+    check_env_specs(TransformedEnv(TabularBAMDPEnv(chain(), 2, seed=0, action_encoding="one_hot"), make()))
+    hot = TransformedEnv(TabularBAMDPEnv(chain(), 2, seed=0, action_encoding="one_hot"), make())
+    idx = TransformedEnv(TabularBAMDPEnv(chain(), 2, seed=0), make())
+    forward = torch.tensor([[True, False], [True, False]])
+    a = hot.rollout(6, lambda td: td.set("action", forward))
+    b = idx.rollout(6, lambda td: td.set("action", torch.zeros(2, dtype=torch.long)))
+    key = "transition_counts" if "transition_counts" in a["next"].keys() else "bonus_counts"
+    assert torch.equal(a["next", key], b["next", key])
+    assert a["next", key][:, -1].sum() == 12  # 6 steps in each of 2 sub-envs
