@@ -26,6 +26,14 @@ def is_one_hot(spec) -> bool:
     return isinstance(spec, OneHot)
 
 
+def check_indices(where: str, values: torch.Tensor, n: int, what: str) -> None:
+    """Refuse indices outside ``[0, n)`` (``what``: "states", "actions", ...): a flattened ``(s, a)`` or
+    ``(s, a, s')`` index built from them would land in another pair's cell."""
+    bad = (values < 0) | (values >= n)
+    if bool(bad.any()):
+        raise ValueError(f"{where}: {what} {values[bad][:8].tolist()} outside [0, {n}) (the sizes given)")
+
+
 def one_hot_argmax(value: torch.Tensor) -> torch.Tensor:
     """The index of each one-hot row ``[..., n]`` of any dtype, bool included (``argmax`` refuses bool)."""
     return (value.to(torch.uint8) if value.dtype == torch.bool else value).argmax(-1)

@@ -16,22 +16,11 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 
+from brl_torchrl.encoding import check_indices
 from brl_torchrl.planning import TabularMDP, policy_evaluation
+from brl_torchrl.planning.solvers import _check_positive_int
 
 __all__ = ["direct_utility_estimation", "PassiveADP"]
-
-
-def _positive_int(name: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    return value
-
-
-def _in_range(name: str, values: torch.Tensor, n: int, what: str) -> None:
-    """Refuse indices outside ``[0, n)``: flattened ``(s, a, s')`` indices would land in another cell."""
-    bad = (values < 0) | (values >= n)
-    if bool(bad.any()):
-        raise ValueError(f"{name}: {what} {values[bad][:8].tolist()} outside [0, {n}) (the sizes given)")
 
 
 def _episode_end(td: TensorDictBase) -> torch.Tensor:
@@ -59,9 +48,9 @@ def direct_utility_estimation(trajectories: TensorDictBase, num_states: int, gam
     """
     if not 0 <= gamma <= 1:
         raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
-    _positive_int("direct_utility_estimation: num_states", num_states)
+    _check_positive_int("direct_utility_estimation: num_states", num_states)
     obs = trajectories.get("observation").long()
-    _in_range("direct_utility_estimation", obs, num_states, "states")
+    check_indices("direct_utility_estimation", obs, num_states, "states")
     r = trajectories.get(("next", "reward")).reshape(obs.shape).to(torch.float64)
     end = _episode_end(trajectories)
     B, T = obs.shape
@@ -104,8 +93,8 @@ class PassiveADP:
                  terminal: torch.Tensor | None = None):
         if not 0 <= gamma <= 1:
             raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
-        _positive_int("PassiveADP: num_states", num_states)
-        _positive_int("PassiveADP: num_actions", num_actions)
+        _check_positive_int("PassiveADP: num_states", num_states)
+        _check_positive_int("PassiveADP: num_actions", num_actions)
         self.S, self.A, self.gamma = num_states, num_actions, gamma
         self.counts = torch.zeros(num_states, num_actions, num_states, dtype=torch.float64)
         self.reward_sum = torch.zeros_like(self.counts)
@@ -120,9 +109,9 @@ class PassiveADP:
             else ("next", "observation")
         s2 = trajectories.get(key).long().reshape(-1)
         r = trajectories.get(("next", "reward")).reshape(-1).to(torch.float64)
-        _in_range("PassiveADP.update", s, self.S, "states")
-        _in_range("PassiveADP.update", a, self.A, "actions")
-        _in_range("PassiveADP.update", s2, self.S, "next states")
+        check_indices("PassiveADP.update", s, self.S, "states")
+        check_indices("PassiveADP.update", a, self.A, "actions")
+        check_indices("PassiveADP.update", s2, self.S, "next states")
         idx = (s * self.A + a) * self.S + s2
         self.counts.view(-1).index_add_(0, idx, torch.ones_like(r))
         self.reward_sum.view(-1).index_add_(0, idx, r)

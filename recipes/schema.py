@@ -43,7 +43,8 @@ from pathlib import Path
 from typing import Any
 
 __all__ = ["ConfigError", "Allowed", "setting", "validate", "check_value", "check_device",
-           "check_output_dir", "config_dict", "recipe_main", "LoggerConfig", "RunConfig"]
+           "check_output_dir", "config_dict", "recipe_main", "LoggerConfig", "RunConfig",
+           "command_line_overrides", "override_key", "refuse_other_agents_options"]
 
 
 class ConfigError(ValueError):
@@ -294,6 +295,40 @@ class RunConfig:
 
 
 # ---------------------------------------------------------------------------------------------- scripts
+def command_line_overrides(overrides=None) -> list[str]:
+    """The run's command-line overrides: ``overrides`` if given (``brl run``), else those of the running
+    ``@hydra.main`` job, else none (a direct ``run(cfg)`` call)."""
+    if overrides is not None:
+        return [str(o) for o in overrides]
+    try:
+        from hydra.core.hydra_config import HydraConfig
+    except ImportError:  # pragma: no cover
+        return []
+    if not HydraConfig.initialized():
+        return []
+    return [str(o) for o in HydraConfig.get().overrides.task]
+
+
+def override_key(override: str) -> str:
+    """``collector.total_frames`` of ``collector.total_frames=1e5`` (also ``+key=``, ``++key=``, ``~key``,
+    and a config group's ``env=gridworld3`` → ``env``)."""
+    return override.split("=", 1)[0].lstrip("+~").strip()
+
+
+def refuse_other_agents_options(agent: str, overrides: list[str], readers: dict) -> None:
+    """Refuse a command-line option that ``agent`` never reads: ``readers`` maps an option group (``"vae"``:
+    every ``vae.*``) or a single option (``"outer.kl_coef"``) to the agents that read it. The recipes' own
+    config files may set such options for every agent, as defaults; only the command line is refused."""
+    for override in overrides:
+        key = override_key(override)
+        for option, agents in readers.items():
+            group = "." not in option
+            if (key.startswith(option + ".") if group else key == option) and agent not in agents:
+                who = " / ".join(f"agent={a}" for a in agents)
+                what, only = (f"{option}.*", "only ") if group else ("it", "")
+                raise ConfigError(f"{key}: agent={agent} does not read {what} ({only}{who} does); drop it")
+
+
 def recipe_main(fn: Callable):
     """For a recipe's ``@hydra.main`` function: a user's error (``ValueError``, :class:`ConfigError`) is
     one line on stderr and exit status 2, with no traceback, and the run folder Hydra made for the job is

@@ -7,9 +7,10 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms import Transform
 from torchrl.envs.transforms.utils import _get_reset
 
-from brl_torchrl.encoding import discrete_size, to_index
-from brl_torchrl.transforms.utils import data_index, reset_where, segment_cumsum, stepped_rows_only, trial_starts
+from brl_torchrl.encoding import check_indices, discrete_size, to_index
+from brl_torchrl.posteriors.dirichlet import _positive_size
 
+from brl_torchrl.transforms.utils import data_index, reset_where, segment_cumsum, stepped_rows_only, trial_starts
 from .dirichlet import DirichletBelief
 
 __all__ = ["BONUS_KINDS", "exploration_bonus", "ExplorationBonus"]
@@ -98,9 +99,8 @@ class ExplorationBonus(Transform):
         if belief is not None and belief.built:
             self._data_sizes = (belief.num_states, belief.num_actions)
         elif num_states is not None and num_actions is not None:
-            for name, v in (("num_states", num_states), ("num_actions", num_actions)):
-                if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
-                    raise ValueError(f"ExplorationBonus: {name} must be a positive integer, got {v!r}")
+            _positive_size("ExplorationBonus: num_states", num_states)
+            _positive_size("ExplorationBonus: num_actions", num_actions)
             self._data_sizes = (num_states, num_actions)
         else:
             self._data_sizes = None
@@ -199,11 +199,8 @@ class ExplorationBonus(Transform):
         S, A = sizes
         s = data_index(td.get(self.observation_key), self._obs_spec, bd)
         a = data_index(td.get(self.action_key), self._act_spec, bd)
-        for name, idx, n in (("states", s, S), ("actions", a, A)):
-            bad = (idx < 0) | (idx >= n)
-            if bool(bad.any()):  # a flattened (s, a) index would count another pair
-                raise ValueError(f"ExplorationBonus.forward: {name} {idx[bad][:8].tolist()} outside [0, {n}) "
-                                 f"(the sizes the bonus counts over: num_states={S}, num_actions={A})")
+        check_indices("ExplorationBonus.forward", s, S, "states")
+        check_indices("ExplorationBonus.forward", a, A, "actions")
         sa = (s * A + a).unsqueeze(-1)
         nxt = td.get("next")
         if belief is None:

@@ -11,18 +11,10 @@ from torchrl.envs.transforms.utils import _get_reset
 
 from brl_torchrl.encoding import default_next_observation_key, discrete_size, from_index, to_index
 from brl_torchrl.posteriors import REWARD_MODELS, DirichletPosterior, TransitionTying, check_reward_prior
-from brl_torchrl.transforms.utils import (
-    EnvCheckedTransform,
-    add_state_specs,
-    data_index,
-    next_key,
-    refuse_reward_rewritten_before,
-    reset_where,
-    segment_cumsum,
-    stack_time,
-    stepped_rows_only,
-    trial_starts,
-)
+
+from brl_torchrl.transforms.utils import (EnvCheckedTransform, add_state_specs, data_index, next_key,
+                                          refuse_reward_rewritten_before, reset_where, segment_cumsum, stack_time,
+                                          stepped_rows_only, trial_starts)
 
 __all__ = ["TransitionTying", "DirichletBelief", "REWARD_MODELS", "BELIEF_OUTPUTS", "DenseBeliefWarning",
            "DENSE_WARNING_BYTES"]

@@ -8,16 +8,10 @@ from torchrl.envs.transforms.utils import _get_reset
 
 from brl_torchrl.encoding import default_next_observation_key, one_hot_argmax
 from brl_torchrl.priors import GoalPrior
-from brl_torchrl.transforms.utils import (
-    EnvCheckedTransform,
-    add_state_specs,
-    next_key,
-    refuse_reward_rewritten_before,
-    reset_where,
-    stack_time,
-    stepped_rows_only,
-    trial_starts,
-)
+
+from brl_torchrl.transforms.utils import (EnvCheckedTransform, add_state_specs, next_key,
+                                          refuse_reward_rewritten_before, reset_where, stack_time,
+                                          stepped_rows_only, trial_starts)
 
 __all__ = ["GoalPosterior", "GOAL_OBSERVATION_MODES", "goal_prior_probs"]
 

@@ -8,17 +8,9 @@ from torchrl.envs.transforms.utils import _get_reset
 
 from brl_torchrl.encoding import check_encoder_specs, default_next_observation_key
 from brl_torchrl.modules.varibad import TrajectoryEncoder
-from brl_torchrl.transforms.utils import (
-    CarriedStateTransform,
-    MainProcessOnly,
-    in_torchrl_worker,
-    next_key,
-    refuse_reward_rewritten_before,
-    reset_where,
-    stack_time,
-    stepped_rows_only,
-    trial_starts,
-)
+from brl_torchrl.transforms.utils import (CarriedStateTransform, MainProcessOnly, in_torchrl_worker, next_key,
+                                          refuse_reward_rewritten_before, reset_where, stack_time,
+                                          stepped_rows_only, trial_starts)
 
 __all__ = ["VAEBelief", "in_torchrl_worker"]
 

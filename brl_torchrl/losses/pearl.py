@@ -3,7 +3,6 @@ encoder's posterior, the encoder trained by the critic's loss and an information
 from __future__ import annotations
 
 import math
-
 from dataclasses import dataclass
 
 import torch

@@ -1,10 +1,6 @@
 """Networks and tables for agents."""
 from .bayesian_q import NormalGammaQTable, expected_excess, student_t_cdf
-from .direct import DirectTensorDictModule
-from .noisy_episodes import NoisyFirstEpisodes
-from .pearl import ContextEncoder, posterior_from_statistics, prior_kl, product_of_gaussians, sample_latent
 from .tabular import BoltzmannActionSelector, TabularQFunction, TabularValueFunction
-from .vae_belief import VAEBeliefModule
 from .varibad import (
     GridCellOneHot,
     MultiHeadBernoulliRewardDecoder,
@@ -15,6 +11,10 @@ from .varibad import (
     grid_cell_index,
     mlp,
 )
+from .pearl import ContextEncoder, posterior_from_statistics, prior_kl, product_of_gaussians, sample_latent
+from .vae_belief import VAEBeliefModule
+from .direct import DirectTensorDictModule
+from .noisy_episodes import NoisyFirstEpisodes
 
 __all__ = [
     "NormalGammaQTable", "student_t_cdf", "expected_excess",

@@ -4,10 +4,10 @@ from __future__ import annotations
 from collections import OrderedDict
 
 import torch
+from torch import nn
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictSequential
 from tensordict.utils import NestedKey
-from torch import nn
 from torchrl.data import Unbounded
 from torchrl.envs.transforms import TensorDictPrimer
 from torchrl.modules import GRUModule

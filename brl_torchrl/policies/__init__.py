@@ -1,11 +1,11 @@
 """Policies over beliefs: model-based planners, bandit policies and tabular action selectors."""
 from ._base import BeliefReader, StatefulPolicy, random_argmax
-from .bamcp import BAMCPPolicy, depth_bound
-from .bandits import BayesOptimalBanditPolicy, GittinsPolicy, ThompsonSamplingPolicy, UCB1Policy
 from .bayesian_q import MyopicVPIPolicy, QValueSamplingPolicy, myopic_vpi
+from .bamcp import BAMCPPolicy, depth_bound
 from .beetle import BeetlePolicy
 from .bfs3 import BFS3Policy
 from .goal_search import BayesOptimalGoalPolicy, GoalOraclePolicy, PosteriorSamplingGoalPolicy
+from .bandits import BayesOptimalBanditPolicy, GittinsPolicy, ThompsonSamplingPolicy, UCB1Policy
 from .model_based import (
     PSRL_SAMPLERS,
     PSRL_SCHEDULES,

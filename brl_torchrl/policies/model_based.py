@@ -45,7 +45,7 @@ from brl_torchrl.planning.solvers import (
 from brl_torchrl.posteriors.sampling import sample_dirichlet
 from brl_torchrl.posteriors.sparse import SparseDirichletPrior, check_support_prior
 
-from ._base import BeliefReader, StatefulPolicy, greedy_at
+from ._base import BeliefReader, StatefulPolicy, greedy_at, positive_int
 
 __all__ = [
     "BeliefPlanningPolicy",
@@ -121,8 +121,7 @@ class BeliefPlanningPolicy(StatefulPolicy):
             raise ValueError(f"discount must lie in (0, 1), got {discount!r}")
         if isinstance(epsilon, bool) or not isinstance(epsilon, (int, float)) or not 0 < epsilon < math.inf:
             raise ValueError(f"epsilon must be a finite number > 0, got {epsilon!r}")
-        if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) or max_iterations <= 0:
-            raise ValueError(f"max_iterations must be a positive integer, got {max_iterations!r}")
+        positive_int("max_iterations", max_iterations)
         if rewards is None and self.posterior.reward_model == "none":
             raise ValueError("rewards are unknown to the agent: pass rewards= (e.g. known_rewards(prior, "
                              "belief)) or give the DirichletBelief a reward_model")

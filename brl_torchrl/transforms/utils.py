@@ -8,6 +8,7 @@ import sys
 
 import torch
 from torchrl.data import Composite
+from torchrl.envs import TransformedEnv
 from torchrl.envs.transforms import Transform
 
 __all__ = ["EnvCheckedTransform", "MainProcessOnly", "in_torchrl_worker", "add_state_specs", "reset_where",
@@ -20,8 +21,6 @@ def refuse_reward_rewritten_before(name: str, parent, reward_key) -> None:
     rewrites that reward (a transform class with ``rewrites_reward = True``, such as
     :class:`~brl_torchrl.beliefs.ExplorationBonus`, which adds its bonus there and keeps the env's own under
     ``extrinsic_reward_key``): the belief would learn from the bonus-augmented reward."""
-    from torchrl.envs import TransformedEnv
-
     env = parent
     while isinstance(env, TransformedEnv):
         chain = env.transform

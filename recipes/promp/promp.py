@@ -27,28 +27,6 @@ from pathlib import Path
 
 import hydra
 import torch
-from brl_recipes.schema import (
-    ConfigError,
-    RunConfig,
-    check_nonempty,
-    check_output_dir,
-    config_dict,
-    recipe_main,
-    setting,
-    validate,
-)
-from brl_recipes.varibad.tasks import (
-    ENVS,
-    TERMINATING,
-    check_env_config,
-    env_info,
-    make_base_env,
-    sample_env_tasks,
-    set_env_tasks,
-)
-from brl_recipes.varibad.utils import save_checkpoint
-from brl_recipes.varibad.varibad import _override_key, command_line_overrides
-from brl_recipes.varibad.visualise import curves_figure
 from omegaconf import OmegaConf
 from tensordict import TensorDict
 from torch import nn
@@ -60,16 +38,16 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 from tqdm import tqdm
 
 from brl_torchrl.loggers import check_logger_config, finish_logger, log_image, log_metrics, make_logger
-from brl_torchrl.losses.gradient_meta import (
-    EMAMLLoss,
-    ProMPLoss,
-    TaskAdaptedPolicy,
-    actor_params,
-    adapt,
-    make_gaussian_actor,
-    task_advantages,
-)
+from brl_torchrl.losses.gradient_meta import (EMAMLLoss, ProMPLoss, TaskAdaptedPolicy, actor_params, adapt,
+                                              make_gaussian_actor, task_advantages)
 from brl_torchrl.results import make_run_dir, register_resolvers, save_figure_atomic, write_csv_atomic
+
+from brl_recipes.schema import (ConfigError, RunConfig, check_nonempty, check_output_dir, command_line_overrides,
+                                config_dict, recipe_main, refuse_other_agents_options, setting, validate)
+from brl_recipes.varibad.tasks import (ENVS, TERMINATING, check_env_config, env_info, make_base_env,
+                                       sample_env_tasks, set_env_tasks)
+from brl_recipes.varibad.utils import save_checkpoint
+from brl_recipes.varibad.visualise import curves_figure
 
 register_resolvers()
 
@@ -373,22 +351,14 @@ def final_tasks(setup: Setup) -> tuple[TransformedEnv, torch.Tensor]:
 
 # ---------------------------------------------------------------------------------------------- the recipe
 #: the outer-loop options one agent alone reads
-AGENT_OPTIONS = {"outer.kl_coef": "promp", "outer.exploration_coef": "emaml"}
-
-
-def check_agent_options(agent: str, overrides) -> None:
-    """Refuse a command-line option only the other agent reads (the defaults set both, unread by one)."""
-    for override in command_line_overrides(overrides):
-        key = _override_key(override)
-        if AGENT_OPTIONS.get(key, agent) != agent:
-            raise ConfigError(f"{key}: agent={agent} does not read it (agent={AGENT_OPTIONS[key]} does); drop it")
+AGENT_OPTIONS = {"outer.kl_coef": ("promp",), "outer.exploration_coef": ("emaml",)}
 
 
 def run(cfg, overrides=None):
     """Train and evaluate; returns the history, the final row, frames, wall time and the run directory."""
     check_config(cfg)
     check_logger_config(cfg.logger)
-    check_agent_options(str(cfg.agent), overrides)
+    refuse_other_agents_options(str(cfg.agent), command_line_overrides(overrides), AGENT_OPTIONS)
     setup = build(cfg)
     setup.out_dir = make_run_dir(cfg, "promp", overrides)
     logger = make_logger(cfg.logger, setup.out_dir, OmegaConf.to_container(cfg, resolve=True))

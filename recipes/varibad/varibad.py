@@ -27,33 +27,6 @@ from pathlib import Path
 
 import hydra
 import torch
-from brl_recipes.schema import ConfigError, recipe_main
-
-# Absolute imports: the recipe runs the same through `brl run varibad` and as a script.
-from brl_recipes.varibad.references import reference_values
-from brl_recipes.varibad.utils import (
-    Agent,
-    check_config,
-    env_info,
-    env_rng_state,
-    eval_exploration,
-    forget_unread_network_options,
-    load_checkpoint,
-    make_agent,
-    make_env,
-    make_prior,
-    make_vae_buffer,
-    mean_trial_return,
-    per_episode_returns,
-    rollout_trial,
-    sample_env_tasks,
-    save_checkpoint,
-    set_env_rng_state,
-    set_torch_rng_state,
-    torch_rng_state,
-    trials_of,
-)
-from brl_recipes.varibad.visualise import belief_figure, curves_figure, task_figure
 from omegaconf import DictConfig, OmegaConf
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
@@ -68,6 +41,33 @@ from brl_torchrl.loggers import check_logger_config, finish_logger, log_image, l
 from brl_torchrl.modules import NoisyFirstEpisodes
 from brl_torchrl.results import make_run_dir, register_resolvers, save_figure_atomic, write_csv_atomic
 from brl_torchrl.scaling import make_meta_collector, sync_weights
+
+# Absolute imports: the recipe runs the same through `brl run varibad` and as a script.
+from brl_recipes.varibad.references import reference_values
+from brl_recipes.schema import command_line_overrides, override_key, recipe_main, refuse_other_agents_options
+from brl_recipes.varibad.utils import (
+    Agent,
+    check_config,
+    env_info,
+    env_rng_state,
+    eval_exploration,
+    forget_unread_network_options,
+    make_agent,
+    make_env,
+    make_prior,
+    make_vae_buffer,
+    mean_trial_return,
+    per_episode_returns,
+    rollout_trial,
+    load_checkpoint,
+    sample_env_tasks,
+    save_checkpoint,
+    set_env_rng_state,
+    set_torch_rng_state,
+    torch_rng_state,
+    trials_of,
+)
+from brl_recipes.varibad.visualise import belief_figure, curves_figure, task_figure
 
 register_resolvers()  # ${generate_exp_name:...} in config.yaml's hydra.run.dir
 
@@ -212,26 +212,6 @@ def make_worker_collector(setup: Setup, iterations: int):
 
 
 # ---------------------------------------------------------------------------------------------- resume
-def command_line_overrides(overrides=None) -> list[str]:
-    """The run's command-line overrides: ``overrides`` if given (``brl run``), else those of the running
-    ``@hydra.main`` job, else none (a direct ``run(cfg)`` call)."""
-    if overrides is not None:
-        return [str(o) for o in overrides]
-    try:
-        from hydra.core.hydra_config import HydraConfig
-    except ImportError:  # pragma: no cover
-        return []
-    if not HydraConfig.initialized():
-        return []
-    return [str(o) for o in HydraConfig.get().overrides.task]
-
-
-def _override_key(override: str) -> str:
-    """``collector.total_frames`` of ``collector.total_frames=1e5`` (also ``+key=``, ``++key=``, ``~key``,
-    and a config group's ``env=gridworld3`` → ``env``)."""
-    return override.split("=", 1)[0].lstrip("+~").strip()
-
-
 def _resumable(key: str) -> bool:
     return any(key == r or key.startswith(r + ".") for r in RESUMABLE)
 
@@ -254,7 +234,7 @@ def resumed_config(cfg, saved: dict, overrides: list[str]) -> tuple[DictConfig, 
     out.resume = cfg.resume
     applied, refused = [], []
     for override in overrides:
-        key = _override_key(override)
+        key = override_key(override)
         if key == "resume" or key.startswith("hydra.") or key == "hydra":
             continue
         ours, theirs = OmegaConf.select(cfg, key, default=None), OmegaConf.select(out, key, default=None)
@@ -273,17 +253,6 @@ def resumed_config(cfg, saved: dict, overrides: list[str]) -> tuple[DictConfig, 
 AGENT_GROUPS = {"vae": ("varibad",), "rl2": ("rl2",)}
 
 
-def check_agent_groups(agent: str, overrides: list[str]) -> None:
-    """Refuse a command-line option of a group ``agent`` never reads (``vae.*`` off variBAD, ``rl2.*`` off
-    RL²); the env families' files set those groups for every agent, as defaults, and are not refused."""
-    for override in overrides:
-        key = _override_key(override)
-        group = key.split(".", 1)[0]
-        if "." in key and group in AGENT_GROUPS and agent not in AGENT_GROUPS[group]:
-            readers = " / ".join(f"agent={a}" for a in AGENT_GROUPS[group])
-            raise ConfigError(f"{key}: agent={agent} does not read {group}.* (only {readers} does); drop it")
-
-
 def start(cfg, overrides=None) -> tuple[Setup, Progress]:
     """Check ``cfg`` and build the run: fresh, or, with ``resume=PATH``, restored from that checkpoint
     exactly where it stopped, with the checkpoint's whole config except the command line's overrides
@@ -291,7 +260,7 @@ def start(cfg, overrides=None) -> tuple[Setup, Progress]:
     check_config(cfg)
     check_logger_config(cfg.logger)
     if cfg.resume is None:
-        check_agent_groups(str(cfg.agent), command_line_overrides(overrides))
+        refuse_other_agents_options(str(cfg.agent), command_line_overrides(overrides), AGENT_GROUPS)
         return build(cfg), Progress()
     ckpt = load_checkpoint(str(cfg.resume))
     state_keys = ("config", "agent", "iteration", "frames", "wall", "history")

@@ -3,9 +3,9 @@ import math
 
 import pytest
 import torch
-from brl_envs.domains import bernoulli_bandit, chain, random_dirichlet_mdp
 from tensordict import TensorDict
 
+from brl_envs.domains import bernoulli_bandit, chain, random_dirichlet_mdp
 from brl_torchrl.beliefs import DirichletBelief
 from brl_torchrl.planning import BeetleSolver, ExactBayesAdaptivePlanner
 from brl_torchrl.posteriors import DirichletPosterior, TransitionTying, sample_dirichlet, sample_gamma
@@ -186,8 +186,6 @@ def test_non_finite_reward_priors_are_refused(model, reward_prior, match):
 def test_fractional_indices_and_ids_are_refused_not_truncated():
     """update_counts with action 0.7 counted action 0; a float task id 1.9 stored the data under task 1;
     an infinite KL weight or a NaN prior mean were accepted."""
-    import math
-
     from brl_torchrl.data import MultiTaskReplayBuffer
     from brl_torchrl.modules import NormalGammaQTable
 
