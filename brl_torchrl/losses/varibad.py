@@ -59,6 +59,14 @@ class VariBADLoss(LossModule):
     ``decode_only_past`` keeps ``j < t``; ``tbptt`` truncates the encoder's backpropagation through time
     to that many steps (the reference's cheetah-vel uses 50).
 
+    **Trials of different lengths** (a robot that falls ends its trial early) come padded to ``[B, T]`` with
+    a boolean mask ``[B, T]`` under the ``mask`` key (``("collector", "mask")``, as TorchRL's
+    ``split_trajectories`` writes it), true on each trial's first ``n_b`` steps. A trial then has the
+    ``n_b + 1`` posteriors ``q_0 … q_{n_b}`` and the ``n_b`` decodes of its own steps, and the loss is the
+    mean of each trial's loss alone: padded steps are never read. Subsamples are drawn within each trial, with
+    replacement where it has fewer terms than the subsample (as the reference), and rescaled to its own
+    ``n_b + 1`` / ``n_b``. Without the key every trial has all ``T`` steps.
+
     Output keys: ``loss_reward``, ``loss_state``, ``loss_task`` (each only with its decoder),
     ``loss_kl`` (already multiplied by ``kl_weight``), and ``kl`` (unweighted, not trained on).
 
@@ -84,6 +92,7 @@ class VariBADLoss(LossModule):
         action: NestedKey = "action"
         reward: NestedKey = ("next", "reward")
         task: NestedKey = "task"
+        mask: NestedKey = ("collector", "mask")
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -154,6 +163,51 @@ class VariBADLoss(LossModule):
             return None
         return torch.rand(B, n_total, device=device).argsort(-1)[:, :n].sort(-1).values
 
+    @staticmethod
+    def _subsample_within(counts: torch.Tensor, n_total: int, n: int | None):
+        """Indices ``[B, n]`` drawn among each trial's first ``counts[b]`` positions (of ``n_total``), or
+        ``None`` (all of them) when ``n`` does not subsample; without replacement where the trial has at
+        least ``n``, with replacement where it has fewer (the variBAD reference's draw)."""
+        if n is None or n >= n_total:
+            return None
+        B, dev = counts.shape[0], counts.device
+        keys = torch.rand(B, n_total, device=dev)
+        keys = keys.masked_fill(torch.arange(n_total, device=dev) >= counts.unsqueeze(-1), 2.0)
+        idx = keys.argsort(-1)[:, :n].sort(-1).values
+        short = counts < n
+        if bool(short.any()):
+            rep = (torch.rand(B, n, device=dev) * counts.unsqueeze(-1)).long()
+            rep = torch.minimum(rep, counts.unsqueeze(-1) - 1).sort(-1).values
+            idx = torch.where(short.unsqueeze(-1), rep, idx)
+        return idx
+
+    def _trial_lengths(self, tensordict: TensorDictBase) -> torch.Tensor | None:
+        """Each trial's number of steps ``[B]`` from the mask, or ``None`` without one; refuses a mask of
+        another shape, one that is not a prefix of its trial, or a trial with no step."""
+        key = self.tensor_keys.mask
+        if key not in tensordict.keys(include_nested=True, leaves_only=True):
+            return None
+        mask = tensordict.get(key)
+        B, T = tensordict.shape
+        if mask.shape[-1:] == (1,) and mask.ndim == 3:
+            mask = mask.squeeze(-1)
+        if tuple(mask.shape) != (B, T):
+            raise ValueError(f"VariBADLoss: the mask {key!r} must have the batch's shape {(B, T)} "
+                             f"(true on each trial's steps), got shape {tuple(mask.shape)}")
+        mask = mask.bool()
+        lengths = mask.sum(-1)
+        prefix = torch.arange(T, device=mask.device) < lengths.unsqueeze(-1)
+        bad = (prefix != mask).any(-1)
+        if bool(bad.any()):
+            b = int(bad.nonzero()[0])
+            raise ValueError(f"VariBADLoss: the mask {key!r} of trial {b} is not true on its first steps and "
+                             f"false after them (mask {mask[b].int().tolist()}); pad each trial at its end")
+        if bool((lengths == 0).any()):
+            b = int((lengths == 0).nonzero()[0])
+            raise ValueError(f"VariBADLoss: the mask {key!r} of trial {b} marks no step; every trial needs "
+                             "at least one")
+        return lengths
+
     def _check_batch(self, tensordict: TensorDictBase, keys) -> None:
         """Refuse, with the key named, a batch that lacks a key, is empty, or holds NaN/inf."""
         if tensordict.ndim != 2:
@@ -198,13 +252,30 @@ class VariBADLoss(LossModule):
             mean_p, logvar_p = torch.zeros_like(mean), torch.zeros_like(logvar)
         kl = gaussian_kl(mean, logvar, mean_p, logvar_p)  # [B, T+1]
 
-        # ELBO terms (which posteriors) and decodes (which timesteps).
-        e_idx = self._subsample(T + 1, self.elbo_subsample, B, dev)
-        d_idx = self._subsample(T, self.decode_subsample, B, dev)
+        # ELBO terms (which posteriors) and decodes (which timesteps); with a mask, within each trial.
+        lengths = self._trial_lengths(tensordict)
+        t_all = torch.arange(T + 1, device=dev)
+        if lengths is None:
+            e_idx = self._subsample(T + 1, self.elbo_subsample, B, dev)
+            d_idx = self._subsample(T, self.decode_subsample, B, dev)
+            kl_valid = None
+        else:
+            n_e, n_d = lengths + 1, lengths
+            e_idx = self._subsample_within(n_e, T + 1, self.elbo_subsample)
+            d_idx = self._subsample_within(n_d, T, self.decode_subsample)
+            kl_valid = (t_all < n_e.unsqueeze(-1)).to(mean.dtype)  # [B, T+1]
         E = T + 1 if e_idx is None else e_idx.shape[1]
         D = T if d_idx is None else d_idx.shape[1]
-        e_scale = (T + 1) / E if self.rescale_subsamples else 1.0
-        d_scale = T / D if self.rescale_subsamples else 1.0
+        # which of the E terms / D decodes are a trial's own (None: all), and the rescaling of drawn sums
+        e_valid = None if e_idx is not None or lengths is None else kl_valid
+        d_valid = None if d_idx is not None or lengths is None else (t_all[:T] < n_d.unsqueeze(-1)).to(mean.dtype)
+        if lengths is None:  # one scale for all trials
+            e_scale = (T + 1) / E if self.rescale_subsamples else 1.0
+            d_scale = T / D if self.rescale_subsamples else 1.0
+        else:  # each trial's own: [B, 1] for the decodes' [B, E] sums, [B] for the terms'
+            e_scale = n_e.to(mean.dtype) / E if self.rescale_subsamples and e_idx is not None else 1.0
+            d_scale = (n_d.to(mean.dtype) / D).unsqueeze(-1) if self.rescale_subsamples and d_idx is not None \
+                else 1.0
 
         def pick(x, idx):
             if idx is None:
@@ -218,9 +289,11 @@ class VariBADLoss(LossModule):
 
         mask = None
         if self.decode_only_past:
-            t_of_e = torch.arange(T + 1, device=dev).expand(B, -1) if e_idx is None else e_idx
-            j_of_d = torch.arange(T, device=dev).expand(B, -1) if d_idx is None else d_idx
+            t_of_e = t_all.expand(B, -1) if e_idx is None else e_idx
+            j_of_d = t_all[:T].expand(B, -1) if d_idx is None else d_idx
             mask = (j_of_d.unsqueeze(1) < t_of_e.unsqueeze(2)).to(mean.dtype)  # [B, E, D]
+        if d_valid is not None:
+            mask = d_valid.unsqueeze(1).expand(B, E, D) if mask is None else mask * d_valid.unsqueeze(1)
 
         def reduce_decodes(nll):  # [B, E, D] -> [B, E]
             if mask is not None:
@@ -231,7 +304,11 @@ class VariBADLoss(LossModule):
             return nll.mean(-1) if self.average_terms else nll.sum(-1) * d_scale
 
         def reduce_terms(per_term):  # [B, E] -> scalar
-            total = per_term.mean(-1) if self.average_terms else per_term.sum(-1) * e_scale
+            if e_valid is not None:
+                per_term = per_term * e_valid
+                total = per_term.sum(-1) / e_valid.sum(-1) if self.average_terms else per_term.sum(-1)
+            else:
+                total = per_term.mean(-1) if self.average_terms else per_term.sum(-1) * e_scale
             return total.mean()
 
         out = {}
@@ -244,10 +321,17 @@ class VariBADLoss(LossModule):
         if self.task_decoder is not None:
             task = tensordict.get(k.task)[:, 0]
             out["loss_task"] = self.task_coeff * reduce_terms(self.task_decoder.nll(z, task))
-        kl_total = kl.mean(-1) if self.average_terms else kl.sum(-1)
+        if kl_valid is not None:  # a trial's own posteriors q_0 … q_{n_b}
+            kl = kl * kl_valid
+            kl_total = kl.sum(-1) / kl_valid.sum(-1) if self.average_terms else kl.sum(-1)
+        else:
+            kl_total = kl.mean(-1) if self.average_terms else kl.sum(-1)
         # as drawn: the KL of the drawn ELBO terms only (the logged "kl" stays the full sum)
-        kl_terms = kl if self.rescale_subsamples or e_idx is None else pick(kl, e_idx)
-        kl_trained = kl_terms.mean(-1) if self.average_terms else kl_terms.sum(-1)
+        if self.rescale_subsamples or e_idx is None:
+            kl_trained = kl_total
+        else:
+            kl_terms = pick(kl, e_idx)
+            kl_trained = kl_terms.mean(-1) if self.average_terms else kl_terms.sum(-1)
         out["loss_kl"] = self.kl_weight * (kl_trained.sum() if self.kl_trials == "sum" else kl_trained.mean())
         out["kl"] = kl_total.mean().detach()
         return TensorDict(out, batch_size=[])
