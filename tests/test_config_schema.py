@@ -61,7 +61,8 @@ CASES = [
     ("varibad", ["env=point_robot", "+env.task.low=1"], "env.task.low: unknown task parameter of the point robot"),
     ("varibad", ["env=cheetah_vel", "env.xml_file=/no/such/model.xml"],
      "env.xml_file: cheetah_vel: xml_file '/no/such/model.xml': no such MuJoCo model file"),
-    ("varibad", ["env=ant_dir"], "env.name='ant_dir' with agent=varibad: its inner episodes end early"),
+    ("varibad", ["env=point_robot", "vae.decode_reward=false"],
+     "vae.decode_reward=false: variBAD needs a decoder"),
     ("varibad", ["env=point_robot", "agent=belief_oracle"],
      "agent=belief_oracle: the exact goal posterior exists"),
     ("varibad", ["env=point_robot", "vae.reward_decoder=multihead"],
@@ -157,12 +158,12 @@ def test_a_shipped_config_passes_its_schema():
     assert check_planning(load_config("planning"))["epsilon"] == 1e-10
     assert check_meta(load_config("varibad"))["collector"]["total_frames"] == 20_000_000  # 2.0e7 in yaml
     assert check_meta(load_config("rl2", ["env=gridworld3"]))["env"]["size"] == 3
-    from brl_recipes.varibad.tasks import ENVS, TERMINATING
+    from brl_recipes.varibad.tasks import ENVS
 
     for env in sorted(p.stem for p in (ROOT / "recipes" / "varibad" / "env").glob("*.yaml")):
-        agent = "rl2" if env in TERMINATING else "varibad"
-        checked = check_meta(load_config("varibad", [f"env={env}", f"agent={agent}"]))
-        assert checked["env"]["name"] in ENVS and checked["env"]["label"]
+        for agent in ("varibad", "rl2"):  # variBAD also on the families whose robot falls (since 2026-12-25)
+            checked = check_meta(load_config("varibad", [f"env={env}", f"agent={agent}"]))
+            assert checked["env"]["name"] in ENVS and checked["env"]["label"]
     for preset in ("classical", "poupart2006", "guez2012", "osband2013", "bbrl", "bandit"):
         assert check_classical(load_config("classical", [f"preset={preset}"]))["preset"]["name"] == preset
 

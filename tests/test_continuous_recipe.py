@@ -106,13 +106,15 @@ def test_the_policys_input_embeddings_use_the_configured_activation(activation):
 @pytest.mark.parametrize("agent", ["varibad", "rl2", "average"])
 def test_the_mujoco_families_take_the_references_normc_init_and_clipped_value_loss(env, agent):
     """The reference's cheetah-vel configurations (variBAD, RL², average) initialise the policy with normc
-    and clip the value loss at PPO's clip parameter 0.1: the built agent's hidden layers have rows of norm
-    5/3 (tanh's gain) and TorchRL's ClipPPOLoss gets ``clip_value=0.1``."""
+    and clip the value loss at PPO's clip parameter 0.1 (its walker configurations: 0.05, the average
+    policy's 0.1): the built agent's hidden layers have rows of norm 5/3 (tanh's gain) and TorchRL's
+    ClipPPOLoss gets ``clip_value`` equal to the clip parameter."""
     cfg = load_config("varibad", [f"env={env}", f"agent={agent}"])
-    assert cfg.network.init == "normc" and cfg.loss.clip_value == 0.1 == cfg.loss.clip_epsilon
+    clip = 0.05 if env == "walker_rand_params" and agent != "average" else 0.1
+    assert cfg.network.init == "normc" and cfg.loss.clip_value == clip == cfg.loss.clip_epsilon
     torch.manual_seed(0)
     built = make_agent(cfg, None, "cpu")
-    assert built.ppo.clip_value == pytest.approx(0.1)
+    assert built.ppo.clip_value == pytest.approx(clip)
     hidden = [m for m in built.ppo.actor_network.modules() if isinstance(m, torch.nn.Linear)
               and m.out_features == cfg.network.layers[0]]
     assert hidden
@@ -265,12 +267,15 @@ def test_the_training_trial_return_counts_finished_trials_only():
     assert mean_trial_return(batch) == pytest.approx(4.0)
 
 
-@pytest.mark.parametrize("env, minibatches", [("point_robot", 8), ("cheetah_vel", 4), ("walker_rand_params", 4)])
-def test_rl2_takes_the_references_rl2_configuration_on_the_continuous_families(env, minibatches):
+@pytest.mark.parametrize("env, minibatches, varibad_minibatches",
+                         [("point_robot", 8, 8), ("cheetah_vel", 4, 8), ("walker_rand_params", 4, 4)])
+def test_rl2_takes_the_references_rl2_configuration_on_the_continuous_families(env, minibatches,
+                                                                              varibad_minibatches):
     """The reference's RL² configurations (pointrobot, cheetah_vel) differ from its variBAD ones: the policy
     reads only ReLU of two 128-unit linear heads on the GRU's state (one Linear to 256, then ReLU), not the
     state, through one hidden layer of 128; 16 processes × 2 trials per update (here 32 sub-envs × 1 trial),
-    split into 8 (point robot) or 4 (cheetah-vel) minibatches. variBAD keeps the family's own settings."""
+    split into 8 (point robot) or 4 (cheetah-vel) minibatches. variBAD keeps the family's own settings (its
+    walker configuration: minibatches of 1 600 frames, 4 of 16 x 400)."""
     cfg = load_config("varibad", [f"env={env}", "agent=rl2"])
     assert list(cfg.network.layers) == [128] and cfg.env.num_envs == 32 and cfg.loss.minibatches == minibatches
     assert cfg.rl2.hidden_size == 128 and cfg.rl2.feature_layer == 256 and cfg.rl2.state_to_policy is False
@@ -284,7 +289,8 @@ def test_rl2_takes_the_references_rl2_configuration_on_the_continuous_families(e
     out = hyper(td.clone())["hyper_state"]
     assert out.shape == (3, 256) and bool((out >= 0).all())  # ReLU features, no state appended
     base = load_config("varibad", [f"env={env}", "agent=varibad"])
-    assert list(base.network.layers) != [128] and base.env.num_envs == 16 and base.loss.minibatches == 8
+    assert list(base.network.layers) != [128] and base.env.num_envs == 16
+    assert base.loss.minibatches == varibad_minibatches
     # an override on the command line wins for RL² too
     over = load_config("varibad", [f"env={env}", "agent=rl2", "env.num_envs=8", "network.layers=[64,64]"])
     assert over.env.num_envs == 8 and list(over.network.layers) == [64, 64]
@@ -349,3 +355,63 @@ def test_network_options_an_agent_does_not_read_are_refused():
     for env in ("point_robot", "cheetah_vel", "ant_goal", "gridworld"):
         for agent in ("varibad", "rl2", "oracle", "average"):
             check_config(load_config("varibad", [f"env={env}", f"agent={agent}"]))
+
+
+# ------------------------------------------------------------ variBAD on the families whose robot falls
+SMALL_HOPPER = [o for o in SMALL_CHEETAH if not o.startswith("env=")] + [
+    "env=hopper_rand_params", "env.horizon=20", "env.num_envs=4", "loss.minibatches=2", "vae.tbptt=null"]
+
+
+def test_the_vae_trains_on_each_rows_first_trial_when_a_robot_falls():
+    """A batch row of a family whose robot falls holds its first trial (k·H steps or fewer), then the start of
+    the next; the VAE's trials are the rows masked to the first (the later complete trials of a row are the
+    short ones, which the first trial alone does not over-sample)."""
+    from brl_recipes.varibad.utils import in_first_trial, trials_of
+
+    r = torch.zeros(2, 5, 1)
+    done = torch.tensor([[False, True, False, False, True], [False, False, False, False, True]]).unsqueeze(-1)
+    td = TensorDict({"observation": torch.zeros(2, 5, 3), "action": torch.zeros(2, 5, 1),
+                     "task": torch.zeros(2, 5, 1), ("next", "reward"): r, ("next", "done"): done,
+                     ("next", "final_observation"): torch.zeros(2, 5, 3)}, [2, 5])
+    trials = trials_of(td, first_trial_only=True)
+    assert trials["collector", "mask"].tolist() == [[True, True, False, False, False], [True] * 5]
+    assert torch.equal(trials["collector", "mask"], in_first_trial(td))
+    assert "mask" not in trials_of(td).get("collector", TensorDict()).keys()  # fixed-length trials: none
+
+
+def test_varibad_trains_and_evaluates_on_a_robot_that_falls(tmp_path):
+    """Hopper with random physics falls within a few steps under a fresh policy, so its trials end early:
+    variBAD now runs on it with the reference's walker settings (a state decoder, no reward decoder)."""
+    from brl_recipes.varibad.utils import trials_of
+    from brl_recipes.varibad.varibad import build, make_collector
+
+    cfg = load_config("varibad", QUICK + SMALL_HOPPER + ["collector.total_frames=320", f"output_dir={tmp_path}"])
+    setup = build(cfg)
+    collector = make_collector(setup, 1)
+    batch = next(iter(collector))
+    collector.shutdown()
+    mask = trials_of(batch, first_trial_only=True)["collector", "mask"]
+    assert not bool(mask.all()), "no trial ended early: the test needs a falling robot"
+    assert setup.agent.vae_loss(trials_of(batch, first_trial_only=True))["loss_state"] > 0
+    out = run(cfg)
+    assert {"vae/loss_state", "vae/loss_kl"} <= set(out["losses"]) and "vae/loss_reward" not in out["losses"]
+    for k, v in out["losses"].items():
+        assert math.isfinite(v), (k, v)
+    assert math.isfinite(out["history"][-1]["episode_1"])
+    assert (out["out_dir"] / "behaviour.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize("env", ["walker_rand_params", "hopper_rand_params"])
+def test_the_random_physics_families_take_the_references_walker_vae(env):
+    """The reference's walker variBAD: states decoded (256-128), no reward decoder, latent 10, KL weight 1,
+    embeddings of 32, PPO clip 0.05 and minibatches of 1 600 frames (4 of a 16 x 400 batch)."""
+    checked = __import__("brl_recipes.varibad.utils", fromlist=["check_config"]).check_config(
+        load_config("varibad", [f"env={env}"]))
+    v, loss = checked["vae"], checked["loss"]
+    assert (v["decode_state"], v["decode_reward"], v["state_decoder_layers"]) == (True, False, [256, 128])
+    assert (v["latent_dim"], v["kl_weight"], v["action_embedding"], v["reward_embedding"]) == (10, 1.0, 32, 32)
+    assert (loss["clip_epsilon"], loss["minibatches"]) == (0.05, 4)
+    built = make_agent(load_config("varibad", [f"env={env}"]), None, "cpu")
+    assert built.vae_loss.reward_decoder is None
+    assert [m.out_features for m in built.vae_loss.state_decoder.modules()
+            if isinstance(m, torch.nn.Linear)][:2] == [256, 128]

@@ -71,7 +71,9 @@ vae:
   reward_decoder: multihead   # multihead (one Bernoulli per cell) | regression (on s, a, s')
   decoder_inputs: [next_state]  # regression decoder's inputs besides m: state, action, next_state
   decoder_layers: [32, 32]
+  decode_reward: true         # false: no reward decoder (the reference's walker decodes the states instead)
   decode_state: false
+  state_decoder_layers: null  # the state decoder's hidden layers (null: decoder_layers)
   decode_task: false
   kl_weight: 0.01
   kl_to: previous             # previous posterior | prior (standard normal)

@@ -24,7 +24,7 @@ __all__ = ["ENVS", "MUJOCO_ENVS", "TERMINATING", "EnvInfo", "check_env_config", 
 
 MUJOCO_ENVS = tuple(META_TASKS)
 ENVS = ("gridworld", "point_robot", *MUJOCO_ENVS)
-#: families whose inner episodes can end early (the robot falls): their trials have no fixed length
+#: families whose inner episodes can end early (the robot falls): their trials have up to k·H steps
 TERMINATING = tuple(name for name, cls in META_TASKS.items() if cls.terminated is not MetaTask.terminated)
 POINT_ROBOT_TASK_PARAMETERS = ("goal_radius",)
 
@@ -148,12 +148,6 @@ def check_env_config(env: dict, agent: str, vae: dict) -> None:
             raise ConfigError(f"env.xml_file: {err}") from None
         except (TypeError, ValueError) as err:
             raise ConfigError(f"env.task: {err}") from None
-        if agent == "varibad" and name in TERMINATING:
-            fixed = ", ".join(n for n in ("point_robot", *MUJOCO_ENVS) if n not in TERMINATING)
-            raise ConfigError(f"env.name={name!r} with agent=varibad: its inner episodes end early when the robot "
-                              f"falls, so trials have no fixed length, and the VAE is trained on whole trials of "
-                              f"k x H steps; use it with agent=rl2, oracle or average (families with fixed-length "
-                              f"trials: {fixed})")
 
 
 def set_env_tasks(env: TransformedEnv, tasks: torch.Tensor) -> None:

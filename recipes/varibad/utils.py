@@ -140,7 +140,9 @@ class VAEConfig:
     reward_decoder: str = setting("multihead", choices=REWARD_DECODERS)
     decoder_inputs: list[str] = setting(["next_state"], choices=DECODER_INPUTS, nonempty=True)  # regression
     decoder_layers: list[int] = setting([32, 32], ge=1)
+    decode_reward: bool = setting(True)  # the reward decoder (false: none; the reference's walker decodes states)
     decode_state: bool = setting(False)
+    state_decoder_layers: list[int] | None = setting(None, ge=1, nonempty=True)  # null: decoder_layers
     decode_task: bool = setting(False)
     kl_weight: float = setting(0.01, ge=0.0)
     kl_to: str = setting("previous", choices=KL_TARGETS)
@@ -242,6 +244,10 @@ def check_config(cfg) -> dict:
         raise ConfigError(f"loss.minibatches={out['loss']['minibatches']}: for agent=rl2 it must divide "
                           f"env.num_envs={out['env']['num_envs']} (whole trials per minibatch)")
     check_env_config(out["env"], out["agent"], out["vae"])
+    v = out["vae"]
+    if out["agent"] == "varibad" and not (v["decode_reward"] or v["decode_state"] or v["decode_task"]):
+        raise ConfigError("vae.decode_reward=false: variBAD needs a decoder; with no reward decoder set "
+                          "vae.decode_state=true (or vae.decode_task=true)")
     _check_policy_inputs(out["network"], out["agent"])
     start, end = out["loss"]["entropy_coef_episodes"], out["loss"]["entropy_coef_episodes_end"]
     if end is not None and (start is None or len(start) != len(end)):
@@ -620,7 +626,9 @@ def make_agent(cfg, prior, device, info: EnvInfo | None = None) -> Agent:
         encoder = TrajectoryEncoder(obs_dim, A, v.latent_dim, v.hidden_size,
                                     action_embedding=v.action_embedding, reward_embedding=v.reward_embedding,
                                     state_embedding=v.state_embedding, discrete_actions=info.discrete).to(device)
-        if v.reward_decoder == "multihead":
+        if not v.decode_reward:
+            rdec = None
+        elif v.reward_decoder == "multihead":
             rdec = MultiHeadBernoulliRewardDecoder(v.latent_dim, S, list(v.decoder_layers),
                                                    cell_index=grid_cell_index(cfg.env.size),
                                                    positive_reward=prior.goal_reward)
@@ -629,7 +637,7 @@ def make_agent(cfg, prior, device, info: EnvInfo | None = None) -> Agent:
             rdec = RewardRegressionDecoder(v.latent_dim, obs_dim, A, list(v.decoder_layers),
                                            input_state="state" in inputs, input_action="action" in inputs,
                                            input_next_state="next_state" in inputs, discrete_actions=info.discrete)
-        sdec = StateTransitionDecoder(v.latent_dim, obs_dim, A, list(v.decoder_layers),
+        sdec = StateTransitionDecoder(v.latent_dim, obs_dim, A, list(v.state_decoder_layers or v.decoder_layers),
                                       discrete_actions=info.discrete) if v.decode_state else None
         tdec = None
         if v.decode_task:
@@ -731,9 +739,16 @@ def make_vae_buffer(cfg, device) -> ReplayBuffer:
                         batch_size=cfg.vae.batch_trials)
 
 
-def trials_of(batch: TensorDict) -> TensorDict:
-    """The VAE's keys of a ``[N, T]`` batch of whole trials."""
-    return batch.select(*VAE_KEYS)
+def trials_of(batch: TensorDict, first_trial_only: bool = False) -> TensorDict:
+    """The VAE's keys of a ``[N, T]`` batch of whole trials. ``first_trial_only`` (a family whose robot can
+    fall): each row holds its first trial, k·H steps or fewer, then the start of the next; the trials are the
+    rows with the mask ``("collector", "mask")`` true on the first trial's steps (:func:`in_first_trial`),
+    which the ELBO reads alone. A row's later complete trials are left out: they are the ones short enough to
+    end within the row, so taking them would over-sample the trials that end early."""
+    trials = batch.select(*VAE_KEYS)
+    if first_trial_only:
+        trials.set(("collector", "mask"), in_first_trial(batch))
+    return trials
 
 
 # ---------------------------------------------------------------------------------------------- rollouts

@@ -44,6 +44,7 @@ from brl_torchrl.scaling import make_meta_collector, sync_weights
 
 # Absolute imports: the recipe runs the same through `brl run varibad` and as a script.
 from brl_recipes.varibad.references import reference_values
+from brl_recipes.varibad.tasks import TERMINATING
 from brl_recipes.schema import command_line_overrides, override_key, recipe_main, refuse_other_agents_options
 from brl_recipes.varibad.utils import (
     Agent,
@@ -415,7 +416,8 @@ def train_iteration(setup: Setup, progress: Progress, batches, collector=None) -
     if cfg.collector.backend != "local":
         agent.complete_beliefs(batch)
     if setup.buffer is not None:
-        setup.buffer.extend(trials_of(batch))  # the VAE learns from the raw rewards
+        # the VAE learns from the raw rewards; where a robot can fall, from each row's first trial
+        setup.buffer.extend(trials_of(batch, first_trial_only=cfg.env.name in TERMINATING))
     ppo_batch = agent.reward_scale(batch) if agent.reward_scale is not None else batch
     lr = set_annealed_lr(agent.ppo_optim, cfg, progress, setup.iterations) if cfg.optim.anneal_lr else None
     entropy = None

@@ -1,7 +1,8 @@
 # @package _global_
-# The MuJoCo meta-task ant_dir_reference with the cheetah-vel settings (env/cheetah_vel.yaml) and its own name.
+# The MuJoCo meta-task ant_dir_reference (the reference implementation's AntDir, see env/ant_dir.yaml) with
+# ant_dir's settings and its own name.
 defaults:
-  - cheetah_vel
+  - ant_dir
   - _self_
 env:
   name: ant_dir_reference

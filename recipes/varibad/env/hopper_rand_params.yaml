@@ -1,7 +1,8 @@
 # @package _global_
-# The MuJoCo meta-task hopper_rand_params with the cheetah-vel settings (env/cheetah_vel.yaml) and its own name.
+# Hopper with random physics, the same task distribution as env/walker_rand_params.yaml; the reference
+# implementation has no hopper configuration, so it takes the walker's settings (its random-physics sibling).
 defaults:
-  - cheetah_vel
+  - walker_rand_params
   - _self_
 env:
   name: hopper_rand_params
