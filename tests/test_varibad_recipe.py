@@ -385,3 +385,16 @@ def test_gae_cut_inner_reaches_the_agent():
         cfg = load_config("varibad", ["env=gridworld3", f"loss.gae_cut_inner={str(flag).lower()}"])
         agent = make_agent(cfg, make_prior(cfg), "cpu")
         assert type(agent.advantage) is cls
+
+
+def test_a_gridworld_vae_without_a_reward_decoder_trains_and_skips_the_belief_picture(tmp_path, capsys):
+    """``vae.decode_reward=false`` with the task decoder: the belief picture reads the reward decoder's goal
+    probabilities, so it is not drawn (and says so); the run, its curves and its figures are complete."""
+    over = [o for o in QUICK if o != "plot=false"] + ["collector.total_frames=2000", "eval.interval=1000",
+                                                      "eval.final_trials=8", "vae.decode_reward=false",
+                                                      "vae.decode_task=true", f"output_dir={tmp_path}"]
+    out = run(load_config("varibad", over))
+    assert "vae/loss_task" in out["losses"] and "vae/loss_reward" not in out["losses"]
+    assert (out["out_dir"] / "curves.png").stat().st_size > 0
+    assert not (out["out_dir"] / "belief.png").exists()
+    assert "belief.png not drawn: it shows the reward decoder's goal probabilities" in capsys.readouterr().out

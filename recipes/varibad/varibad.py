@@ -543,7 +543,11 @@ def write_outputs(setup: Setup, progress: Progress, logger) -> None:
         curves = curves_figure(history, setup.refs, cfg.env.episodes, title=setup.name)
         save_figure_atomic(curves, out_dir / "curves.png", dpi=110, bbox_inches="tight")
         log_image(logger, "eval/curves", out_dir / "curves.png", progress.frames)
-        if setup.agent.kind == "varibad" and setup.prior is not None:
+        grid_belief = setup.agent.kind == "varibad" and setup.prior is not None
+        if grid_belief and setup.agent.vae_loss.reward_decoder is None:
+            print("belief.png not drawn: it shows the reward decoder's goal probabilities, and this run has no "
+                  "reward decoder (vae.decode_reward=false)")
+        elif grid_belief:
             fig = belief_figure(setup.agent, cfg, seed=cfg.seed)
             save_figure_atomic(fig, out_dir / "belief.png", dpi=110)
             log_image(logger, "eval/belief", out_dir / "belief.png", progress.frames)
