@@ -83,6 +83,10 @@ class VariBADLoss(LossModule):
         ...                  ("next", "final_observation"): torch.zeros(B, T, 2)}, [B, T])
         >>> sorted(loss(td).keys())
         ['kl', 'loss_kl', 'loss_reward']
+        >>> # trials of 6, 4, 6 and 2 steps, padded to T = 6
+        >>> td["collector", "mask"] = torch.arange(T) < torch.tensor([[6], [4], [6], [2]])
+        >>> bool(loss(td)["loss_reward"] > 0)
+        True
     """
 
     @dataclass
