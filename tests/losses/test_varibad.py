@@ -171,6 +171,23 @@ def test_subsampled_sums_rescaled_or_as_drawn():
     assert drawn["loss_kl"].item() == pytest.approx(0.0) and rescaled["loss_kl"].item() == pytest.approx(0.0)
 
 
+def test_subsampled_sums_of_a_short_trial_rescaled_to_its_own_length():
+    """Trials of 9 and 3 steps in a batch of 9: in full, (9 + 1) x 9 x 0.25 = 22.5 and 4 x 3 x 0.25 = 3.0,
+    mean 12.75. Rescaled subsamples (4 posteriors x 2 decodes drawn) estimate each trial's own full sum, here
+    exactly (every term is 0.25); as drawn, each trial sums its 4 x 2 drawn terms: 2.0."""
+    B, T = 2, 9
+    td = TensorDict({"observation": torch.zeros(B, T, 2), "action": torch.zeros(B, T, dtype=torch.long),
+                     ("next", "reward"): torch.full((B, T, 1), 0.5),
+                     ("next", "final_observation"): torch.zeros(B, T, 2),
+                     ("collector", "mask"): torch.arange(T).expand(B, T) < torch.tensor([[9], [3]])}, [B, T])
+    td["next", "reward"][1, 3:] = 1e3  # padding: never read
+    assert _constant_regression_loss()(td)["loss_reward"].item() == pytest.approx(12.75)
+    rescaled = _constant_regression_loss(elbo_subsample=4, decode_subsample=2)(td)
+    assert rescaled["loss_reward"].item() == pytest.approx(12.75)
+    drawn = _constant_regression_loss(elbo_subsample=4, decode_subsample=2, rescale_subsamples=False)(td)
+    assert drawn["loss_reward"].item() == pytest.approx(2.0)
+
+
 def test_unrescaled_kl_sums_the_drawn_elbo_terms_only():
     """With a posterior head biased to mean 1 (KL(q_0 || N(0, I)) = 0.5 x latent 3 = 1.5, later terms 0
     with kl_to="previous"; with kl_to="prior" each of the 10 terms is 1.5): the KL summed over all 10

@@ -78,32 +78,6 @@ def test_subsampled_terms_are_drawn_within_each_trial(rescale):
         assert torch.isfinite(outs[0][key]) and outs[0][key].item() == pytest.approx(outs[1][key].item()), key
 
 
-def _constant_loss(**kw):
-    """All weights zero: each reward decode predicts 0 (squared error r² = 0.25 for r = 0.5), every posterior
-    is N(0, I), the state decoder predicts 0 (error 0 for states 0)."""
-    enc = TrajectoryEncoder(obs_dim=2, action_dim=5, latent_dim=3, hidden_size=8)
-    dec = RewardRegressionDecoder(3, 2, 5, (4,))
-    for p in list(enc.parameters()) + list(dec.parameters()):
-        torch.nn.init.zeros_(p)
-    return VariBADLoss(enc, reward_decoder=dec, kl_weight=1.0, **kw)
-
-
-def test_subsampled_sums_of_a_short_trial_rescaled_to_its_own_length():
-    """Trials of 9 and 3 steps in a batch of 9: in full, (9 + 1) x 9 x 0.25 = 22.5 and 4 x 3 x 0.25 = 3.0,
-    mean 12.75. Rescaled subsamples (4 posteriors x 2 decodes drawn) estimate each trial's own full sum, here
-    exactly (every term is 0.25); as drawn, each trial sums its 4 x 2 drawn terms: 2.0."""
-    B, T = 2, 9
-    td = TensorDict({"observation": torch.zeros(B, T, 2), "action": torch.zeros(B, T, dtype=torch.long),
-                     ("next", "reward"): torch.full((B, T, 1), 0.5),
-                     ("next", "final_observation"): torch.zeros(B, T, 2),
-                     MASK: torch.arange(T).expand(B, T) < torch.tensor([[9], [3]])}, [B, T])
-    td["next", "reward"][1, 3:] = 1e3  # padding: never read
-    assert _constant_loss()(td)["loss_reward"].item() == pytest.approx(12.75)
-    assert _constant_loss(elbo_subsample=4, decode_subsample=2)(td)["loss_reward"].item() == pytest.approx(12.75)
-    drawn = _constant_loss(elbo_subsample=4, decode_subsample=2, rescale_subsamples=False)(td)
-    assert drawn["loss_reward"].item() == pytest.approx(2.0)
-
-
 def test_a_mask_that_is_not_a_prefix_of_the_trial_is_refused():
     trials = [_trial(5, 0), _trial(3, 1)]
     td = _padded(trials, 5)
