@@ -63,6 +63,8 @@ CASES = [
      "env.xml_file: cheetah_vel: xml_file '/no/such/model.xml': no such MuJoCo model file"),
     ("varibad", ["env=point_robot", "vae.decode_reward=false"],
      "vae.decode_reward=false: variBAD needs a decoder"),
+    ("varibad", ["env=point_robot", "vae.state_decoder_layers=[64]"],
+     "vae.state_decoder_layers=[64]: the state decoder's layers, but vae.decode_state=false"),
     ("varibad", ["env=point_robot", "agent=belief_oracle"],
      "agent=belief_oracle: the exact goal posterior exists"),
     ("varibad", ["env=point_robot", "vae.reward_decoder=multihead"],

@@ -248,6 +248,9 @@ def check_config(cfg) -> dict:
     if out["agent"] == "varibad" and not (v["decode_reward"] or v["decode_state"] or v["decode_task"]):
         raise ConfigError("vae.decode_reward=false: variBAD needs a decoder; with no reward decoder set "
                           "vae.decode_state=true (or vae.decode_task=true)")
+    if v["state_decoder_layers"] is not None and not v["decode_state"]:
+        raise ConfigError(f"vae.state_decoder_layers={v['state_decoder_layers']}: the state decoder's layers, but"
+                          " vae.decode_state=false (no state decoder); set vae.decode_state=true or leave it null")
     _check_policy_inputs(out["network"], out["agent"])
     start, end = out["loss"]["entropy_coef_episodes"], out["loss"]["entropy_coef_episodes_end"]
     if end is not None and (start is None or len(start) != len(end)):
