@@ -59,8 +59,8 @@ class VariBADLoss(LossModule):
     ``decode_only_past`` keeps ``j < t``; ``tbptt`` truncates the encoder's backpropagation through time
     to that many steps (the reference's cheetah-vel uses 50).
 
-    **Trials of different lengths** (a robot that falls ends its trial early) come padded to ``[B, T]`` with
-    a boolean mask ``[B, T]`` under the ``mask`` key (``("collector", "mask")``, as TorchRL's
+    **Trials of different lengths** (a fall ends an episode early, so a trial can be short) come padded to
+    ``[B, T]`` with a boolean mask ``[B, T]`` under the ``mask`` key (``("collector", "mask")``, as TorchRL's
     ``split_trajectories`` writes it), true on each trial's first ``n_b`` steps. A trial then has the
     ``n_b + 1`` posteriors ``q_0 … q_{n_b}`` and the ``n_b`` decodes of its own steps, and the loss is the
     mean of each trial's loss alone: padded steps are never read. Subsamples are drawn within each trial, with
