@@ -162,27 +162,20 @@ class VariBADLoss(LossModule):
         self._set_in_keys()
 
     @staticmethod
-    def _subsample(n_total: int, n: int | None, B: int, device) -> torch.Tensor | None:
+    def _subsample(n_total: int, n: int | None, B: int, device, counts: torch.Tensor | None = None):
+        """Indices ``[B, n]`` drawn without replacement among the ``n_total`` positions, or ``None`` (all of
+        them) when ``n`` does not subsample. With ``counts`` ``[B]``: among each trial's first ``counts[b]``
+        positions, with replacement where the trial has fewer than ``n`` (the variBAD reference's draw)."""
         if n is None or n >= n_total:
             return None
-        return torch.rand(B, n_total, device=device).argsort(-1)[:, :n].sort(-1).values
-
-    @staticmethod
-    def _subsample_within(counts: torch.Tensor, n_total: int, n: int | None):
-        """Indices ``[B, n]`` drawn among each trial's first ``counts[b]`` positions (of ``n_total``), or
-        ``None`` (all of them) when ``n`` does not subsample; without replacement where the trial has at
-        least ``n``, with replacement where it has fewer (the variBAD reference's draw)."""
-        if n is None or n >= n_total:
-            return None
-        B, dev = counts.shape[0], counts.device
-        keys = torch.rand(B, n_total, device=dev)
-        keys = keys.masked_fill(torch.arange(n_total, device=dev) >= counts.unsqueeze(-1), 2.0)
+        keys = torch.rand(B, n_total, device=device)
+        if counts is not None:
+            keys = keys.masked_fill(torch.arange(n_total, device=device) >= counts.unsqueeze(-1), 2.0)
         idx = keys.argsort(-1)[:, :n].sort(-1).values
-        short = counts < n
-        if bool(short.any()):
-            rep = (torch.rand(B, n, device=dev) * counts.unsqueeze(-1)).long()
+        if counts is not None and bool((counts < n).any()):
+            rep = (torch.rand(B, n, device=device) * counts.unsqueeze(-1)).long()
             rep = torch.minimum(rep, counts.unsqueeze(-1) - 1).sort(-1).values
-            idx = torch.where(short.unsqueeze(-1), rep, idx)
+            idx = torch.where((counts < n).unsqueeze(-1), rep, idx)
         return idx
 
     def _trial_lengths(self, tensordict: TensorDictBase) -> torch.Tensor | None:
@@ -259,15 +252,10 @@ class VariBADLoss(LossModule):
         # ELBO terms (which posteriors) and decodes (which timesteps); with a mask, within each trial.
         lengths = self._trial_lengths(tensordict)
         t_all = torch.arange(T + 1, device=dev)
-        if lengths is None:
-            e_idx = self._subsample(T + 1, self.elbo_subsample, B, dev)
-            d_idx = self._subsample(T, self.decode_subsample, B, dev)
-            kl_valid = None
-        else:
-            n_e, n_d = lengths + 1, lengths
-            e_idx = self._subsample_within(n_e, T + 1, self.elbo_subsample)
-            d_idx = self._subsample_within(n_d, T, self.decode_subsample)
-            kl_valid = (t_all < n_e.unsqueeze(-1)).to(mean.dtype)  # [B, T+1]
+        n_e, n_d = (None, None) if lengths is None else (lengths + 1, lengths)
+        e_idx = self._subsample(T + 1, self.elbo_subsample, B, dev, n_e)
+        d_idx = self._subsample(T, self.decode_subsample, B, dev, n_d)
+        kl_valid = None if lengths is None else (t_all < n_e.unsqueeze(-1)).to(mean.dtype)  # [B, T+1]
         E = T + 1 if e_idx is None else e_idx.shape[1]
         D = T if d_idx is None else d_idx.shape[1]
         # which of the E terms / D decodes are a trial's own (None: all), and the rescaling of drawn sums
